@@ -1,0 +1,1 @@
+"""Regrasp planning in a learned synergy space: hand -> synergy -> planner -> validator -> service."""

@@ -1,0 +1,142 @@
+"""Frozen values passed between the stages: hand -> synergy -> planner -> validator -> service.
+
+Arrays inside frozen dataclasses are made read-only on construction so a value cannot be
+changed behind the back of whoever holds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+
+
+def frozen_array(values: npt.ArrayLike) -> np.ndarray:
+    """A float64 copy of ``values`` that cannot be written to."""
+    array = np.array(values, dtype=np.float64)
+    array.setflags(write=False)
+    return array
+
+
+class PlannerKind(str, Enum):
+    LINEAR = "linear"  # paper 000 Algorithm 1: straight line in the synergy space
+    OPTIMISED = "optimised"  # latent waypoints optimised (CasADi + OSQP)
+    JOINT_LINEAR = "joint_linear"  # straight line in motor space, no synergy
+
+
+@dataclass(frozen=True)
+class Motor:
+    name: str
+    min_deg: float
+    max_deg: float
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """An object and the side it is grasped from (a 'configuration' of the data set)."""
+
+    id: int  # 1..20 for the data set's configurations, 0 for a client's custom object
+    name: str
+    shape: str  # "ball" | "cylinder" | "box"
+    dimensions_mm: tuple[float, ...]
+    material: str
+    opposition_width_mm: float
+    size_label: float
+    in_training: bool
+
+
+@dataclass(frozen=True)
+class Condition:
+    """The CVAE's conditioning variable c = (size label, one-hot shape)."""
+
+    size_label: float
+    shape: str
+
+    def vector(self, shapes: tuple[str, ...]) -> np.ndarray:
+        """c as the model sees it: shape (1 + len(shapes),)."""
+        one_hot = [1.0 if s == self.shape else 0.0 for s in shapes]
+        return np.array([self.size_label, *one_hot], dtype=np.float64)
+
+    def shifted(self, size_offset: float) -> "Condition":
+        return Condition(size_label=self.size_label + size_offset, shape=self.shape)
+
+
+@dataclass(frozen=True)
+class JointsGrasp:
+    """A posture given as motor angles, in the hand's motor order."""
+
+    positions_deg: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class LibraryGrasp:
+    """A grasp type name (e.g. "tripod") looked up in the grasp library on the request's object."""
+
+    grasp_type: str
+
+
+GraspSpec = JointsGrasp | LibraryGrasp
+
+
+@dataclass(frozen=True)
+class ConfigurationRef:
+    configuration_id: int
+
+
+@dataclass(frozen=True)
+class CustomObject:
+    shape: str
+    dimensions_mm: tuple[float, ...]
+    size_label: float
+    material: str = ""
+    opposition_width_mm: float = 0.0
+
+
+ObjectSpec = ConfigurationRef | CustomObject
+
+
+@dataclass(frozen=True)
+class RegraspRequest:
+    """What a client asks for, free of any wire format."""
+
+    hand: str
+    initial: GraspSpec | None
+    target: GraspSpec | None
+    object: ObjectSpec | None
+    planner: PlannerKind = PlannerKind.LINEAR
+    steps: int = 10
+    size_offset: float | None = None  # None -> the hand's default (-0.5, paper 000)
+    validate: bool = False
+    model: str = "cvae"
+
+
+@dataclass(frozen=True)
+class PlanMetrics:
+    """Per-plan figures; definitions in planner/planning/metrics.py."""
+
+    max_joint_jump_deg: float
+    mean_joint_jump_deg: float
+    initial_error_deg: float  # decoded first waypoint vs requested initial posture, L2 over motors
+    target_error_deg: float  # decoded last waypoint vs requested target posture, L2 over motors
+    aperture_deviation_mm: float
+    max_limit_excess_deg: float  # how far any waypoint goes past a motor limit (0 when inside)
+
+
+@dataclass(frozen=True)
+class RegraspPlan:
+    """A trajectory of ``steps + 1`` waypoints including both ends."""
+
+    planner: PlannerKind
+    model: str
+    positions_deg: np.ndarray  # shape (steps + 1, n_motors)
+    latent: np.ndarray | None  # shape (steps + 1, latent_dim); None for JOINT_LINEAR
+    initial_deg: np.ndarray  # the requested initial posture, shape (n_motors,)
+    target_deg: np.ndarray  # the requested target posture, shape (n_motors,)
+    object: ObjectConfig
+    condition: Condition  # the object's condition (encoding)
+    decode_condition: Condition  # after the size offset (decoding)
+    metrics: PlanMetrics
+    solver: dict[str, object] = field(default_factory=dict)
+    plan_ms: float = 0.0
