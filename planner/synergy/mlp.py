@@ -1,0 +1,68 @@
+"""A tanh multilayer perceptron evaluated with numpy or built as a CasADi expression.
+
+Both evaluators read the same exported weights, so the optimiser's symbolic decoder and the
+planner's numeric one cannot disagree (tests/test_synergy.py checks them against torch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass(frozen=True)
+class Mlp:
+    """y = W_L tanh(... tanh(W_1 x + b_1) ...) + b_L; weights[k] has shape (out_k, in_k)."""
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+
+    @property
+    def n_in(self) -> int:
+        return self.weights[0].shape[1]
+
+    @property
+    def n_out(self) -> int:
+        return self.weights[-1].shape[0]
+
+    def __call__(self, x: npt.ArrayLike) -> np.ndarray:
+        """x shape (n_in,) or (batch, n_in) -> (n_out,) or (batch, n_out)."""
+        h = np.asarray(x, dtype=np.float64)
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w.T + b
+            if k < last:
+                h = np.tanh(h)
+        return h
+
+    def symbolic(self, x: casadi.SX) -> casadi.SX:
+        """The same map on a CasADi column vector of length n_in."""
+        h = x
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = casadi.mtimes(casadi.DM(w), h) + casadi.DM(b)
+            if k < last:
+                h = casadi.tanh(h)
+        return h
+
+    def to_npz_dict(self, prefix: str) -> dict[str, np.ndarray]:
+        out = {}
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            out[f"{prefix}.{k}.weight"] = w
+            out[f"{prefix}.{k}.bias"] = b
+        return out
+
+    @classmethod
+    def from_npz(cls, arrays: dict[str, np.ndarray], prefix: str) -> "Mlp":
+        weights, biases = [], []
+        k = 0
+        while f"{prefix}.{k}.weight" in arrays:
+            weights.append(np.array(arrays[f"{prefix}.{k}.weight"], dtype=np.float64))
+            biases.append(np.array(arrays[f"{prefix}.{k}.bias"], dtype=np.float64))
+            k += 1
+        if not weights:
+            raise KeyError(f"no layers named {prefix}.* in the weights file")
+        return cls(tuple(weights), tuple(biases))

@@ -1,0 +1,134 @@
+"""Train the conditional VAE of paper 000 in PyTorch and export it for the planner.
+
+The only module that imports torch. Training runs in float64 on one thread so that a seed gives
+the same weights bit for bit on any machine of this kind, and the exported numpy/CasADi decoder
+matches torch to ~1e-12.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+from planner.synergy.exported import ExportedCVAE
+from planner.synergy.mlp import Mlp
+
+
+@dataclass(frozen=True)
+class CvaeConfig:
+    latent_dim: int = 2  # paper 000 Sect. 5: two synergies, comparable with earlier work
+    hidden: tuple[int, ...] = (64, 64)
+    epochs: int = 4000
+    learning_rate: float = 2e-3
+    # Weight of the KL term against the per-grasp squared error summed over standardised motors
+    # (beta = 1 is the plain ELBO of paper 000 Eq. 1).
+    kl_weight: float = 1.0
+    seed: int = 0
+
+
+def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(n_in, width), nn.Tanh()]
+        n_in = width
+    layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class CvaeNet(nn.Module):
+    """Encoder [x, c] -> (mu, logvar); decoder [z, c] -> x. Tanh keeps the decoder smooth for
+    the optimiser's Gauss-Newton steps (ReLU would give piecewise-constant Jacobians)."""
+
+    def __init__(self, n_motors: int, condition_dim: int, config: CvaeConfig) -> None:
+        super().__init__()
+        self.latent_dim = config.latent_dim
+        self.encoder = _mlp(n_motors + condition_dim, config.hidden, 2 * config.latent_dim)
+        self.decoder = _mlp(config.latent_dim + condition_dim, config.hidden, n_motors)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor, noise: torch.Tensor):
+        stats = self.encoder(torch.cat([x, c], dim=-1))
+        mu, logvar = stats[:, : self.latent_dim], stats[:, self.latent_dim :]
+        z = mu + torch.exp(0.5 * logvar) * noise
+        return self.decoder(torch.cat([z, c], dim=-1)), mu, logvar
+
+
+def _to_mlp(seq: nn.Sequential) -> Mlp:
+    linears = [m for m in seq if isinstance(m, nn.Linear)]
+    return Mlp(
+        tuple(m.weight.detach().numpy().copy() for m in linears),
+        tuple(m.bias.detach().numpy().copy() for m in linears),
+    )
+
+
+def train_cvae(
+    positions_deg: npt.ArrayLike,
+    conditions: npt.ArrayLike,
+    config: CvaeConfig,
+) -> tuple[ExportedCVAE, CvaeNet, dict]:
+    """Full-batch Adam on MSE + KL. Returns the export, the torch net and the loss history."""
+    x_deg = np.asarray(positions_deg, dtype=np.float64)
+    c = np.asarray(conditions, dtype=np.float64)
+    mean_deg = x_deg.mean(axis=0)
+    std_deg = x_deg.std(axis=0)
+
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        generator = torch.Generator().manual_seed(config.seed)
+        torch.manual_seed(config.seed)
+        net = CvaeNet(x_deg.shape[1], c.shape[1], config).double()
+        x = torch.from_numpy((x_deg - mean_deg) / std_deg)
+        ct = torch.from_numpy(c)
+        optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+        history = []
+        for epoch in range(config.epochs):
+            noise = torch.randn(x.shape[0], config.latent_dim, generator=generator, dtype=torch.float64)
+            recon, mu, logvar = net(x, ct, noise)
+            reconstruction = ((recon - x) ** 2).sum(dim=1).mean()
+            kl = (-0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(dim=1)).mean()
+            loss = reconstruction + config.kl_weight * kl
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            if epoch % 500 == 0 or epoch == config.epochs - 1:
+                history.append(
+                    {"epoch": epoch, "loss": loss.item(), "reconstruction": reconstruction.item(), "kl": kl.item()}
+                )
+    finally:
+        torch.set_num_threads(previous_threads)
+
+    info = {
+        "kind": "cvae",
+        "architecture": {
+            "latent_dim": config.latent_dim,
+            "condition_dim": int(c.shape[1]),
+            "hidden": list(config.hidden),
+            "activation": "tanh",
+            "n_motors": int(x_deg.shape[1]),
+        },
+        "training": {**asdict(config), "hidden": list(config.hidden), "history": history},
+    }
+    exported = ExportedCVAE(
+        name="cvae",
+        encoder=_to_mlp(net.encoder),
+        decoder=_to_mlp(net.decoder),
+        mean_deg=mean_deg,
+        std_deg=std_deg,
+        latent_dim=config.latent_dim,
+        condition_dim=int(c.shape[1]),
+        info=info,
+    )
+    return exported, net, info
+
+
+def torch_decode(net: CvaeNet, exported: ExportedCVAE, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
+    """The torch decoder in degrees, for checking the export."""
+    z = torch.from_numpy(np.atleast_2d(np.asarray(latent, dtype=np.float64)))
+    c = torch.from_numpy(np.broadcast_to(np.asarray(condition, dtype=np.float64), (z.shape[0], exported.condition_dim)).copy())
+    with torch.no_grad():
+        x = net.decoder(torch.cat([z, c], dim=-1)).numpy()
+    return x * exported.std_deg + exported.mean_deg
