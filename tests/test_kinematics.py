@@ -1,0 +1,221 @@
+"""planner.kinematics against the iKin reference, finite differences and coal's geometry."""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner.kinematics import Coupling, HandKinematics
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+ICUB_DIR = REPO_ROOT / "robots" / "icub"
+TOLERANCE_M = 1e-4  # 0.1 mm, the reference's own bar
+
+
+@pytest.fixture(scope="module")
+def fk_reference() -> dict:
+    """49 motor vectors with iKin's fingertips; REGRASP_REFERENCE_DIR overrides ../shared/reference."""
+    reference_dir = Path(os.environ.get("REGRASP_REFERENCE_DIR", REPO_ROOT.parent / "shared" / "reference"))
+    path = reference_dir / "icub_fk_reference.json"
+    if not path.is_file():
+        pytest.skip(f"{path} not found (set REGRASP_REFERENCE_DIR)")
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def icub_toml() -> dict:
+    with open(ICUB_DIR / "hand.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+@pytest.fixture(scope="module")
+def coupling(icub_toml: dict) -> Coupling:
+    return Coupling.from_toml(icub_toml)
+
+
+@pytest.fixture(scope="module")
+def kinematics(icub_toml: dict, coupling: Coupling) -> HandKinematics:
+    return HandKinematics(ICUB_DIR / icub_toml["mjcf"], coupling, icub_toml["fingertips"]["frames"])
+
+
+@pytest.fixture(scope="module")
+def lower_deg(icub_toml: dict) -> np.ndarray:
+    return np.array([m["min_deg"] for m in icub_toml["motors"]], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def upper_deg(icub_toml: dict) -> np.ndarray:
+    return np.array([m["max_deg"] for m in icub_toml["motors"]], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def postures_deg(lower_deg: np.ndarray, upper_deg: np.ndarray) -> np.ndarray:
+    """A few postures spread over the motor box, away from the limits."""
+    rng = np.random.default_rng(7)
+    return lower_deg + rng.uniform(0.1, 0.9, size=(4, lower_deg.size)) * (upper_deg - lower_deg)
+
+
+def reference_arrays(fk_reference: dict, tip_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    motors = np.array([case["motors_deg"] for case in fk_reference["cases"]])
+    tips = np.array([[case["fingertips_m"][t] for t in tip_names] for case in fk_reference["cases"]])
+    return motors, tips
+
+
+def test_coupling_has_a_row_per_joint_and_a_column_per_motor(coupling: Coupling, fk_reference: dict):
+    assert coupling.matrix.shape == (19, 9)
+    assert coupling.motor_names == tuple(fk_reference["motor_order"])
+    assert coupling.joint_names[:4] == ("thumb_0", "thumb_1", "thumb_2", "thumb_3")
+
+
+def test_coupling_spreads_the_fingers_as_icub_hand_md_says(coupling: Coupling):
+    motors = np.zeros(9)
+    motors[0], motors[3], motors[8] = 30.0, 40.0, 90.0
+    joints = dict(zip(coupling.joint_names, coupling.joints_deg(motors)))
+    assert joints["index_0"] == pytest.approx((60 - 30) / 3)
+    assert joints["little_0"] == pytest.approx((60 - 30) / 3)
+    assert joints["thumb_2"] == joints["thumb_3"] == pytest.approx(20.0)
+    assert joints["ring_1"] == joints["little_3"] == pytest.approx(30.0)
+
+
+def test_coupling_maps_a_batch_like_single_postures(coupling: Coupling, postures_deg: np.ndarray):
+    batch = coupling.joints_deg(postures_deg)
+    assert batch.shape == (len(postures_deg), 19)
+    np.testing.assert_allclose(batch[2], coupling.joints_deg(postures_deg[2]))
+
+
+def test_coupling_rejects_a_joint_with_the_wrong_number_of_coefficients(icub_toml: dict):
+    broken = dict(icub_toml, joints=[dict(icub_toml["joints"][0], coeffs=[1, 0])] + icub_toml["joints"][1:])
+    with pytest.raises(ValueError, match="coeffs"):
+        Coupling.from_toml(broken)
+
+
+def test_coupling_arrays_cannot_be_changed_in_place(coupling: Coupling):
+    with pytest.raises(ValueError):
+        coupling.matrix[0, 0] = 5.0
+
+
+def test_configuration_places_joints_by_name(kinematics: HandKinematics, coupling: Coupling, postures_deg: np.ndarray):
+    model = kinematics.model
+    q = kinematics.configuration(postures_deg[0])
+    joints_rad = np.deg2rad(coupling.joints_deg(postures_deg[0]))
+    for name, expected in zip(coupling.joint_names, joints_rad):
+        assert q[model.joints[model.getJointId(name)].idx_q] == pytest.approx(expected)
+
+
+def test_pinocchio_fingertips_match_the_ikin_reference(kinematics: HandKinematics, fk_reference: dict):
+    motors, expected_m = reference_arrays(fk_reference, kinematics.fingertip_names)
+    positions_m = kinematics.fingertip_positions_m(motors)
+    error_m = np.abs(positions_m - expected_m).max()
+    print(f"Pinocchio max fingertip error over {len(motors)} cases x 5 tips: {error_m * 1000:.4f} mm")
+    assert error_m < TOLERANCE_M
+
+
+def test_single_posture_equals_its_row_of_the_batch(kinematics: HandKinematics, postures_deg: np.ndarray):
+    batch = kinematics.fingertip_positions_m(postures_deg)
+    np.testing.assert_allclose(kinematics.fingertip_positions_m(postures_deg[1]), batch[1])
+
+
+def test_fingertip_jacobians_match_central_differences(kinematics: HandKinematics, postures_deg: np.ndarray):
+    step_deg = 1e-3
+    for motors in postures_deg:
+        jacobians = kinematics.fingertip_jacobians_m_per_deg(motors)
+        numeric = np.empty_like(jacobians)
+        for k in range(kinematics.n_motors):
+            delta = np.zeros(kinematics.n_motors)
+            delta[k] = step_deg
+            plus = kinematics.fingertip_positions_m(motors + delta)
+            minus = kinematics.fingertip_positions_m(motors - delta)
+            numeric[:, :, k] = (plus - minus) / (2 * step_deg)
+        np.testing.assert_allclose(jacobians, numeric, rtol=1e-4, atol=1e-10)
+
+
+def test_batch_jacobians_stack_single_ones(kinematics: HandKinematics, postures_deg: np.ndarray):
+    batch = kinematics.fingertip_jacobians_m_per_deg(postures_deg[:2])
+    assert batch.shape == (2, 5, 3, 9)
+    np.testing.assert_allclose(batch[1], kinematics.fingertip_jacobians_m_per_deg(postures_deg[1]))
+
+
+def test_fingertip_distance_is_the_norm_of_the_tip_difference(kinematics: HandKinematics, postures_deg: np.ndarray):
+    tips = kinematics.fingertip_positions_m(postures_deg[0])
+    expected_mm = np.linalg.norm(tips[0] - tips[2]) * 1000
+    assert kinematics.fingertip_distance_mm(postures_deg[0], "thumb", "middle") == pytest.approx(expected_mm)
+
+
+@pytest.mark.parametrize(("tip_a", "tip_b"), [("thumb", "index"), ("thumb", "middle"), ("index", "little")])
+def test_fingertip_distance_gradient_matches_central_differences(
+    kinematics: HandKinematics, postures_deg: np.ndarray, tip_a: str, tip_b: str
+):
+    step_deg = 1e-3
+    motors = postures_deg[3]
+    gradient = kinematics.fingertip_distance_gradient_mm_per_deg(motors, tip_a, tip_b)
+    numeric = np.empty(kinematics.n_motors)
+    for k in range(kinematics.n_motors):
+        delta = np.zeros(kinematics.n_motors)
+        delta[k] = step_deg
+        plus = kinematics.fingertip_distance_mm(motors + delta, tip_a, tip_b)
+        minus = kinematics.fingertip_distance_mm(motors - delta, tip_a, tip_b)
+        numeric[k] = (plus - minus) / (2 * step_deg)
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-4, atol=1e-8)
+
+
+def test_unknown_fingertip_names_list_the_valid_ones(kinematics: HandKinematics, postures_deg: np.ndarray):
+    with pytest.raises(ValueError, match="thumb, index, middle, ring, little"):
+        kinematics.fingertip_distance_mm(postures_deg[0], "thumb", "pinky")
+
+
+def test_motor_vectors_of_the_wrong_length_are_refused(kinematics: HandKinematics):
+    with pytest.raises(ValueError, match="motors_deg"):
+        kinematics.fingertip_positions_m(np.zeros(8))
+
+
+def test_fingers_of_the_open_hand_do_not_touch(kinematics: HandKinematics, lower_deg: np.ndarray):
+    distances_mm = kinematics.geometry_distances_mm(lower_deg)
+    assert len(distances_mm) == 10  # every pair of the five fingers
+    assert min(distances_mm.values()) > 0.0
+    assert kinematics.min_geometry_distance_mm(lower_deg) == pytest.approx(min(distances_mm.values()))
+
+
+def test_a_thumb_pressed_into_the_index_reads_as_penetration(kinematics: HandKinematics, fk_reference: dict):
+    # Recorded grasp rows close tighter than the object: some push the thumb capsule through the
+    # index; the distance must come out negative (coal's signed distance), not clipped at 0.
+    motors, _ = reference_arrays(fk_reference, kinematics.fingertip_names)
+    distances = [kinematics.min_geometry_distance_mm(m, [("thumb", "index"), ("thumb", "middle")]) for m in motors]
+    assert min(distances) < 0.0
+
+
+def test_a_sphere_at_a_fingertip_overlaps_by_both_radii(kinematics: HandKinematics, lower_deg: np.ndarray):
+    radius_m = 0.005
+    tips_m = kinematics.fingertip_positions_m(lower_deg)
+    middle = kinematics.fingertip_names.index("middle")
+    distances_mm = kinematics.distances_to_shape_mm(lower_deg, coal.Sphere(radius_m), tips_m[middle])
+    # The tip site is the centre of the last capsule's end cap.
+    capsule_radius_mm = 6.5
+    assert distances_mm["middle"] == pytest.approx(-(capsule_radius_mm + radius_m * 1000), abs=1e-6)
+    assert kinematics.min_distance_to_shape_mm(lower_deg, coal.Sphere(radius_m), tips_m[middle]) <= 0.0
+
+
+def test_a_sphere_50_mm_beyond_a_fingertip_is_clear_of_the_hand(kinematics: HandKinematics, lower_deg: np.ndarray):
+    radius_m = 0.005
+    tips_m = kinematics.fingertip_positions_m(lower_deg)
+    middle = kinematics.fingertip_names.index("middle")
+    # Straight ahead of the open middle finger (it points along the palm's +x).
+    centre_m = tips_m[middle] + np.array([0.050, 0.0, 0.0])
+    placement = pin.SE3(np.eye(3), centre_m)
+    assert kinematics.min_distance_to_shape_mm(lower_deg, coal.Sphere(radius_m), placement) == pytest.approx(
+        50.0 - 6.5 - 5.0, abs=1e-6
+    )
+
+
+def test_shapes_accept_a_homogeneous_placement_and_other_primitives(kinematics: HandKinematics, lower_deg: np.ndarray):
+    placement = np.eye(4)
+    placement[:3, 3] = [0.0, 0.0, 0.060]  # 60 mm above the palm, above all open fingers
+    box_mm = kinematics.min_distance_to_shape_mm(lower_deg, coal.Box(0.02, 0.02, 0.02), placement)
+    cylinder_mm = kinematics.min_distance_to_shape_mm(lower_deg, coal.Cylinder(0.01, 0.02), placement)
+    assert 0.0 < box_mm < cylinder_mm
