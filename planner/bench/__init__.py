@@ -1,0 +1,1 @@
+"""Benchmarks: scripts that print numbers (timings are measured here, never asserted in tests)."""

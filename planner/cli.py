@@ -1,0 +1,81 @@
+"""Command line client for a running server.
+
+    python -m planner.cli plan --from tripod --to palmar_pinch --object 2
+    python -m planner.cli describe
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import grpc
+
+from planner.service.client import PLANNERS, RegraspClient
+from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+
+
+def _grasp(text: str) -> str | list[float]:
+    """A grasp type name, or comma-separated motor angles in degrees."""
+    if "," in text:
+        return [float(v) for v in text.split(",")]
+    return text
+
+
+def print_plan(response: pb.PlanRegraspResponse, motor_names: list[str]) -> None:
+    short = [n.replace("_proximal", "_p").replace("_distal", "_d").replace("thumb_oppose", "th_opp") for n in motor_names]
+    print("step " + " ".join(f"{n:>10}" for n in short) + "   latent")
+    for i, w in enumerate(response.waypoints):
+        latent = " ".join(f"{v:+.3f}" for v in w.latent)
+        print(f"{i:>4} " + " ".join(f"{v:>10.2f}" for v in w.positions_deg) + f"   {latent}")
+    m = response.metrics
+    print(
+        f"planner {pb.Planner.Name(response.planner)}  model {response.model or '-'}  "
+        f"size label {response.encode_condition.size_label:+.2f} -> {response.decode_condition.size_label:+.2f}"
+    )
+    print(
+        f"max jump {m.max_joint_jump_deg:.2f} deg  mean jump {m.mean_joint_jump_deg:.2f} deg  "
+        f"aperture deviation {m.aperture_deviation_mm:.2f} mm  endpoint errors "
+        f"{m.initial_error_deg:.2f} / {m.target_error_deg:.2f} deg  limit excess {m.max_limit_excess_deg:.2f} deg  "
+        f"{response.plan_ms:.2f} ms"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--address", default="localhost:50051")
+    parser.add_argument("--hand", default="icub")
+    sub = parser.add_subparsers(dest="command", required=True)
+    plan = sub.add_parser("plan", help="plan a regrasp and print the trajectory")
+    plan.add_argument("--from", dest="initial", required=True, help="grasp type name or 9 comma-separated angles (deg)")
+    plan.add_argument("--to", dest="target", required=True, help="grasp type name or 9 comma-separated angles (deg)")
+    plan.add_argument("--object", type=int, required=True, help="object configuration id (see: describe)")
+    plan.add_argument("--planner", choices=sorted(PLANNERS), default="linear")
+    plan.add_argument("--steps", type=int, default=10)
+    plan.add_argument("--size-offset", type=float, default=None, help="default -0.5 (paper 000)")
+    plan.add_argument("--model", default="")
+    sub.add_parser("describe", help="print the hand's motors, objects and library grasps")
+    args = parser.parse_args(argv)
+
+    with RegraspClient(args.address) as client:
+        try:
+            description = client.describe(args.hand)
+            if args.command == "describe":
+                for m in description.motors:
+                    print(f"motor {m.name:<16} [{m.min_deg:6.1f}, {m.max_deg:6.1f}] deg")
+                for o in description.objects:
+                    print(f"object {o.id:>2} {o.name:<40} size {o.size_label:.1f}  grasps: {', '.join(o.library_grasps)}")
+                return 0
+            response = client.plan(
+                _grasp(args.initial), _grasp(args.target), args.object, hand=args.hand, planner=args.planner,
+                steps=args.steps, size_offset=args.size_offset, model=args.model,
+            )
+        except grpc.RpcError as error:
+            print(f"error: {error.code().name}: {error.details()}", file=sys.stderr)
+            return 1
+    print_plan(response, [m.name for m in description.motors])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

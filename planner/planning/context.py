@@ -1,0 +1,35 @@
+"""Everything loaded once per hand at start-up and shared (read-only) by concurrent requests."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
+from planner.library import GraspLibrary
+from planner.synergy.exported import ExportedCVAE, load_synergy
+from planner.errors import ModelNotFound
+
+
+@dataclass(frozen=True)
+class HandContext:
+    hand: Hand
+    synergies: dict[str, ExportedCVAE]  # by model name ("cvae", ...)
+    library: GraspLibrary
+    models_dir: Path
+
+
+SYNERGY_NAMES = ("cvae",)
+
+
+def load_context(
+    hand_name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR, models_dir: Path = DEFAULT_MODELS_DIR
+) -> HandContext:
+    hand = load_hand(hand_name, robots_dir)
+    synergies = {name: load_synergy(models_dir, hand.name, name) for name in SYNERGY_NAMES}
+    library_path = models_dir / hand.name / "library.json"
+    if not library_path.is_file():
+        raise ModelNotFound(f"no grasp library {library_path}; run: python -m planner.train --hand {hand.name}")
+    # Parse the kinematic model now, not inside the first request.
+    _ = hand.kinematics
+    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir)

@@ -1,0 +1,40 @@
+"""Straight-line planners: paper 000 Algorithm 1 in the synergy space, and the naive joint-space line."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from planner.synergy.exported import ExportedCVAE
+
+
+def interpolation_times(steps: int) -> np.ndarray:
+    """t_i = i / N for i = 0..N, shape (steps + 1,)."""
+    return np.arange(steps + 1, dtype=np.float64) / steps
+
+
+def latent_line(z_initial: npt.ArrayLike, z_target: npt.ArrayLike, steps: int) -> np.ndarray:
+    """z_i = z_initial (1 - i/N) + z_target i/N, shape (steps + 1, latent_dim)."""
+    t = interpolation_times(steps)[:, None]
+    return (1.0 - t) * np.asarray(z_initial) + t * np.asarray(z_target)
+
+
+def synergy_line(
+    synergy: ExportedCVAE,
+    initial_deg: npt.ArrayLike,
+    target_deg: npt.ArrayLike,
+    encode_condition: npt.ArrayLike,
+    decode_condition: npt.ArrayLike,
+    steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Algorithm 1: encode both grasps under the object's condition, interpolate, decode under
+    the (size-offset) decoding condition. Returns (latent (N+1, d_z), positions_deg (N+1, n_motors))."""
+    z0 = synergy.encode(initial_deg, encode_condition)
+    z1 = synergy.encode(target_deg, encode_condition)
+    latent = latent_line(z0, z1, steps)
+    return latent, synergy.decode(latent, decode_condition)
+
+
+def joint_line(initial_deg: npt.ArrayLike, target_deg: npt.ArrayLike, steps: int) -> np.ndarray:
+    """The naive baseline: q_i = q_initial (1 - i/N) + q_target i/N, shape (steps + 1, n_motors)."""
+    return latent_line(initial_deg, target_deg, steps)

@@ -1,0 +1,44 @@
+"""Per-plan metrics, computed from the waypoints alone so a client can recompute them."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from planner.hands import Hand
+from planner.planning.linear import interpolation_times
+from planner.types import PlanMetrics
+
+
+def joint_jumps_deg(positions_deg: npt.ArrayLike) -> np.ndarray:
+    """L2 norm over the motors of consecutive waypoint differences, shape (steps,)."""
+    return np.linalg.norm(np.diff(np.asarray(positions_deg), axis=0), axis=1)
+
+
+def apertures_mm(hand: Hand, positions_deg: npt.ArrayLike, tip_a: str = "thumb", tip_b: str = "index") -> np.ndarray:
+    """Fingertip distance D(q_i) from Pinocchio, shape (steps + 1,)."""
+    kin = hand.kinematics
+    return np.array([kin.fingertip_distance_mm(q, tip_a, tip_b) for q in np.asarray(positions_deg)])
+
+
+def aperture_deviation_mm(apertures: npt.ArrayLike) -> float:
+    """max_i |D(q_i) - ((1 - t_i) D(q_0) + t_i D(q_N))|: how far the aperture strays from the
+    straight blend of its end values (an opening hand mid-regrasp drops the object)."""
+    d = np.asarray(apertures, dtype=np.float64)
+    t = interpolation_times(len(d) - 1)
+    return float(np.max(np.abs(d - ((1.0 - t) * d[0] + t * d[-1]))))
+
+
+def plan_metrics(
+    hand: Hand, positions_deg: npt.ArrayLike, initial_deg: npt.ArrayLike, target_deg: npt.ArrayLike
+) -> PlanMetrics:
+    q = np.asarray(positions_deg, dtype=np.float64)
+    jumps = joint_jumps_deg(q)
+    return PlanMetrics(
+        max_joint_jump_deg=float(jumps.max()),
+        mean_joint_jump_deg=float(jumps.mean()),
+        initial_error_deg=float(np.linalg.norm(q[0] - np.asarray(initial_deg))),
+        target_error_deg=float(np.linalg.norm(q[-1] - np.asarray(target_deg))),
+        aperture_deviation_mm=aperture_deviation_mm(apertures_mm(hand, q)),
+        max_limit_excess_deg=float(hand.limit_excess_deg(q).max()),
+    )

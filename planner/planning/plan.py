@@ -1,0 +1,47 @@
+"""The seam: ``plan_regrasp`` is the last thing before the service and knows nothing of gRPC."""
+
+from __future__ import annotations
+
+import time
+
+from planner.planning.context import HandContext
+from planner.planning.linear import joint_line, synergy_line
+from planner.planning.metrics import plan_metrics
+from planner.planning.resolve import resolve
+from planner.types import PlannerKind, RegraspPlan, RegraspRequest, frozen_array
+
+
+def plan_regrasp(request: RegraspRequest, ctx: HandContext) -> RegraspPlan:
+    """Plan ``request`` on the hand of ``ctx``. Raises InvalidRequest or NotSupported."""
+    started = time.perf_counter()
+    r = resolve(request, ctx)
+    shapes = ctx.hand.shapes
+    if r.planner == PlannerKind.JOINT_LINEAR:
+        latent = None
+        positions = joint_line(r.initial_deg, r.target_deg, r.steps)
+        decode_condition = r.condition
+    else:
+        synergy = ctx.synergies[r.model]
+        latent, positions = synergy_line(
+            synergy,
+            r.initial_deg,
+            r.target_deg,
+            r.condition.vector(shapes),
+            r.decode_condition.vector(shapes),
+            r.steps,
+        )
+        decode_condition = r.decode_condition
+    metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
+    return RegraspPlan(
+        planner=r.planner,
+        model=r.model if latent is not None else "",
+        positions_deg=frozen_array(positions),
+        latent=None if latent is None else frozen_array(latent),
+        initial_deg=r.initial_deg,
+        target_deg=r.target_deg,
+        object=r.object,
+        condition=r.condition,
+        decode_condition=decode_condition,
+        metrics=metrics,
+        plan_ms=(time.perf_counter() - started) * 1e3,
+    )

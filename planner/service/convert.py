@@ -1,0 +1,140 @@
+"""Message <-> dataclass conversion. No planning here."""
+
+from __future__ import annotations
+
+from planner.planning.context import HandContext
+from planner.planning.resolve import MAX_STEPS
+from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+from planner.errors import InvalidRequest
+from planner.types import (
+    Condition,
+    ConfigurationRef,
+    CustomObject,
+    GraspSpec,
+    JointsGrasp,
+    LibraryGrasp,
+    ObjectSpec,
+    PlannerKind,
+    RegraspPlan,
+    RegraspRequest,
+)
+
+PLANNER_FROM_PB = {
+    pb.PLANNER_UNSPECIFIED: PlannerKind.LINEAR,
+    pb.LINEAR: PlannerKind.LINEAR,
+    pb.OPTIMISED: PlannerKind.OPTIMISED,
+    pb.JOINT_LINEAR: PlannerKind.JOINT_LINEAR,
+}
+PLANNER_TO_PB = {
+    PlannerKind.LINEAR: pb.LINEAR,
+    PlannerKind.OPTIMISED: pb.OPTIMISED,
+    PlannerKind.JOINT_LINEAR: pb.JOINT_LINEAR,
+}
+SHAPE_TO_PB = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
+SHAPE_FROM_PB = {v: k for k, v in SHAPE_TO_PB.items()}
+
+
+def grasp_from_pb(msg: pb.GraspSpec, present: bool) -> GraspSpec | None:
+    kind = msg.WhichOneof("grasp") if present else None
+    if kind == "joints":
+        return JointsGrasp(tuple(msg.joints.positions_deg))
+    if kind == "library_grasp":
+        return LibraryGrasp(msg.library_grasp)
+    return None
+
+
+def object_from_pb(msg: pb.ObjectSpec, present: bool) -> ObjectSpec | None:
+    kind = msg.WhichOneof("object") if present else None
+    if kind == "configuration_id":
+        return ConfigurationRef(msg.configuration_id)
+    if kind == "custom":
+        c = msg.custom
+        if c.shape not in SHAPE_FROM_PB:
+            raise InvalidRequest("object.custom.shape", f"give one of {', '.join(s.upper() for s in SHAPE_TO_PB)}")
+        return CustomObject(
+            shape=SHAPE_FROM_PB[c.shape],
+            dimensions_mm=tuple(c.dimensions_mm),
+            size_label=c.size_label,
+            material=c.material,
+            opposition_width_mm=c.opposition_width_mm,
+        )
+    return None
+
+
+def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
+    if msg.planner not in PLANNER_FROM_PB:
+        raise InvalidRequest("planner", f"unknown planner enum value {msg.planner}")
+    return RegraspRequest(
+        hand=msg.hand,
+        initial=grasp_from_pb(msg.initial, msg.HasField("initial")),
+        target=grasp_from_pb(msg.target, msg.HasField("target")),
+        object=object_from_pb(msg.object, msg.HasField("object")),
+        planner=PLANNER_FROM_PB[msg.planner],
+        steps=msg.steps,
+        size_offset=msg.size_offset if msg.HasField("size_offset") else None,
+        validate=msg.validate,
+        model=msg.model,
+    )
+
+
+def condition_to_pb(condition: Condition) -> pb.Condition:
+    return pb.Condition(size_label=condition.size_label, shape=SHAPE_TO_PB.get(condition.shape, pb.SHAPE_UNSPECIFIED))
+
+
+def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
+    m = plan.metrics
+    waypoints = [
+        pb.Waypoint(
+            positions_deg=plan.positions_deg[i].tolist(),
+            latent=[] if plan.latent is None else plan.latent[i].tolist(),
+        )
+        for i in range(len(plan.positions_deg))
+    ]
+    return pb.PlanRegraspResponse(
+        waypoints=waypoints,
+        metrics=pb.PlanMetrics(
+            max_joint_jump_deg=m.max_joint_jump_deg,
+            mean_joint_jump_deg=m.mean_joint_jump_deg,
+            initial_error_deg=m.initial_error_deg,
+            target_error_deg=m.target_error_deg,
+            aperture_deviation_mm=m.aperture_deviation_mm,
+            max_limit_excess_deg=m.max_limit_excess_deg,
+        ),
+        planner=PLANNER_TO_PB[plan.planner],
+        model=plan.model,
+        encode_condition=condition_to_pb(plan.condition),
+        decode_condition=condition_to_pb(plan.decode_condition),
+        plan_ms=plan.plan_ms,
+    )
+
+
+def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) -> pb.HandDescription:
+    hand = ctx.hand
+    return pb.HandDescription(
+        hand=hand.name,
+        description=hand.description,
+        motors=[pb.Motor(name=m.name, min_deg=m.min_deg, max_deg=m.max_deg) for m in hand.motors],
+        limit_tolerance_deg=hand.limit_tolerance_deg,
+        fingertips=list(hand.kinematics.fingertip_names),
+        grasp_types=list(hand.grasp_types.values()),
+        objects=[
+            pb.ObjectConfiguration(
+                id=c.id,
+                name=c.name,
+                shape=SHAPE_TO_PB[c.shape],
+                dimensions_mm=list(c.dimensions_mm),
+                size_label=c.size_label,
+                opposition_width_mm=c.opposition_width_mm,
+                material=c.material,
+                in_training=c.in_training,
+                library_grasps=list(ctx.library.grasp_types_for(c.id)),
+            )
+            for c in hand.configurations.values()
+        ],
+        planners=[PLANNER_TO_PB[p] for p in planners],
+        models=list(ctx.synergies),
+        default_size_offset=hand.default_size_offset,
+        size_label_min=hand.size_label_range[0],
+        size_label_max=hand.size_label_range[1],
+        max_steps=MAX_STEPS,
+    )

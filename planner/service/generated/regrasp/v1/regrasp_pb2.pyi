@@ -1,0 +1,206 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class Planner(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    PLANNER_UNSPECIFIED: _ClassVar[Planner]
+    LINEAR: _ClassVar[Planner]
+    OPTIMISED: _ClassVar[Planner]
+    JOINT_LINEAR: _ClassVar[Planner]
+
+class Shape(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SHAPE_UNSPECIFIED: _ClassVar[Shape]
+    BALL: _ClassVar[Shape]
+    CYLINDER: _ClassVar[Shape]
+    BOX: _ClassVar[Shape]
+PLANNER_UNSPECIFIED: Planner
+LINEAR: Planner
+OPTIMISED: Planner
+JOINT_LINEAR: Planner
+SHAPE_UNSPECIFIED: Shape
+BALL: Shape
+CYLINDER: Shape
+BOX: Shape
+
+class JointPositions(_message.Message):
+    __slots__ = ("positions_deg",)
+    POSITIONS_DEG_FIELD_NUMBER: _ClassVar[int]
+    positions_deg: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, positions_deg: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class GraspSpec(_message.Message):
+    __slots__ = ("joints", "library_grasp")
+    JOINTS_FIELD_NUMBER: _ClassVar[int]
+    LIBRARY_GRASP_FIELD_NUMBER: _ClassVar[int]
+    joints: JointPositions
+    library_grasp: str
+    def __init__(self, joints: _Optional[_Union[JointPositions, _Mapping]] = ..., library_grasp: _Optional[str] = ...) -> None: ...
+
+class CustomObject(_message.Message):
+    __slots__ = ("shape", "dimensions_mm", "size_label", "material", "opposition_width_mm")
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    DIMENSIONS_MM_FIELD_NUMBER: _ClassVar[int]
+    SIZE_LABEL_FIELD_NUMBER: _ClassVar[int]
+    MATERIAL_FIELD_NUMBER: _ClassVar[int]
+    OPPOSITION_WIDTH_MM_FIELD_NUMBER: _ClassVar[int]
+    shape: Shape
+    dimensions_mm: _containers.RepeatedScalarFieldContainer[float]
+    size_label: float
+    material: str
+    opposition_width_mm: float
+    def __init__(self, shape: _Optional[_Union[Shape, str]] = ..., dimensions_mm: _Optional[_Iterable[float]] = ..., size_label: _Optional[float] = ..., material: _Optional[str] = ..., opposition_width_mm: _Optional[float] = ...) -> None: ...
+
+class ObjectSpec(_message.Message):
+    __slots__ = ("configuration_id", "custom")
+    CONFIGURATION_ID_FIELD_NUMBER: _ClassVar[int]
+    CUSTOM_FIELD_NUMBER: _ClassVar[int]
+    configuration_id: int
+    custom: CustomObject
+    def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
+
+class PlanRegraspRequest(_message.Message):
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model")
+    HAND_FIELD_NUMBER: _ClassVar[int]
+    INITIAL_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    OBJECT_FIELD_NUMBER: _ClassVar[int]
+    PLANNER_FIELD_NUMBER: _ClassVar[int]
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    SIZE_OFFSET_FIELD_NUMBER: _ClassVar[int]
+    VALIDATE_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    hand: str
+    initial: GraspSpec
+    target: GraspSpec
+    object: ObjectSpec
+    planner: Planner
+    steps: int
+    size_offset: float
+    validate: bool
+    model: str
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ...) -> None: ...
+
+class Waypoint(_message.Message):
+    __slots__ = ("positions_deg", "latent")
+    POSITIONS_DEG_FIELD_NUMBER: _ClassVar[int]
+    LATENT_FIELD_NUMBER: _ClassVar[int]
+    positions_deg: _containers.RepeatedScalarFieldContainer[float]
+    latent: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, positions_deg: _Optional[_Iterable[float]] = ..., latent: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class PlanMetrics(_message.Message):
+    __slots__ = ("max_joint_jump_deg", "mean_joint_jump_deg", "initial_error_deg", "target_error_deg", "aperture_deviation_mm", "max_limit_excess_deg")
+    MAX_JOINT_JUMP_DEG_FIELD_NUMBER: _ClassVar[int]
+    MEAN_JOINT_JUMP_DEG_FIELD_NUMBER: _ClassVar[int]
+    INITIAL_ERROR_DEG_FIELD_NUMBER: _ClassVar[int]
+    TARGET_ERROR_DEG_FIELD_NUMBER: _ClassVar[int]
+    APERTURE_DEVIATION_MM_FIELD_NUMBER: _ClassVar[int]
+    MAX_LIMIT_EXCESS_DEG_FIELD_NUMBER: _ClassVar[int]
+    max_joint_jump_deg: float
+    mean_joint_jump_deg: float
+    initial_error_deg: float
+    target_error_deg: float
+    aperture_deviation_mm: float
+    max_limit_excess_deg: float
+    def __init__(self, max_joint_jump_deg: _Optional[float] = ..., mean_joint_jump_deg: _Optional[float] = ..., initial_error_deg: _Optional[float] = ..., target_error_deg: _Optional[float] = ..., aperture_deviation_mm: _Optional[float] = ..., max_limit_excess_deg: _Optional[float] = ...) -> None: ...
+
+class Condition(_message.Message):
+    __slots__ = ("size_label", "shape")
+    SIZE_LABEL_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    size_label: float
+    shape: Shape
+    def __init__(self, size_label: _Optional[float] = ..., shape: _Optional[_Union[Shape, str]] = ...) -> None: ...
+
+class PlanRegraspResponse(_message.Message):
+    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms")
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
+    METRICS_FIELD_NUMBER: _ClassVar[int]
+    PLANNER_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    ENCODE_CONDITION_FIELD_NUMBER: _ClassVar[int]
+    DECODE_CONDITION_FIELD_NUMBER: _ClassVar[int]
+    PLAN_MS_FIELD_NUMBER: _ClassVar[int]
+    waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
+    metrics: PlanMetrics
+    planner: Planner
+    model: str
+    encode_condition: Condition
+    decode_condition: Condition
+    plan_ms: float
+    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ...) -> None: ...
+
+class DescribeHandRequest(_message.Message):
+    __slots__ = ("hand",)
+    HAND_FIELD_NUMBER: _ClassVar[int]
+    hand: str
+    def __init__(self, hand: _Optional[str] = ...) -> None: ...
+
+class Motor(_message.Message):
+    __slots__ = ("name", "min_deg", "max_deg")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    MIN_DEG_FIELD_NUMBER: _ClassVar[int]
+    MAX_DEG_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    min_deg: float
+    max_deg: float
+    def __init__(self, name: _Optional[str] = ..., min_deg: _Optional[float] = ..., max_deg: _Optional[float] = ...) -> None: ...
+
+class ObjectConfiguration(_message.Message):
+    __slots__ = ("id", "name", "shape", "dimensions_mm", "size_label", "opposition_width_mm", "material", "in_training", "library_grasps")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    DIMENSIONS_MM_FIELD_NUMBER: _ClassVar[int]
+    SIZE_LABEL_FIELD_NUMBER: _ClassVar[int]
+    OPPOSITION_WIDTH_MM_FIELD_NUMBER: _ClassVar[int]
+    MATERIAL_FIELD_NUMBER: _ClassVar[int]
+    IN_TRAINING_FIELD_NUMBER: _ClassVar[int]
+    LIBRARY_GRASPS_FIELD_NUMBER: _ClassVar[int]
+    id: int
+    name: str
+    shape: Shape
+    dimensions_mm: _containers.RepeatedScalarFieldContainer[float]
+    size_label: float
+    opposition_width_mm: float
+    material: str
+    in_training: bool
+    library_grasps: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, id: _Optional[int] = ..., name: _Optional[str] = ..., shape: _Optional[_Union[Shape, str]] = ..., dimensions_mm: _Optional[_Iterable[float]] = ..., size_label: _Optional[float] = ..., opposition_width_mm: _Optional[float] = ..., material: _Optional[str] = ..., in_training: _Optional[bool] = ..., library_grasps: _Optional[_Iterable[str]] = ...) -> None: ...
+
+class HandDescription(_message.Message):
+    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps")
+    HAND_FIELD_NUMBER: _ClassVar[int]
+    DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
+    MOTORS_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_TOLERANCE_DEG_FIELD_NUMBER: _ClassVar[int]
+    FINGERTIPS_FIELD_NUMBER: _ClassVar[int]
+    GRASP_TYPES_FIELD_NUMBER: _ClassVar[int]
+    OBJECTS_FIELD_NUMBER: _ClassVar[int]
+    PLANNERS_FIELD_NUMBER: _ClassVar[int]
+    MODELS_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_SIZE_OFFSET_FIELD_NUMBER: _ClassVar[int]
+    SIZE_LABEL_MIN_FIELD_NUMBER: _ClassVar[int]
+    SIZE_LABEL_MAX_FIELD_NUMBER: _ClassVar[int]
+    MAX_STEPS_FIELD_NUMBER: _ClassVar[int]
+    hand: str
+    description: str
+    motors: _containers.RepeatedCompositeFieldContainer[Motor]
+    limit_tolerance_deg: float
+    fingertips: _containers.RepeatedScalarFieldContainer[str]
+    grasp_types: _containers.RepeatedScalarFieldContainer[str]
+    objects: _containers.RepeatedCompositeFieldContainer[ObjectConfiguration]
+    planners: _containers.RepeatedScalarFieldContainer[Planner]
+    models: _containers.RepeatedScalarFieldContainer[str]
+    default_size_offset: float
+    size_label_min: float
+    size_label_max: float
+    max_steps: int
+    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ...) -> None: ...

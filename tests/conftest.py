@@ -1,0 +1,56 @@
+"""Shared fixtures: the real hand, the shipped models, and a real gRPC server on a free port."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import grpc
+import pytest
+
+from planner.hands import REPO_ROOT
+
+SHARED = Path(os.environ.get("REGRASP_SHARED_DIR", REPO_ROOT.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    from planner.data import resolve_data_dir
+
+    return resolve_data_dir("icub")
+
+
+@pytest.fixture(scope="session")
+def ctx():
+    from planner.planning import load_context
+
+    return load_context("icub")
+
+
+@pytest.fixture(scope="session")
+def server_address(ctx):
+    from planner.service.server import create_server
+
+    server, port, _ = create_server(ctx, "127.0.0.1:0")
+    server.start()
+    yield f"127.0.0.1:{port}"
+    server.stop(0).wait()
+
+
+@pytest.fixture(scope="session")
+def channel(server_address):
+    with grpc.insecure_channel(server_address) as ch:
+        grpc.channel_ready_future(ch).result(timeout=10)
+        yield ch
+
+
+@pytest.fixture(scope="session")
+def stub(channel):
+    from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc
+
+    return regrasp_pb2_grpc.RegraspPlannerStub(channel)

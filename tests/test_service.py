@@ -1,0 +1,225 @@
+"""The service through a real server on a free port and a real channel."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import grpc
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from planner.hands import REPO_ROOT
+from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+
+TRIPOD = pb.GraspSpec(library_grasp="tripod")
+PINCH = pb.GraspSpec(library_grasp="palmar_pinch")
+
+
+def good_request(**overrides) -> pb.PlanRegraspRequest:
+    req = pb.PlanRegraspRequest(hand="icub", initial=TRIPOD, target=PINCH, object=pb.ObjectSpec(configuration_id=2))
+    for key, value in overrides.items():
+        if isinstance(value, pb.GraspSpec | pb.ObjectSpec):
+            getattr(req, key).CopyFrom(value)
+        else:
+            setattr(req, key, value)
+    return req
+
+
+def joints(values) -> pb.GraspSpec:
+    return pb.GraspSpec(joints=pb.JointPositions(positions_deg=list(values)))
+
+
+def test_plan_regrasp_returns_the_trajectory_and_metrics(stub):
+    response = stub.PlanRegrasp(good_request(steps=10), timeout=10)
+    assert len(response.waypoints) == 11
+    assert all(len(w.positions_deg) == 9 and len(w.latent) == 2 for w in response.waypoints)
+    assert response.planner == pb.LINEAR
+    assert response.model == "cvae"
+    assert response.encode_condition.size_label == 0.5
+    assert response.decode_condition.size_label == pytest.approx(0.0)  # default offset -0.5
+    q = np.array([w.positions_deg for w in response.waypoints])
+    jumps = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    assert response.metrics.max_joint_jump_deg == pytest.approx(jumps.max())
+    assert response.plan_ms > 0
+
+
+def test_unspecified_planner_means_linear_and_zero_steps_means_ten(stub):
+    response = stub.PlanRegrasp(good_request(planner=pb.PLANNER_UNSPECIFIED, steps=0), timeout=10)
+    assert response.planner == pb.LINEAR and len(response.waypoints) == 11
+
+
+def test_joint_linear_has_no_latent(stub):
+    response = stub.PlanRegrasp(good_request(planner=pb.JOINT_LINEAR), timeout=10)
+    assert all(len(w.latent) == 0 for w in response.waypoints)
+    assert response.metrics.initial_error_deg == 0.0
+
+
+def test_size_offset_zero_keeps_the_label(stub):
+    response = stub.PlanRegrasp(good_request(size_offset=0.0), timeout=10)
+    assert response.decode_condition.size_label == 0.5
+
+
+def test_custom_object_with_joint_postures(stub, ctx):
+    a = ctx.library.lookup(3, "tripod", "x").positions_deg
+    b = ctx.library.lookup(3, "tip_pinch", "x").positions_deg
+    req = pb.PlanRegraspRequest(
+        hand="icub", initial=joints(a), target=joints(b),
+        object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=0.2, material="rubber")),
+    )
+    response = stub.PlanRegrasp(req, timeout=10)
+    assert len(response.waypoints) == 11
+    assert response.encode_condition.shape == pb.BALL
+
+
+def test_describe_hand_lists_what_a_client_needs(stub):
+    d = stub.DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
+    assert [m.name for m in d.motors][:2] == ["hand_finger", "thumb_oppose"] and len(d.motors) == 9
+    assert len(d.objects) == 20
+    medium_ball = next(o for o in d.objects if o.id == 2)
+    assert medium_ball.size_label == 0.5 and medium_ball.shape == pb.BALL and medium_ball.in_training
+    assert "tripod" in medium_ball.library_grasps
+    assert "palmar_pinch" in d.grasp_types and len(d.fingertips) == 5
+    assert set(d.planners) == {pb.LINEAR, pb.JOINT_LINEAR}
+    assert list(d.models) == ["cvae"]
+
+
+def _expect_invalid(stub, request, field: str) -> None:
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(request, timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT, info.value.details()
+    assert info.value.details().startswith(field + ":"), info.value.details()
+
+
+TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
+
+
+@pytest.mark.parametrize(
+    "request_, field",
+    [
+        (good_request(hand="shadow"), "hand"),
+        (good_request(hand=""), "hand"),
+        (pb.PlanRegraspRequest(hand="icub", target=PINCH, object=pb.ObjectSpec(configuration_id=2)), "initial"),
+        (pb.PlanRegraspRequest(hand="icub", initial=TRIPOD, object=pb.ObjectSpec(configuration_id=2)), "target"),
+        (pb.PlanRegraspRequest(hand="icub", initial=TRIPOD, target=PINCH), "object"),
+        (good_request(initial=pb.GraspSpec()), "initial"),
+        (good_request(initial=joints(TRIPOD_DEG[:8])), "initial.joints.positions_deg"),
+        (good_request(target=joints(TRIPOD_DEG + [0.0])), "target.joints.positions_deg"),
+        (good_request(initial=joints(TRIPOD_DEG[:3] + [math.nan] + TRIPOD_DEG[4:])), "initial.joints.positions_deg"),
+        (good_request(target=joints([math.inf] + TRIPOD_DEG[1:])), "target.joints.positions_deg"),
+        (good_request(initial=joints(TRIPOD_DEG[:8] + [280.0])), "initial.joints.positions_deg"),
+        (good_request(initial=joints([-20.0] + TRIPOD_DEG[1:])), "initial.joints.positions_deg"),
+        (good_request(steps=-1), "steps"),
+        (good_request(steps=1001), "steps"),
+        (good_request(object=pb.ObjectSpec(configuration_id=21)), "object.configuration_id"),
+        (good_request(object=pb.ObjectSpec(configuration_id=0)), "object.configuration_id"),
+        (good_request(target=pb.GraspSpec(library_grasp="power_grip")), "target.library_grasp"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=3.0))), "object.custom.size_label"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=math.nan))), "object.custom.size_label"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.SHAPE_UNSPECIFIED, dimensions_mm=[50.0]))), "object.custom.shape"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[-1.0, 2, 3]))), "object.custom.dimensions_mm"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[30.0], size_label=0.0)), initial=pb.GraspSpec(library_grasp="tripod")), "initial.library_grasp"),
+        (good_request(size_offset=math.nan), "size_offset"),
+        (good_request(size_offset=-5.0), "size_offset"),
+        (good_request(model="gplvm_rbf"), "model"),
+        (good_request(planner=42), "planner"),
+    ],
+)
+def test_bad_input_is_invalid_argument_naming_the_field(stub, request_, field):
+    _expect_invalid(stub, request_, field)
+
+
+def test_library_grasp_missing_on_that_object_lists_the_recorded_ones(stub, ctx):
+    config_id, missing = next(
+        (c, t) for c in sorted(ctx.hand.configurations) for t in ctx.hand.grasp_types.values()
+        if t not in ctx.library.grasp_types_for(c)
+    )
+    recorded = ctx.library.grasp_types_for(config_id)
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(good_request(object=pb.ObjectSpec(configuration_id=config_id), target=pb.GraspSpec(library_grasp=missing)), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert info.value.details().startswith("target.library_grasp:")
+    assert all(t in info.value.details() for t in recorded)
+
+
+def test_optimised_and_validate_are_unimplemented_for_now(stub):
+    for req in (good_request(planner=pb.OPTIMISED), good_request(validate=True)):
+        with pytest.raises(grpc.RpcError) as info:
+            stub.PlanRegrasp(req, timeout=10)
+        assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
+
+
+def test_describe_unknown_hand_is_invalid(stub):
+    with pytest.raises(grpc.RpcError) as info:
+        stub.DescribeHand(pb.DescribeHandRequest(hand="shadow"), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("hand:")
+
+
+def test_server_stays_healthy_after_bad_input(stub, channel):
+    for steps in (-5, 5000):
+        with pytest.raises(grpc.RpcError):
+            stub.PlanRegrasp(good_request(steps=steps), timeout=10)
+    health = health_pb2_grpc.HealthStub(channel)
+    assert health.Check(health_pb2.HealthCheckRequest(service="regrasp.v1.RegraspPlanner"), timeout=5).status == health_pb2.HealthCheckResponse.SERVING
+    assert len(stub.PlanRegrasp(good_request(), timeout=10).waypoints) == 11
+
+
+def test_reflection_lists_the_service(channel):
+    from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+
+    stub = reflection_pb2_grpc.ServerReflectionStub(channel)
+    responses = stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=5)
+    names = {s.name for r in responses for s in r.list_services_response.service}
+    assert "regrasp.v1.RegraspPlanner" in names and "grpc.health.v1.Health" in names
+
+
+def test_server_script_serves_and_exits_cleanly_on_sigterm(tmp_path):
+    """server.py as a user runs it: a real process, a real port, SIGTERM -> exit 0."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--port", str(port), "--host", "127.0.0.1"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
+            grpc.channel_ready_future(ch).result(timeout=60)
+            from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc
+
+            stub = regrasp_pb2_grpc.RegraspPlannerStub(ch)
+            assert len(stub.PlanRegrasp(good_request(), timeout=10).waypoints) == 11
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, output
+    assert "PlanRegrasp hand=icub planner=PLANNER_UNSPECIFIED" in output or "PlanRegrasp hand=icub" in output
+
+
+def test_cli_prints_a_trajectory_table(server_address):
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "--address", server_address, "plan", "--from", "tripod", "--to", "palmar_pinch", "--object", "2"],
+        capture_output=True, text=True, timeout=60, cwd=REPO_ROOT,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("step") and len([l for l in lines if l.strip()[:2].strip().isdigit()]) == 11
+    assert "max jump" in result.stdout
+
+
+def test_cli_reports_bad_input_without_a_traceback(server_address):
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "--address", server_address, "plan", "--from", "tripod", "--to", "nope", "--object", "2"],
+        capture_output=True, text=True, timeout=60, cwd=REPO_ROOT,
+    )
+    assert result.returncode == 1
+    assert "INVALID_ARGUMENT: target.library_grasp" in result.stderr
