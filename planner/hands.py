@@ -120,6 +120,8 @@ def load_hand(name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR) -> Hand:
             opposition_width_mm=float(c["opposition_width_mm"]),
             size_label=float(c["size_label"]),
             in_training=bool(c["in_training"]),
+            geometry_mm=tuple(float(d) for d in c["geometry_mm"]),
+            opposition_along_axis=bool(c.get("opposition_along_axis", False)),
         )
         for c in objects_toml["configurations"]
     }

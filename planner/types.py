@@ -45,6 +45,10 @@ class ObjectConfig:
     opposition_width_mm: float
     size_label: float
     in_training: bool
+    # The shape in the grasp frame (x = opposition axis): ball [diameter]; cylinder
+    # [diameter, length]; box [x, y, z]. See robots/<hand>/objects.toml.
+    geometry_mm: tuple[float, ...] = ()
+    opposition_along_axis: bool = False  # cylinders: a "top" grasp opposes along the axis
 
 
 @dataclass(frozen=True)

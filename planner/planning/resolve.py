@@ -62,8 +62,18 @@ def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
             raise InvalidRequest("object.custom.size_label", f"{spec.size_label} is outside [{lo}, {hi}]")
         if not (_finite(spec.opposition_width_mm) and spec.opposition_width_mm >= 0):
             raise InvalidRequest("object.custom.opposition_width_mm", "must be finite and >= 0 (0: the smallest dimension)")
-        width = spec.opposition_width_mm or min(spec.dimensions_mm)
-        return ObjectConfig(0, "custom", spec.shape, tuple(spec.dimensions_mm), spec.material, width, spec.size_label, False)
+        want = {"ball": 1, "cylinder": 2, "box": 3}[spec.shape]
+        if len(spec.dimensions_mm) != want:
+            raise InvalidRequest(
+                "object.custom.dimensions_mm",
+                f"a {spec.shape} needs {want} values (ball: diameter; cylinder: diameter, length; box: x along the opposition, y, z)",
+            )
+        # A custom cylinder is grasped across its diameter; x of the box is the opposition axis.
+        width = spec.opposition_width_mm or spec.dimensions_mm[0]
+        return ObjectConfig(
+            0, "custom", spec.shape, tuple(spec.dimensions_mm), spec.material, width, spec.size_label, False,
+            geometry_mm=tuple(spec.dimensions_mm),
+        )
     raise InvalidRequest("object", f"unsupported object spec {type(spec).__name__}")
 
 

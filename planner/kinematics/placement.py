@@ -1,0 +1,63 @@
+"""Where a held object sits in the palm frame, and its coal shape.
+
+The grasp frame has its origin midway between the thumb tip and the opposing fingertip(s) and
+its x axis from the thumb towards them: the opposition axis of the data set's configurations.
+This is a kinematic estimate for distances (optimiser, pre-check) and the simulator's starting
+pose; the simulator then lets the object settle where the fingers actually hold it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from planner.types import ObjectConfig
+
+
+@dataclass(frozen=True)
+class GraspFrame:
+    placement: pin.SE3  # grasp frame in the palm frame, metres
+    tip_gap_mm: float  # thumb tip to the opposing tips' mean, mm
+
+
+def _perpendicular(u: np.ndarray) -> np.ndarray:
+    helper = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    v = np.cross(u, helper)
+    return v / np.linalg.norm(v)
+
+
+def grasp_frame(
+    tips_m: npt.ArrayLike, fingertip_names: Sequence[str], opposing: Sequence[str] = ("index",)
+) -> GraspFrame:
+    """From fingertip positions (n_tips, 3) in the palm frame; thumb vs the mean of ``opposing``."""
+    tips = np.asarray(tips_m, dtype=np.float64)
+    names = list(fingertip_names)
+    thumb = tips[names.index("thumb")]
+    other = tips[[names.index(n) for n in opposing]].mean(axis=0)
+    gap = other - thumb
+    length = float(np.linalg.norm(gap))
+    x = gap / length if length > 1e-9 else np.array([1.0, 0.0, 0.0])
+    y = _perpendicular(x)
+    rotation = np.column_stack([x, y, np.cross(x, y)])
+    return GraspFrame(pin.SE3(rotation, 0.5 * (thumb + other)), length * 1e3)
+
+
+def object_shape(obj: ObjectConfig) -> tuple[coal.CollisionGeometry, pin.SE3]:
+    """The coal shape of ``obj`` and its pose in the grasp frame (coal cylinders run along z)."""
+    g = np.asarray(obj.geometry_mm, dtype=np.float64) * 1e-3
+    if obj.shape == "ball":
+        return coal.Sphere(g[0] / 2), pin.SE3.Identity()
+    if obj.shape == "cylinder":
+        shape = coal.Cylinder(g[0] / 2, g[1])
+        if obj.opposition_along_axis:
+            # axis (z of the cylinder) along the opposition axis x of the grasp frame
+            return shape, pin.SE3(pin.utils.rotate("y", np.pi / 2), np.zeros(3))
+        return shape, pin.SE3.Identity()
+    if obj.shape == "box":
+        return coal.Box(g[0], g[1], g[2]), pin.SE3.Identity()
+    raise ValueError(f"unknown shape {obj.shape!r}")
