@@ -54,7 +54,6 @@ def main(argv: list[str] | None = None) -> int:
             for n in SMOOTHNESS_GRIDS
             for s in [smoothness(synergy, n, box, conditions)]
         },
-        "train_seconds": round(train_s, 2),
     }
     metrics["reconstruction_rmse_deg"] = float(np.sqrt(metrics["reconstruction_mse_deg2"]))
     info["data"] = {"sha256": data.sha256, "n_grasps": len(data), "n_training": len(train)}
@@ -65,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     synergy.save(out)
     library = build_library(hand, data, synergy)
     library.save(out / "library.json", hand.name, synergy.name)
-    print(json.dumps({"written": str(out), "library_entries": len(library.entries), **metrics}, indent=1))
+    # Wall time goes to stdout only, so the committed files are identical for a seed.
+    print(json.dumps({"written": str(out), "library_entries": len(library.entries), "train_seconds": round(train_s, 2), **metrics}, indent=1))
     return 0
 
 

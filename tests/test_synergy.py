@@ -94,3 +94,18 @@ def test_smoothness_shrinks_as_the_grid_refines(ctx, training):
     box = latent_box(synergy, train.positions_deg, conditions)
     means = [smoothness(synergy, n, box, conditions).mean_deg for n in (5, 15, 25)]
     assert means[0] > means[1] > means[2] > 0
+
+
+def test_training_command_reproduces_the_shipped_files(tmp_path, ctx):
+    """The committed models/icub/ is exactly what `python -m planner.train` writes for seed 0."""
+    import subprocess
+    import sys
+
+    from planner.hands import REPO_ROOT
+
+    subprocess.run(
+        [sys.executable, "-m", "planner.train", "--hand", "icub", "--models", str(tmp_path)],
+        check=True, cwd=REPO_ROOT, capture_output=True, timeout=300,
+    )
+    for name in ("cvae.npz", "cvae.json", "library.json"):
+        assert (tmp_path / "icub" / name).read_bytes() == (ctx.models_dir / "icub" / name).read_bytes(), name
