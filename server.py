@@ -1,12 +1,13 @@
 """Serve regrasp plans over gRPC.
 
-    python server.py --hand icub [--port 50051] [--models models/] [--robots robots/]
+    python server.py --hand icub [--port 50051] [--workers 2] [--max-in-flight 16] [--log-json]
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -14,9 +15,8 @@ from pathlib import Path
 
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
 from planner.planning import load_context
+from planner.service.pool import PlanningPool, PoolConfig
 from planner.service.server import create_server
-
-GRACE_S = 5.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,26 +26,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", default="[::]")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
     parser.add_argument("--robots", type=Path, default=DEFAULT_ROBOTS_DIR)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="planning processes (0: in the server's threads)")
+    parser.add_argument("--max-in-flight", type=int, default=16, help="requests admitted at once; more get RESOURCE_EXHAUSTED")
+    parser.add_argument("--grace-s", type=float, default=10.0, help="on SIGTERM, how long in-flight requests may run on")
+    parser.add_argument("--log-json", action="store_true", help="one JSON object per log line")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    logging.basicConfig(level=logging.INFO, format="%(message)s" if args.log_json else "%(asctime)s %(levelname)s %(name)s %(message)s")
     log = logging.getLogger("regrasp.server")
 
     ctx = load_context(args.hand, args.robots, args.models)
-    server, port, health_servicer = create_server(ctx, f"{args.host}:{args.port}")
+    pool = PlanningPool(PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight), ctx)
+    running = create_server(ctx, pool, f"{args.host}:{args.port}", log_json=args.log_json)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down (grace %.0f s)", signum, GRACE_S)
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    server.start()
-    log.info("serving hand=%s on port %d (models %s)", ctx.hand.name, port, args.models)
-    print(f"listening on port {port}", flush=True)
+    running.server.start()
+    log.info("serving hand=%s port=%d workers=%d max_in_flight=%d", ctx.hand.name, running.port, args.workers, args.max_in_flight)
+    print(f"listening on port {running.port}", flush=True)
     stop.wait()
-    health_servicer.enter_graceful_shutdown()
-    server.stop(GRACE_S).wait()
+    log.info("shutting down: health NOT_SERVING, draining in-flight requests (grace %.1f s)", args.grace_s)
+    running.stop(args.grace_s)
     log.info("stopped")
     return 0
 

@@ -15,6 +15,10 @@ class InvalidRequest(PlanningError):
         self.field = field
         self.message = message
 
+    def __reduce__(self):
+        # Errors cross the worker-process boundary pickled; keep both constructor arguments.
+        return (type(self), (self.field, self.message))
+
 
 class NotSupported(PlanningError):
     """A valid request for something this build does not do (yet)."""
@@ -22,3 +26,19 @@ class NotSupported(PlanningError):
 
 class ModelNotFound(PlanningError):
     """The trained synergy files for a hand are missing: run the training command."""
+
+
+class Stopped(PlanningError):
+    """Planning stopped on request: the client's deadline passed or it cancelled."""
+
+
+class DeadlineExceeded(Stopped):
+    """The client's deadline passed before the plan was done."""
+
+
+class Cancelled(Stopped):
+    """The client cancelled the call."""
+
+
+class Overloaded(PlanningError):
+    """The server has as many requests in flight as it accepts; try again later."""

@@ -34,12 +34,16 @@ def ctx():
 
 @pytest.fixture(scope="session")
 def server_address(ctx):
+    """The real server with its pool of 2 worker processes, as server.py runs it."""
+    from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
+    from planner.service.pool import PlanningPool, PoolConfig
     from planner.service.server import create_server
 
-    server, port, _ = create_server(ctx, "127.0.0.1:0")
-    server.start()
-    yield f"127.0.0.1:{port}"
-    server.stop(0).wait()
+    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=2, max_in_flight=8), ctx)
+    running = create_server(ctx, pool, "127.0.0.1:0")
+    running.server.start()
+    yield f"127.0.0.1:{running.port}"
+    running.stop(0)
 
 
 @pytest.fixture(scope="session")

@@ -8,12 +8,17 @@ from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
 from planner.planning.resolve import resolve
+from planner.planning.stop import NEVER, StopSignal
 from planner.types import PlannerKind, RegraspPlan, RegraspRequest, frozen_array
 
 
-def plan_regrasp(request: RegraspRequest, ctx: HandContext) -> RegraspPlan:
-    """Plan ``request`` on the hand of ``ctx``. Raises InvalidRequest or NotSupported."""
+def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = NEVER) -> RegraspPlan:
+    """Plan ``request`` on the hand of ``ctx``.
+
+    Raises InvalidRequest, NotSupported, or DeadlineExceeded/Cancelled when ``stop`` fires.
+    """
     started = time.perf_counter()
+    stop.raise_if_stopped("request checks")
     r = resolve(request, ctx)
     shapes = ctx.hand.shapes
     if r.planner == PlannerKind.JOINT_LINEAR:
@@ -31,6 +36,7 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext) -> RegraspPlan:
             r.steps,
         )
         decode_condition = r.decode_condition
+    stop.raise_if_stopped("planning")
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
     return RegraspPlan(
         planner=r.planner,

@@ -1,17 +1,20 @@
-"""The RegraspPlanner servicer: converts, delegates to planner.planning, maps errors."""
+"""The RegraspPlanner servicer: converts, hands the request to the planning pool, maps errors."""
 
 from __future__ import annotations
 
+import json
 import logging
 import time
+from concurrent.futures import TimeoutError as FutureTimeout
 
 import grpc
 
-from planner.errors import InvalidRequest, PlanningError
-from planner.planning import HandContext, plan_regrasp
+from planner.errors import DeadlineExceeded, InvalidRequest, PlanningError
+from planner.planning import HandContext
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.service.pool import PlanningPool
 from planner.service.status import status_for
 from planner.types import PlannerKind
 
@@ -19,17 +22,53 @@ log = logging.getLogger("regrasp.service")
 
 # Planners this build runs; the others answer UNIMPLEMENTED from the planning code.
 SERVED_PLANNERS = (PlannerKind.LINEAR, PlannerKind.JOINT_LINEAR)
+# A request without a client deadline still ends: the server's own limit, seconds.
+MAX_REQUEST_S = 120.0
+# Extra wait past the deadline for the worker's own DEADLINE_EXCEEDED before the front gives up.
+RESULT_SLACK_S = 2.0
+
+
+class RequestLog:
+    """One structured line per request: key=value by default, JSON with --log-json."""
+
+    def __init__(self, as_json: bool) -> None:
+        self.as_json = as_json
+
+    def emit(self, **fields: object) -> None:
+        if self.as_json:
+            log.info(json.dumps(fields, sort_keys=False))
+        else:
+            log.info(" ".join(f"{k}={v}" for k, v in fields.items()))
+
+
+def _planner_name(value: int) -> str:
+    return pb.Planner.Name(value) if value in pb.Planner.values() else str(value)
 
 
 class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
-    def __init__(self, ctx: HandContext) -> None:
+    def __init__(self, ctx: HandContext, pool: PlanningPool, request_log: RequestLog | None = None) -> None:
         self._ctx = ctx
+        self._pool = pool
+        self._log = request_log or RequestLog(as_json=False)
 
     def PlanRegrasp(self, request: pb.PlanRegraspRequest, context: grpc.ServicerContext) -> pb.PlanRegraspResponse:
         started = time.perf_counter()
         code = grpc.StatusCode.OK
         try:
-            plan = plan_regrasp(convert.request_from_pb(request), self._ctx)
+            plan_request = convert.request_from_pb(request)
+            remaining = context.time_remaining()
+            budget_s = MAX_REQUEST_S if remaining is None else min(remaining, MAX_REQUEST_S)
+            deadline = time.monotonic() + budget_s
+            admission = self._pool.admit()
+            try:
+                context.add_callback(admission.cancel)
+                future = self._pool.submit(plan_request, admission, deadline)
+                try:
+                    plan = future.result(timeout=budget_s + RESULT_SLACK_S)
+                except FutureTimeout:
+                    raise DeadlineExceeded("the plan did not finish before the deadline") from None
+            finally:
+                admission.release()
             return convert.plan_to_pb(plan)
         except PlanningError as error:
             code = status_for(error)
@@ -39,17 +78,25 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
             log.exception("PlanRegrasp failed")
             context.abort(code, "internal error (logged on the server)")
         finally:
-            log.info(
-                "PlanRegrasp hand=%s planner=%s model=%s steps=%d validate=%s status=%s ms=%.2f",
-                request.hand, pb.Planner.Name(request.planner) if request.planner in pb.Planner.values() else request.planner,
-                request.model or "cvae", request.steps, request.validate, code.name,
-                (time.perf_counter() - started) * 1e3,
+            self._log.emit(
+                rpc="PlanRegrasp",
+                hand=request.hand,
+                planner=_planner_name(request.planner),
+                model=request.model or "cvae",
+                steps=request.steps,
+                validate=request.validate,
+                status=code.name,
+                ms=round((time.perf_counter() - started) * 1e3, 2),
             )
 
     def DescribeHand(self, request: pb.DescribeHandRequest, context: grpc.ServicerContext) -> pb.HandDescription:
-        if request.hand != self._ctx.hand.name:
-            error = InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {self._ctx.hand.name!r}")
-            log.info("DescribeHand hand=%s status=INVALID_ARGUMENT", request.hand)
-            context.abort(status_for(error), str(error))
-        log.info("DescribeHand hand=%s status=OK", request.hand)
-        return convert.hand_description_to_pb(self._ctx, SERVED_PLANNERS)
+        started = time.perf_counter()
+        code = grpc.StatusCode.OK
+        try:
+            if request.hand != self._ctx.hand.name:
+                error = InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {self._ctx.hand.name!r}")
+                code = status_for(error)
+                context.abort(code, str(error))
+            return convert.hand_description_to_pb(self._ctx, SERVED_PLANNERS)
+        finally:
+            self._log.emit(rpc="DescribeHand", hand=request.hand, status=code.name, ms=round((time.perf_counter() - started) * 1e3, 2))

@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import grpc
 
-from planner.errors import InvalidRequest, ModelNotFound, NotSupported, PlanningError
+from planner.errors import (
+    Cancelled,
+    DeadlineExceeded,
+    InvalidRequest,
+    ModelNotFound,
+    NotSupported,
+    Overloaded,
+    PlanningError,
+)
 
 STATUS_OF: tuple[tuple[type[Exception], grpc.StatusCode], ...] = (
     (InvalidRequest, grpc.StatusCode.INVALID_ARGUMENT),
     (NotSupported, grpc.StatusCode.UNIMPLEMENTED),
     (ModelNotFound, grpc.StatusCode.FAILED_PRECONDITION),
+    (DeadlineExceeded, grpc.StatusCode.DEADLINE_EXCEEDED),
+    (Cancelled, grpc.StatusCode.CANCELLED),
+    (Overloaded, grpc.StatusCode.RESOURCE_EXHAUSTED),
     (PlanningError, grpc.StatusCode.INTERNAL),
 )
 

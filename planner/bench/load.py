@@ -1,0 +1,156 @@
+"""Load test over loopback: N concurrent clients for T seconds, mixed request kinds.
+
+    python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1]
+
+Starts server.py itself on a free loopback port for each --workers value (or uses --address),
+sends at most --max-requests, stops by itself, and prints latency p50/p95/p99, throughput and
+errors by status. Each client has its own channel, as separate robots or notebooks would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter, defaultdict
+
+import grpc
+import numpy as np
+
+from planner.hands import REPO_ROOT
+from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+
+KINDS = {
+    "linear": dict(planner=pb.LINEAR, validate=False),
+    "joint_linear": dict(planner=pb.JOINT_LINEAR, validate=False),
+    "linear_validate": dict(planner=pb.LINEAR, validate=True),
+    "optimised": dict(planner=pb.OPTIMISED, validate=False),
+    "optimised_validate": dict(planner=pb.OPTIMISED, validate=True),
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _requests(description: pb.HandDescription) -> list[pb.PlanRegraspRequest]:
+    """Pairs of library grasps on the training configurations, in a fixed order."""
+    pairs = []
+    for o in description.objects:
+        if o.in_training and len(o.library_grasps) >= 2:
+            grasps = list(o.library_grasps)
+            for a, b in zip(grasps, grasps[1:] + grasps[:1]):
+                pairs.append((o.id, a, b))
+    return [
+        pb.PlanRegraspRequest(
+            hand=description.hand, initial=pb.GraspSpec(library_grasp=a), target=pb.GraspSpec(library_grasp=b),
+            object=pb.ObjectSpec(configuration_id=c), steps=10,
+        )
+        for c, a, b in pairs
+    ]
+
+
+def run_load(address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float) -> dict:
+    with grpc.insecure_channel(address) as ch:
+        grpc.channel_ready_future(ch).result(timeout=60)
+        description = pb_grpc.RegraspPlannerStub(ch).DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
+    base = _requests(description)
+    schedule = [k for k, w in mix.items() for _ in range(w)]
+    latencies: dict[str, list[float]] = defaultdict(list)
+    statuses: Counter = Counter()
+    lock = threading.Lock()
+    sent = [0]
+    end = time.monotonic() + seconds
+
+    def client(index: int) -> None:
+        with grpc.insecure_channel(address) as ch:
+            stub = pb_grpc.RegraspPlannerStub(ch)
+            k = index
+            while time.monotonic() < end:
+                with lock:
+                    if sent[0] >= max_requests:
+                        return
+                    sent[0] += 1
+                kind = schedule[k % len(schedule)]
+                request = pb.PlanRegraspRequest()
+                request.CopyFrom(base[k % len(base)])
+                for field, value in KINDS[kind].items():
+                    setattr(request, field, value)
+                k += clients
+                started = time.perf_counter()
+                try:
+                    stub.PlanRegrasp(request, timeout=timeout_s)
+                    code = "OK"
+                except grpc.RpcError as error:
+                    code = error.code().name
+                elapsed_ms = (time.perf_counter() - started) * 1e3
+                with lock:
+                    statuses[(kind, code)] += 1
+                    if code == "OK":
+                        latencies[kind].append(elapsed_ms)
+
+    started = time.monotonic()
+    threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall_s = time.monotonic() - started
+    return {"latencies": latencies, "statuses": statuses, "wall_s": wall_s}
+
+
+def _print(label: str, result: dict) -> None:
+    ok = sum(len(v) for v in result["latencies"].values())
+    print(f"{label}: {ok} OK in {result['wall_s']:.1f} s = {ok / result['wall_s']:.1f} req/s")
+    for kind, values in sorted(result["latencies"].items()):
+        t = np.array(values)
+        print(f"  {kind:<20} n={t.size:<5} p50={np.percentile(t, 50):8.2f} ms p95={np.percentile(t, 95):8.2f} ms p99={np.percentile(t, 99):8.2f} ms")
+    errors = {f"{k}:{c}": n for (k, c), n in result["statuses"].items() if c != "OK"}
+    print(f"  errors by status: {errors or 'none'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--address", default=None, help="an already running server (else start one per --workers)")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--max-requests", type=int, default=20000)
+    parser.add_argument("--timeout-s", type=float, default=10.0)
+    parser.add_argument("--mix", default="linear=1,joint_linear=1")
+    args = parser.parse_args(argv)
+    mix = {k: int(w) for k, w in (item.split("=") for item in args.mix.split(","))}
+    unknown = set(mix) - set(KINDS)
+    if unknown:
+        parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
+    if args.address:
+        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s))
+        return 0
+    throughput = {}
+    for workers in args.workers:
+        port = _free_port()
+        proc = subprocess.Popen(
+            [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--host", "127.0.0.1", "--port", str(port),
+             "--workers", str(workers), "--max-in-flight", str(max(16, 2 * args.clients))],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        try:
+            result = run_load(f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=30)
+        _print(f"workers={workers} clients={args.clients} mix={args.mix}", result)
+        throughput[workers] = sum(len(v) for v in result["latencies"].values()) / result["wall_s"]
+    if 1 in throughput and 2 in throughput:
+        print(f"throughput 2 workers / 1 worker = {throughput[2] / throughput[1]:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

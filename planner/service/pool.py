@@ -1,0 +1,129 @@
+"""Whole requests run in a pool of worker processes, so planning and simulation use every core
+instead of queueing on one interpreter's GIL.
+
+The front process (gRPC threads) admits at most ``max_in_flight`` requests; one more is refused
+at once (Overloaded -> RESOURCE_EXHAUSTED) rather than queued without bound. Each admitted
+request holds a slot in a shared byte array through which the front tells the worker it was
+cancelled; the deadline travels with the request. No grpc here.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from planner.errors import Overloaded
+from planner.planning import HandContext, load_context, plan_regrasp
+from planner.planning.stop import StopSignal
+from planner.types import RegraspPlan, RegraspRequest
+
+
+@dataclass(frozen=True)
+class PoolConfig:
+    hand: str
+    robots_dir: Path
+    models_dir: Path
+    workers: int = 2  # processes; 0 runs requests in the calling thread (debugging, tests)
+    max_in_flight: int = 16  # admitted at once (running + queued for a worker)
+
+
+# Per-process state of a worker, set once by the pool initializer: the standard pattern for
+# ProcessPoolExecutor, since the loaded models and shared flags cannot travel with each task.
+_worker_ctx: HandContext | None = None
+_worker_flags = None
+
+
+def _init_worker(config: PoolConfig, flags) -> None:
+    global _worker_ctx, _worker_flags
+    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
+    _worker_flags = flags
+
+
+def _warm_up() -> int:
+    return os.getpid()
+
+
+def _run_in_worker(request: RegraspRequest, deadline_monotonic_s: float | None, slot: int) -> RegraspPlan:
+    flags = _worker_flags
+    stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
+    return plan_regrasp(request, _worker_ctx, stop)
+
+
+class Admission:
+    """One admitted request: its slot and whether it has finished (so a late cancel is ignored)."""
+
+    def __init__(self, pool: "PlanningPool", slot: int) -> None:
+        self._pool = pool
+        self.slot = slot
+        self._done = False
+        self._lock = threading.Lock()
+
+    def cancel(self) -> None:
+        with self._lock:
+            if not self._done:
+                self._pool._flags[self.slot] = 1
+
+    def release(self) -> None:
+        with self._lock:
+            if not self._done:
+                self._done = True
+                self._pool._release(self.slot)
+
+
+class PlanningPool:
+    def __init__(self, config: PoolConfig, ctx: HandContext | None = None) -> None:
+        self.config = config
+        mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
+        self._flags = mp.RawArray("b", config.max_in_flight)
+        self._free = list(range(config.max_in_flight))
+        self._lock = threading.Lock()
+        self._executor: ProcessPoolExecutor | None = None
+        self._local_ctx = ctx
+        if config.workers > 0:
+            self._executor = ProcessPoolExecutor(
+                config.workers, mp_context=mp, initializer=_init_worker, initargs=(config, self._flags)
+            )
+            # Start every worker and load its models now, not in the first requests.
+            pids = {f.result() for f in [self._executor.submit(_warm_up) for _ in range(4 * config.workers)]}
+            self.worker_pids = tuple(sorted(pids))
+        else:
+            if self._local_ctx is None:
+                self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
+            self.worker_pids = (os.getpid(),)
+
+    def admit(self) -> Admission:
+        with self._lock:
+            if not self._free:
+                raise Overloaded(f"server busy: {self.config.max_in_flight} requests in flight; retry later")
+            slot = self._free.pop()
+        self._flags[slot] = 0
+        return Admission(self, slot)
+
+    def _release(self, slot: int) -> None:
+        with self._lock:
+            self._free.append(slot)
+
+    @property
+    def in_flight(self) -> int:
+        with self._lock:
+            return self.config.max_in_flight - len(self._free)
+
+    def submit(self, request: RegraspRequest, admission: Admission, deadline_monotonic_s: float | None) -> Future:
+        if self._executor is None:
+            future: Future = Future()
+            flags, slot = self._flags, admission.slot
+            stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
+            try:
+                future.set_result(plan_regrasp(request, self._local_ctx, stop))
+            except BaseException as error:  # handed to the caller through the future, as the pool does
+                future.set_exception(error)
+            return future
+        return self._executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot)
+
+    def shutdown(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
