@@ -2,8 +2,11 @@
 
     python -m planner.train --hand icub [--data DIR] [--models DIR] [--seed 0]
 
-Writes cvae.npz (weights, normalisation), cvae.json (architecture, config, data hash, metrics)
-and library.json (grasp library). Deterministic for a seed.
+Trains the CVAE of paper 000 and its comparison models (paper 000 Sect. 5): VAE, AE, PCA and
+back-constrained GPLVMs with linear, MLP and RBF back constraints. For each model NAME writes
+NAME.npz (weights, normalisation) and NAME.json (kind, architecture, config, data hash,
+metrics), and library.json (grasp library, from the CVAE). Deterministic for a seed.
+``--only cvae,pca`` trains a subset (the library is rewritten whenever the CVAE is trained).
 """
 
 from __future__ import annotations
@@ -22,6 +25,40 @@ from planner.synergy.evaluate import latent_box, reconstruction_mse_deg2, smooth
 from planner.synergy.train_cvae import CvaeConfig, train_cvae
 
 SMOOTHNESS_GRIDS = (5, 15, 25)
+MODEL_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf")
+GPLVM_MAX_ITERS = 300
+
+
+def train_model(name: str, positions_deg: np.ndarray, conditions: np.ndarray, seed: int, epochs: int, latent_dim: int = 2):
+    """One synergy by name, exported; its info dict holds the training config."""
+    if name in ("cvae", "vae", "ae"):
+        synergy, _, _ = train_cvae(positions_deg, conditions, CvaeConfig(seed=seed, epochs=epochs, kind=name, latent_dim=latent_dim))
+        return synergy
+    from planner.synergy.train_others import GplvmConfig, train_gplvm, train_pca
+
+    if name == "pca":
+        return train_pca(positions_deg, conditions.shape[1], latent_dim)
+    if name.startswith("gplvm_"):
+        config = GplvmConfig(mapping=name.removeprefix("gplvm_"), latent_dim=latent_dim, max_iters=GPLVM_MAX_ITERS, seed=seed)
+        return train_gplvm(positions_deg, conditions.shape[1], config)[0]
+    raise ValueError(f"unknown model {name!r}; valid: {', '.join(MODEL_NAMES)}")
+
+
+def space_metrics(synergy, positions_deg: np.ndarray, conditions: np.ndarray) -> dict:
+    """Paper 000's reconstruction error and smoothness (N = 5, 15, 25) of a 2-D synergy."""
+    mse = reconstruction_mse_deg2(synergy, positions_deg, conditions)
+    metrics = {"reconstruction_mse_deg2": mse, "reconstruction_rmse_deg": float(np.sqrt(mse))}
+    if synergy.latent_dim == 2:
+        box = latent_box(synergy, positions_deg, conditions)
+        # unconditional models decode the same grid whatever c is: one condition suffices
+        grid_conditions = conditions if synergy.conditional else conditions[:1]
+        metrics["latent_box"] = box.tolist()
+        metrics["smoothness_deg"] = {
+            str(n): {"mean": s.mean_deg, "std": s.std_deg}
+            for n in SMOOTHNESS_GRIDS
+            for s in [smoothness(synergy, n, box, grid_conditions)]
+        }
+    return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robots", type=Path, default=DEFAULT_ROBOTS_DIR)
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=CvaeConfig.epochs)
+    parser.add_argument("--epochs", type=int, default=CvaeConfig.epochs, help="for the (C)VAE and AE")
+    parser.add_argument("--only", default=",".join(MODEL_NAMES), help="comma-separated subset of: " + ", ".join(MODEL_NAMES))
     args = parser.parse_args(argv)
 
     hand = load_hand(args.hand, args.robots)
@@ -40,32 +78,23 @@ def main(argv: list[str] | None = None) -> int:
     train = training_subset(hand, data)
     conditions = conditions_of(hand, train.configuration_ids)
 
-    config = CvaeConfig(seed=args.seed, epochs=args.epochs)
-    started = time.perf_counter()
-    synergy, _, info = train_cvae(train.positions_deg, conditions, config)
-    train_s = time.perf_counter() - started
-
-    box = latent_box(synergy, train.positions_deg, conditions)
-    metrics = {
-        "reconstruction_mse_deg2": reconstruction_mse_deg2(synergy, train.positions_deg, conditions),
-        "latent_box": box.tolist(),
-        "smoothness_deg": {
-            str(n): {"mean": s.mean_deg, "std": s.std_deg}
-            for n in SMOOTHNESS_GRIDS
-            for s in [smoothness(synergy, n, box, conditions)]
-        },
-    }
-    metrics["reconstruction_rmse_deg"] = float(np.sqrt(metrics["reconstruction_mse_deg2"]))
-    info["data"] = {"sha256": data.sha256, "n_grasps": len(data), "n_training": len(train)}
-    info["metrics"] = metrics
-    synergy = type(synergy)(**{**synergy.__dict__, "info": info})
-
     out = args.models / hand.name
-    synergy.save(out)
-    library = build_library(hand, data, synergy)
-    library.save(out / "library.json", hand.name, synergy.name)
-    # Wall time goes to stdout only, so the committed files are identical for a seed.
-    print(json.dumps({"written": str(out), "library_entries": len(library.entries), "train_seconds": round(train_s, 2), **metrics}, indent=1))
+    summary = {"written": str(out)}
+    for name in args.only.split(","):
+        started = time.perf_counter()
+        synergy = train_model(name, train.positions_deg, conditions, args.seed, args.epochs)
+        train_s = time.perf_counter() - started
+        synergy.info["data"] = {"sha256": data.sha256, "n_grasps": len(data), "n_training": len(train)}
+        synergy.info["metrics"] = space_metrics(synergy, train.positions_deg, conditions)
+        synergy.save(out)
+        if name == "cvae":
+            library = build_library(hand, data, synergy)
+            library.save(out / "library.json", hand.name, synergy.name)
+            summary["library_entries"] = len(library.entries)
+        # Wall time goes to stdout only, so the committed files are identical for a seed.
+        summary[name] = {"train_seconds": round(train_s, 2), **synergy.info["metrics"]}
+        print(json.dumps({name: summary[name]}), flush=True)
+    print(json.dumps(summary, indent=1))
     return 0
 
 

@@ -60,6 +60,14 @@ def test_joint_linear_has_no_latent(stub):
     assert response.metrics.initial_error_deg == 0.0
 
 
+@pytest.mark.parametrize("model", ["vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"])
+def test_every_shipped_model_plans_and_takes_no_size_offset(stub, model):
+    response = stub.PlanRegrasp(good_request(model=model), timeout=10)
+    assert response.model == model and len(response.waypoints) == 11
+    assert response.decode_condition.size_label == response.encode_condition.size_label  # no offset applied
+    _expect_invalid(stub, good_request(model=model, size_offset=-0.5), "size_offset")
+
+
 def test_size_offset_zero_keeps_the_label(stub):
     response = stub.PlanRegrasp(good_request(size_offset=0.0), timeout=10)
     assert response.decode_condition.size_label == 0.5
@@ -86,7 +94,7 @@ def test_describe_hand_lists_what_a_client_needs(stub):
     assert "tripod" in medium_ball.library_grasps
     assert "palmar_pinch" in d.grasp_types and len(d.fingertips) == 5
     assert set(d.planners) == {pb.LINEAR, pb.JOINT_LINEAR}
-    assert list(d.models) == ["cvae"]
+    assert list(d.models) == ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"]
 
 
 def _expect_invalid(stub, request, field: str) -> None:
@@ -127,7 +135,7 @@ TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[30.0], size_label=0.0))), "object.custom.dimensions_mm"),
         (good_request(size_offset=math.nan), "size_offset"),
         (good_request(size_offset=-5.0), "size_offset"),
-        (good_request(model="gplvm_rbf"), "model"),
+        (good_request(model="gplvm_sigmoid"), "model"),
         (good_request(planner=42), "planner"),
     ],
 )

@@ -104,8 +104,49 @@ def test_training_command_reproduces_the_shipped_files(tmp_path, ctx):
     from planner.hands import REPO_ROOT
 
     subprocess.run(
-        [sys.executable, "-m", "planner.train", "--hand", "icub", "--models", str(tmp_path)],
+        [sys.executable, "-m", "planner.train", "--hand", "icub", "--only", "cvae", "--models", str(tmp_path)],
         check=True, cwd=REPO_ROOT, capture_output=True, timeout=300,
     )
     for name in ("cvae.npz", "cvae.json", "library.json"):
         assert (tmp_path / "icub" / name).read_bytes() == (ctx.models_dir / "icub" / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("name", ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"])
+def test_every_shipped_synergy_has_one_interface_and_casadi_equals_numpy(ctx, training, name):
+    _, train, conditions = training
+    synergy = ctx.synergies[name]
+    assert synergy.latent_dim == 2 and synergy.conditional == (name == "cvae")
+    z = synergy.encode(train.positions_deg[:7], conditions[:7])
+    assert z.shape == (7, 2)
+    q = synergy.decode(z, conditions[:7])
+    assert q.shape == (7, 9) and np.all(np.isfinite(q))
+    symbolic = np.hstack([synergy.casadi_decoder(z=z[i], c=conditions[i])["q"].full() for i in range(7)]).T
+    np.testing.assert_allclose(symbolic, q, atol=1e-9)
+    # an unconditional model ignores c
+    if not synergy.conditional:
+        np.testing.assert_array_equal(synergy.decode(z, conditions[:7]), synergy.decode(z, np.zeros(4)))
+
+
+@pytest.mark.parametrize("mapping", ["linear", "mlp", "rbf"])
+def test_gplvm_export_equals_gpy(training, mapping):
+    from planner.synergy.train_others import GplvmConfig, train_gplvm
+
+    _, train, conditions = training
+    synergy, model = train_gplvm(train.positions_deg[::4], 4, GplvmConfig(mapping=mapping, max_iters=20))
+    x_std = (train.positions_deg[::4] - synergy.mean_deg) / synergy.std_deg
+    np.testing.assert_allclose(synergy.encode(train.positions_deg[::4]), model.mapping.f(x_std), atol=1e-9)
+    z = synergy.latent_points[:10] + 0.1
+    np.testing.assert_allclose(synergy.decode(z), model.predict(z)[0] * synergy.std_deg + synergy.mean_deg, atol=1e-8)
+
+
+def test_pca_export_equals_scikit_learn(training):
+    from sklearn.decomposition import PCA
+
+    from planner.synergy.train_others import train_pca
+
+    _, train, _ = training
+    synergy = train_pca(train.positions_deg, 4)
+    reference = PCA(n_components=2, svd_solver="full").fit(train.positions_deg)
+    np.testing.assert_allclose(synergy.encode(train.positions_deg, ()), reference.transform(train.positions_deg), atol=1e-9)
+    z = reference.transform(train.positions_deg)
+    np.testing.assert_allclose(synergy.decode(z, ()), reference.inverse_transform(z), atol=1e-9)

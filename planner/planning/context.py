@@ -7,26 +7,31 @@ from pathlib import Path
 
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
 from planner.library import GraspLibrary
-from planner.synergy.exported import ExportedCVAE, load_synergy
+from planner.synergy.exported import Synergy, load_synergy
 from planner.errors import ModelNotFound
 
 
 @dataclass(frozen=True)
 class HandContext:
     hand: Hand
-    synergies: dict[str, ExportedCVAE]  # by model name ("cvae", ...)
+    synergies: dict[str, Synergy]  # by model name ("cvae", "pca", ...), the CVAE first
     library: GraspLibrary
     models_dir: Path
 
 
-SYNERGY_NAMES = ("cvae",)
+# The order DescribeHand lists them in; "cvae" is required, the others are served when trained.
+SYNERGY_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf")
 
 
 def load_context(
     hand_name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR, models_dir: Path = DEFAULT_MODELS_DIR
 ) -> HandContext:
     hand = load_hand(hand_name, robots_dir)
-    synergies = {name: load_synergy(models_dir, hand.name, name) for name in SYNERGY_NAMES}
+    synergies = {
+        name: load_synergy(models_dir, hand.name, name)
+        for name in SYNERGY_NAMES
+        if name == "cvae" or (models_dir / hand.name / f"{name}.json").is_file()
+    }
     library_path = models_dir / hand.name / "library.json"
     if not library_path.is_file():
         raise ModelNotFound(f"no grasp library {library_path}; run: python -m planner.train --hand {hand.name}")

@@ -122,10 +122,16 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     initial = resolve_grasp(request.initial, "initial", obj, ctx)
     target = resolve_grasp(request.target, "target", obj, ctx)
 
-    size_offset = hand.default_size_offset if request.size_offset is None else request.size_offset
+    condition = Condition(obj.size_label, obj.shape)
+    if request.planner != PlannerKind.JOINT_LINEAR and not ctx.synergies[model].conditional:
+        # The size label conditions nothing in PCA, AE, VAE or a GPLVM: an offset would be a no-op.
+        if request.size_offset is not None and request.size_offset != 0.0:
+            raise InvalidRequest("size_offset", f"model {model!r} is not conditional; leave size_offset unset or 0")
+        size_offset = 0.0
+    else:
+        size_offset = hand.default_size_offset if request.size_offset is None else request.size_offset
     if not _finite(size_offset):
         raise InvalidRequest("size_offset", "must be finite")
-    condition = Condition(obj.size_label, obj.shape)
     decode_condition = condition.shifted(size_offset)
     lo, hi = hand.size_label_range
     if not lo <= decode_condition.size_label <= hi:

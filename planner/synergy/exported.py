@@ -1,8 +1,12 @@
-"""The trained CVAE as the planner evaluates it: numpy for the hot path, CasADi for derivatives.
+"""Trained synergies as the planner evaluates them: numpy for the hot path, CasADi for derivatives.
 
-Files in models/<hand>/ written by ``python -m planner.train``:
-  cvae.npz   encoder/decoder weights and the joint-angle normalisation
-  cvae.json  architecture, training config, data hash and metrics
+Files in models/<hand>/ written by ``python -m planner.train``, for each model NAME:
+  NAME.npz   weights and the joint-angle normalisation
+  NAME.json  kind, architecture, training config, data hash and metrics
+
+Every synergy has the same interface (the Synergy protocol): encode(x, c), decode(z, c) and a
+CasADi decode(z, c) -> q. Unconditional models (PCA, AE, VAE, GPLVM) take c and ignore it, so a
+planner needs no special case.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import json
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Protocol
 
 import casadi
 import numpy as np
@@ -20,9 +25,25 @@ from planner.errors import ModelNotFound
 from planner.synergy.mlp import Mlp
 
 
+class Synergy(Protocol):
+    name: str
+    latent_dim: int
+    condition_dim: int
+    conditional: bool
+    info: dict
+
+    def encode(self, positions_deg: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray: ...
+
+    def decode(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray: ...
+
+    @property
+    def casadi_decoder(self) -> casadi.Function: ...
+
+
 @dataclass(frozen=True)
-class ExportedCVAE:
-    """Encoder q(z|x,c) (its mean) and decoder p(x|z,c) (its mean) on standardised angles."""
+class MlpSynergy:
+    """Encoder (its mean) and decoder networks on standardised angles: CVAE, VAE, AE, and PCA
+    (one affine layer each way). ``conditional`` says whether c enters the networks."""
 
     name: str
     encoder: Mlp  # [x_std, c] -> [mu, logvar]
@@ -31,28 +52,31 @@ class ExportedCVAE:
     std_deg: np.ndarray  # shape (n_motors,)
     latent_dim: int
     condition_dim: int
-    info: dict  # the cvae.json contents
-
+    info: dict  # the NAME.json contents
     conditional: bool = True
+
+    def _with_condition(self, values: np.ndarray, condition: npt.ArrayLike) -> np.ndarray:
+        if not self.conditional:
+            return values
+        c = np.broadcast_to(np.asarray(condition, dtype=np.float64), values.shape[:-1] + (self.condition_dim,))
+        return np.concatenate([values, c], axis=-1)
 
     def encode(self, positions_deg: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
         """Posterior mean z for postures (n_motors,) or (batch, n_motors) and condition(s)."""
         x = (np.asarray(positions_deg, dtype=np.float64) - self.mean_deg) / self.std_deg
-        c = np.broadcast_to(np.asarray(condition, dtype=np.float64), x.shape[:-1] + (self.condition_dim,))
-        return self.encoder(np.concatenate([x, c], axis=-1))[..., : self.latent_dim]
+        return self.encoder(self._with_condition(x, condition))[..., : self.latent_dim]
 
     def decode(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
         """Postures in degrees for z (latent_dim,) or (batch, latent_dim)."""
         z = np.asarray(latent, dtype=np.float64)
-        c = np.broadcast_to(np.asarray(condition, dtype=np.float64), z.shape[:-1] + (self.condition_dim,))
-        return self.decoder(np.concatenate([z, c], axis=-1)) * self.std_deg + self.mean_deg
+        return self.decoder(self._with_condition(z, condition)) * self.std_deg + self.mean_deg
 
     @cached_property
     def casadi_decoder(self) -> casadi.Function:
         """decode(z, c) -> q in degrees, symbolic so CasADi gives exact Jacobians dq/dz."""
         z = casadi.SX.sym("z", self.latent_dim)
         c = casadi.SX.sym("c", self.condition_dim)
-        x_std = self.decoder.symbolic(casadi.vertcat(z, c))
+        x_std = self.decoder.symbolic(casadi.vertcat(z, c) if self.conditional else z)
         q = x_std * casadi.DM(self.std_deg) + casadi.DM(self.mean_deg)
         return casadi.Function("decode", [z, c], [q], ["z", "c"], ["q"])
 
@@ -68,7 +92,11 @@ class ExportedCVAE:
         (folder / f"{self.name}.json").write_text(json.dumps(self.info, indent=2, sort_keys=True) + "\n")
 
 
-def load_synergy(models_dir: Path, hand_name: str, name: str = "cvae") -> ExportedCVAE:
+# The CVAE is the MLP synergy with a condition; the name stays for readers of paper 000.
+ExportedCVAE = MlpSynergy
+
+
+def load_synergy(models_dir: Path, hand_name: str, name: str = "cvae") -> Synergy:
     folder = models_dir / hand_name
     weights_path, info_path = folder / f"{name}.npz", folder / f"{name}.json"
     if not weights_path.is_file() or not info_path.is_file():
@@ -79,7 +107,11 @@ def load_synergy(models_dir: Path, hand_name: str, name: str = "cvae") -> Export
     info = json.loads(info_path.read_text())
     with np.load(weights_path) as f:
         arrays = {k: f[k] for k in f.files}
-    return ExportedCVAE(
+    if info["kind"].startswith("gplvm"):
+        from planner.synergy.gp import GpSynergy
+
+        return GpSynergy.from_arrays(name, arrays, info)
+    return MlpSynergy(
         name=name,
         encoder=Mlp.from_npz(arrays, "encoder"),
         decoder=Mlp.from_npz(arrays, "decoder"),
@@ -88,4 +120,5 @@ def load_synergy(models_dir: Path, hand_name: str, name: str = "cvae") -> Export
         latent_dim=int(info["architecture"]["latent_dim"]),
         condition_dim=int(info["architecture"]["condition_dim"]),
         info=info,
+        conditional=bool(info["architecture"].get("conditional", True)),
     )

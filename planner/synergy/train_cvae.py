@@ -1,4 +1,5 @@
-"""Train the conditional VAE of paper 000 in PyTorch and export it for the planner.
+"""Train the conditional VAE of paper 000 (and its unconditional VAE and AE siblings) in
+PyTorch and export them for the planner.
 
 The only module that imports torch. Training runs in float64 on one thread so that a seed gives
 the same weights bit for bit on any machine of this kind, and the exported numpy/CasADi decoder
@@ -14,7 +15,7 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
-from planner.synergy.exported import ExportedCVAE
+from planner.synergy.exported import MlpSynergy
 from planner.synergy.mlp import Mlp
 
 
@@ -28,6 +29,9 @@ class CvaeConfig:
     # (beta = 1 is the plain ELBO of paper 000 Eq. 1).
     kl_weight: float = 1.0
     seed: int = 0
+    # "cvae": condition into encoder and decoder; "vae": no condition; "ae": no condition, no
+    # sampling and no KL term (the deterministic auto-encoder of paper 000's comparison).
+    kind: str = "cvae"
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
@@ -68,10 +72,16 @@ def train_cvae(
     positions_deg: npt.ArrayLike,
     conditions: npt.ArrayLike,
     config: CvaeConfig,
-) -> tuple[ExportedCVAE, CvaeNet, dict]:
+) -> tuple[MlpSynergy, CvaeNet, dict]:
     """Full-batch Adam on MSE + KL. Returns the export, the torch net and the loss history."""
+    if config.kind not in ("cvae", "vae", "ae"):
+        raise ValueError(f"unknown kind {config.kind!r}")
     x_deg = np.asarray(positions_deg, dtype=np.float64)
     c = np.asarray(conditions, dtype=np.float64)
+    conditional = config.kind == "cvae"
+    if not conditional:
+        c = np.zeros((x_deg.shape[0], 0))
+    stochastic = config.kind != "ae"
     mean_deg = x_deg.mean(axis=0)
     std_deg = x_deg.std(axis=0)
 
@@ -87,10 +97,10 @@ def train_cvae(
         history = []
         for epoch in range(config.epochs):
             noise = torch.randn(x.shape[0], config.latent_dim, generator=generator, dtype=torch.float64)
-            recon, mu, logvar = net(x, ct, noise)
+            recon, mu, logvar = net(x, ct, noise if stochastic else torch.zeros_like(noise))
             reconstruction = ((recon - x) ** 2).sum(dim=1).mean()
             kl = (-0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(dim=1)).mean()
-            loss = reconstruction + config.kl_weight * kl
+            loss = reconstruction + (config.kl_weight * kl if stochastic else 0.0)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -102,33 +112,35 @@ def train_cvae(
         torch.set_num_threads(previous_threads)
 
     info = {
-        "kind": "cvae",
+        "kind": config.kind,
         "architecture": {
             "latent_dim": config.latent_dim,
-            "condition_dim": int(c.shape[1]),
+            "condition_dim": int(np.asarray(conditions).shape[1]),
+            "conditional": conditional,
             "hidden": list(config.hidden),
             "activation": "tanh",
             "n_motors": int(x_deg.shape[1]),
         },
         "training": {**asdict(config), "hidden": list(config.hidden), "history": history},
     }
-    exported = ExportedCVAE(
-        name="cvae",
+    exported = MlpSynergy(
+        name=config.kind,
         encoder=_to_mlp(net.encoder),
         decoder=_to_mlp(net.decoder),
         mean_deg=mean_deg,
         std_deg=std_deg,
         latent_dim=config.latent_dim,
-        condition_dim=int(c.shape[1]),
+        condition_dim=int(np.asarray(conditions).shape[1]),
         info=info,
+        conditional=conditional,
     )
     return exported, net, info
 
 
-def torch_decode(net: CvaeNet, exported: ExportedCVAE, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
+def torch_decode(net: CvaeNet, exported: MlpSynergy, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
     """The torch decoder in degrees, for checking the export."""
     z = torch.from_numpy(np.atleast_2d(np.asarray(latent, dtype=np.float64)))
     c = torch.from_numpy(np.broadcast_to(np.asarray(condition, dtype=np.float64), (z.shape[0], exported.condition_dim)).copy())
     with torch.no_grad():
-        x = net.decoder(torch.cat([z, c], dim=-1)).numpy()
+        x = net.decoder(torch.cat([z, c], dim=-1) if exported.conditional else z).numpy()
     return x * exported.std_deg + exported.mean_deg
