@@ -1,0 +1,36 @@
+"""The coal pre-check on the kinematic model (Pinocchio + coal), before any simulation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from planner.hands import Hand
+from planner.kinematics.placement import object_shape
+from planner.types import ObjectConfig
+from planner.validate.report import PrecheckReport
+
+
+def precheck(hand: Hand, obj: ObjectConfig, positions_deg: np.ndarray, object_pose: np.ndarray, penetration_mm: float) -> PrecheckReport:
+    """Finger-object and finger-finger distances at every waypoint.
+
+    object_pose: the simulator's starting pose of the object (7: position m, quat w x y z, palm
+    frame), kept fixed in the palm along the trajectory: the kinematic question is whether the
+    commanded fingers would enter the object where it started, and hit each other.
+    """
+    kinematics = hand.kinematics
+    shape, in_grasp_frame = object_shape(obj)
+    w, x, y, z = object_pose[3:]
+    grasp_frame = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(object_pose[:3]))
+    placement = grasp_frame * in_grasp_frame
+    object_mm, finger_mm = [], []
+    for posture in positions_deg:
+        object_mm.append(kinematics.min_distance_to_shape_mm(posture, shape, placement))
+        finger_mm.append(kinematics.min_geometry_distance_mm(posture))
+    object_mm, finger_mm = np.array(object_mm), np.array(finger_mm)
+    return PrecheckReport(
+        min_finger_object_distance_mm=float(object_mm.min()),
+        min_finger_finger_distance_mm=float(finger_mm.min()),
+        penetrating_steps=tuple(int(k) for k in np.flatnonzero(object_mm < -penetration_mm)),
+        colliding_steps=tuple(int(k) for k in np.flatnonzero(finger_mm < 0.0)),
+    )

@@ -1,0 +1,142 @@
+"""The run protocol as open-loop controls for mujoco.rollout, and the state layout it returns.
+
+Every run of a validation is one row of a single rollout call: MuJoCo steps the rows on its
+own C++ threads with the GIL released, so concurrent validations do not serialise on Python.
+The controls are the actuator targets, the applied object force (grip margin) and the freeze
+weld's active flag, so the whole protocol (freeze, release, waypoints) needs no Python per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from planner.kinematics import Coupling
+from planner.validate.scene import SceneModel, joint_ctrl_rad
+from planner.validate.settings import ValidationSettings
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+CONTROL_SPEC = (
+    mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED | mujoco.mjtState.mjSTATE_EQ_ACTIVE
+)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets into MuJoCo's state and control vectors (mj_stateSize, in the mjtState bit order)."""
+
+    nstate: int
+    qpos: int  # offset of qpos in a FULLPHYSICS state
+    ncontrol: int
+    ctrl: int  # offsets in a CONTROL_SPEC vector
+    xfrc: int
+    eq_active: int
+
+
+def layout(model: mujoco.MjModel) -> Layout:
+    time_size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
+    ctrl_size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_CTRL)
+    xfrc_size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_XFRC_APPLIED)
+    return Layout(
+        nstate=mujoco.mj_stateSize(model, STATE_SPEC),
+        qpos=time_size,
+        ncontrol=mujoco.mj_stateSize(model, CONTROL_SPEC),
+        ctrl=0,
+        xfrc=ctrl_size,
+        eq_active=ctrl_size + xfrc_size,
+    )
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Controls of one run, shape (nstep, ncontrol), and where each waypoint's window ends."""
+
+    control: np.ndarray
+    window_start: np.ndarray  # (n_waypoints,) first step index of each window
+    window_end: np.ndarray  # (n_waypoints,) last step index of each window (inclusive)
+    release_step: int  # first step with the object free
+    damped_end: int  # first step after the damped settle (the model switches to the undamped one)
+    final_ctrl: np.ndarray  # (nu,) actuator targets of the last waypoint
+
+
+def _steps(duration_s: float, timestep_s: float) -> int:
+    return max(1, round(duration_s / timestep_s))
+
+
+PRESHAPE_KEPT_MOTORS = (0, 1)  # hand_finger (abduction) and thumb_oppose, in motor order
+
+
+def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray) -> np.ndarray:
+    """Where closing starts: the pre-shape of the first waypoint.
+
+    Its abduction and thumb opposition as commanded, every flexion motor at its lower limit
+    (open). Closing from the fully open hand instead swings the thumb's opposition across the
+    object's side: for many recorded pinches the thumb-index gap then never exceeds the object
+    (64 mm ball: 53-55 mm all the way), so the object could not be put between them at all.
+    """
+    preshape = np.asarray(lower_deg, dtype=np.float64).copy()
+    kept = list(PRESHAPE_KEPT_MOTORS)
+    preshape[kept] = np.asarray(first_deg, dtype=np.float64)[kept]
+    return preshape
+
+
+def schedule(
+    scene: SceneModel,
+    coupling: Coupling,
+    positions_deg: np.ndarray,
+    open_deg: np.ndarray,
+    settings: ValidationSettings,
+    lay: Layout,
+) -> Schedule:
+    """Close (frozen) -> release and settle -> one window per further waypoint -> hold."""
+    dt = settings.timestep_s
+    n_close = _steps(settings.close_s, dt)
+    n_freeze = _steps(settings.freeze_hold_s, dt)
+    n_damped = _steps(settings.damped_settle_s, dt)
+    n_settle = n_damped + _steps(settings.settle_s, dt)
+    n_step = _steps(settings.step_s, dt)
+    n_hold = _steps(settings.hold_s, dt)
+    n_waypoints = positions_deg.shape[0]
+    # Motor-space interpolation from open to the first waypoint (the coupling is affine, so this
+    # is also a straight line in joint space).
+    fractions = np.arange(1, n_close + 1)[:, None] / n_close
+    closing_deg = open_deg + fractions * (positions_deg[0] - open_deg)
+    per_step_deg = [closing_deg, np.repeat(positions_deg[:1], n_freeze + n_settle, axis=0)]
+    for k in range(1, n_waypoints):
+        per_step_deg.append(np.repeat(positions_deg[k : k + 1], n_step, axis=0))
+    per_step_deg.append(np.repeat(positions_deg[-1:], n_hold, axis=0))
+    motors_deg = np.concatenate(per_step_deg)
+    nstep = motors_deg.shape[0]
+    control = np.zeros((nstep, lay.ncontrol))
+    control[:, lay.ctrl + scene.hand_ctrl] = joint_ctrl_rad(scene, coupling, motors_deg)
+    release = n_close + n_freeze
+    control[:release, lay.eq_active + scene.freeze_eq] = 1.0
+    starts = [release] + [release + n_settle + (k - 1) * n_step for k in range(1, n_waypoints)]
+    ends = [s - 1 for s in starts[1:]] + [nstep - 1]
+    final_ctrl = control[-1, lay.ctrl : lay.ctrl + scene.model.nu].copy()
+    return Schedule(control, np.array(starts), np.array(ends), release, release + n_damped, final_ctrl)
+
+
+def initial_state(scene: SceneModel, model: mujoco.MjModel, hand_qpos_rad: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
+    """FULLPHYSICS state at rest: the hand at ``hand_qpos_rad`` (coupling row order), the object at its pose."""
+    data = mujoco.MjData(model)
+    data.qpos[scene.hand_qpos] = hand_qpos_rad
+    data.qpos[scene.object_qpos : scene.object_qpos + 7] = object_pose
+    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
+    mujoco.mj_getState(model, data, state, STATE_SPEC)
+    return state
+
+
+def margin_control(
+    scene: SceneModel, lay: Layout, final_ctrl: np.ndarray, directions: np.ndarray, settings: ValidationSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    """Controls (n_directions, nstep, ncontrol) ramping a force on the object, and the force per step (nstep,)."""
+    nstep = _steps(settings.margin_ramp_s, settings.timestep_s)
+    force_n = settings.margin_max_force_n * np.arange(1, nstep + 1) / nstep
+    control = np.zeros((len(directions), nstep, lay.ncontrol))
+    control[:, :, lay.ctrl : lay.ctrl + scene.model.nu] = final_ctrl
+    column = lay.xfrc + 6 * scene.object_body
+    control[:, :, column : column + 3] = force_n[None, :, None] * directions[:, None, :]
+    return control, force_n

@@ -1,0 +1,177 @@
+"""The simulation scene: robots/<hand>/scene.xml plus the held object, built with MjSpec.
+
+One compiled MjModel per object (shape, size, material) is cached by the Validator; each run
+gets its own copy with the perturbed mass and friction, and its own MjData.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from planner.errors import InvalidRequest
+from planner.kinematics import Coupling
+from planner.types import ObjectConfig
+from planner.validate.settings import Material
+
+OBJECT_BODY = "object"
+FREEZE_WELD = "freeze"
+DEFAULT_MATERIAL = "wood"  # a client's custom object may leave the material empty
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+PALM = "palm"
+
+
+@dataclass(frozen=True, eq=False)
+class SceneModel:
+    """A compiled scene for one object, and the indices the protocol needs."""
+
+    model: mujoco.MjModel  # shared: copy before changing (see perturbed_model)
+    object_body: int
+    object_geom: int
+    object_qpos: int  # address of the free joint's 7 qpos (position, quaternion w x y z)
+    object_dof: int  # address of its 6 dofs
+    freeze_eq: int
+    hand_qpos: np.ndarray  # qpos address of each coupling joint, coupling row order
+    hand_ctrl: np.ndarray  # actuator index of each coupling joint (actuators are named as joints)
+    ctrl_low_rad: np.ndarray  # ctrlrange of those actuators
+    ctrl_high_rad: np.ndarray
+    geom_part: tuple[str, ...]  # per geom: finger name, "palm", "object" or "" (visual/other)
+    material: Material
+
+
+def object_geom_pose(obj: ObjectConfig) -> tuple[int, np.ndarray, np.ndarray]:
+    """MuJoCo geom type, size (MuJoCo conventions, m) and quat (w x y z) in the grasp frame.
+
+    The body frame is the grasp frame (x = opposition axis), as planner.kinematics.placement's
+    object_shape; MuJoCo cylinders, like coal's, run along their local z.
+    """
+    g = np.asarray(obj.geometry_mm, dtype=np.float64) * 1e-3
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    if obj.shape == "ball":
+        return mujoco.mjtGeom.mjGEOM_SPHERE, np.array([g[0] / 2, 0, 0]), identity
+    if obj.shape == "cylinder":
+        size = np.array([g[0] / 2, g[1] / 2, 0])
+        if obj.opposition_along_axis:  # axis along x: a quarter turn about y
+            return mujoco.mjtGeom.mjGEOM_CYLINDER, size, np.array([np.sqrt(0.5), 0, np.sqrt(0.5), 0])
+        return mujoco.mjtGeom.mjGEOM_CYLINDER, size, identity
+    if obj.shape == "box":
+        return mujoco.mjtGeom.mjGEOM_BOX, g[:3] / 2, identity
+    raise InvalidRequest("object.shape", f"unknown shape {obj.shape!r}; valid: ball, cylinder, box")
+
+
+def opposition_width_m(obj: ObjectConfig) -> float:
+    """The object's extent along the grasp frame's x axis (the opposition axis), metres."""
+    g = np.asarray(obj.geometry_mm, dtype=np.float64) * 1e-3
+    if obj.shape == "cylinder" and obj.opposition_along_axis:
+        return float(g[1])
+    return float(g[0])
+
+
+def material_of(obj: ObjectConfig, materials: dict[str, Material]) -> Material:
+    name = obj.material or DEFAULT_MATERIAL
+    if name not in materials:
+        raise InvalidRequest("object.material", f"unknown material {name!r}; valid: {', '.join(materials)}")
+    return materials[name]
+
+
+def _part_of_body(name: str) -> str:
+    for finger in FINGERS:
+        if name.startswith(f"{finger}_"):
+            return finger
+    return PALM if name == PALM else ""
+
+
+def build_scene(scene_xml: str, obj: ObjectConfig, material: Material, coupling: Coupling) -> SceneModel:
+    spec = mujoco.MjSpec.from_file(scene_xml)
+    geom_type, size, quat = object_geom_pose(obj)
+    body = spec.worldbody.add_body(name=OBJECT_BODY)
+    # A free body at identity, posed through qpos (simulation_notes.md: Pinocchio misreads a
+    # free body's quat, and one convention keeps every consumer right).
+    body.add_freejoint(name=OBJECT_BODY)
+    geom = body.add_geom(
+        name=OBJECT_BODY,
+        type=geom_type,
+        size=size,
+        quat=quat,
+        density=material.density_kg_m3,
+        friction=[material.friction, material.torsional_friction_m, material.rolling_friction_m],
+        # priority 1: MuJoCo combines friction by max(), this makes the material's value win.
+        priority=1,
+        condim=4,
+        rgba=[0.2, 0.5, 0.9, 1.0],
+    )
+    geom.solref = [0.005, 1.0]
+    geom.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
+    # Freezes the object while the hand closes onto it; the protocol switches it off through
+    # eq_active (a rollout control), so closing cannot knock the object away.
+    weld = spec.add_equality(name=FREEZE_WELD, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY)
+    weld.name1 = OBJECT_BODY
+    weld.solref = [0.004, 1.0]
+    model = spec.compile()
+    object_body = model.body(OBJECT_BODY).id
+    joint = model.joint(OBJECT_BODY)
+    hand_qpos = np.array([model.joint(n).qposadr[0] for n in coupling.joint_names])
+    hand_ctrl = np.array([model.actuator(n).id for n in coupling.joint_names])
+    parts = []
+    for g in range(model.ngeom):
+        if g == model.geom(OBJECT_BODY).id:
+            parts.append(OBJECT_BODY)
+        elif model.geom_contype[g] or model.geom_conaffinity[g]:
+            parts.append(_part_of_body(model.body(model.geom_bodyid[g]).name))
+        else:
+            parts.append("")
+    return SceneModel(
+        model=model,
+        object_body=object_body,
+        object_geom=model.geom(OBJECT_BODY).id,
+        object_qpos=int(joint.qposadr[0]),
+        object_dof=int(joint.dofadr[0]),
+        freeze_eq=model.equality(FREEZE_WELD).id,
+        hand_qpos=hand_qpos,
+        hand_ctrl=hand_ctrl,
+        ctrl_low_rad=model.actuator_ctrlrange[hand_ctrl, 0].copy(),
+        ctrl_high_rad=model.actuator_ctrlrange[hand_ctrl, 1].copy(),
+        geom_part=tuple(parts),
+        material=material,
+    )
+
+
+def perturbed_model(scene: SceneModel, mass_factor: float, friction_factor: float, pose: np.ndarray) -> mujoco.MjModel:
+    """A private copy of the scene's model with the object's mass and friction scaled and the
+    freeze weld holding it at ``pose`` (7: position m, quaternion w x y z, in the palm frame)."""
+    model = copy.copy(scene.model)
+    b, g = scene.object_body, scene.object_geom
+    model.body_mass[b] *= mass_factor
+    model.body_inertia[b] *= mass_factor
+    model.geom_friction[g, 0] *= friction_factor
+    # Weld data: anchor (3), relative pose of body2 (the world) in body1 (the object): pos (3),
+    # quat (4), torque scale. The world seen from the object at `pose` is the inverse pose.
+    position, quat = pose[:3], pose[3:]
+    inverse_quat = np.empty(4)
+    mujoco.mju_negQuat(inverse_quat, quat)
+    inverse_pos = np.empty(3)
+    mujoco.mju_rotVecQuat(inverse_pos, -position, inverse_quat)
+    model.eq_data[scene.freeze_eq, 0:3] = 0.0
+    model.eq_data[scene.freeze_eq, 3:6] = inverse_pos
+    model.eq_data[scene.freeze_eq, 6:10] = inverse_quat
+    model.eq_data[scene.freeze_eq, 10] = 1.0
+    return model
+
+
+def damped_model(scene: SceneModel, model: mujoco.MjModel, linear_n_s_per_m: float, angular_nm_s_per_rad: float) -> mujoco.MjModel:
+    """A copy of ``model`` with viscous damping on the object's free joint (for settling)."""
+    damped = copy.copy(model)
+    dof = scene.object_dof
+    damped.dof_damping[dof : dof + 3] = linear_n_s_per_m
+    damped.dof_damping[dof + 3 : dof + 6] = angular_nm_s_per_rad
+    return damped
+
+
+def joint_ctrl_rad(scene: SceneModel, coupling: Coupling, motors_deg: np.ndarray) -> np.ndarray:
+    """Actuator targets (radians, coupling row order) for motor postures (..., n_motors), clamped
+    to the ctrlrange MuJoCo would clamp to anyway (inputs may pass the limits by the tolerance)."""
+    joints_rad = np.deg2rad(coupling.joints_deg(motors_deg))
+    return np.clip(joints_rad, scene.ctrl_low_rad, scene.ctrl_high_rad)

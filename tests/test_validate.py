@@ -1,0 +1,116 @@
+"""The MuJoCo validator with real simulations: it holds what it should and fails where it should."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from planner.data import load_grasp_data
+from planner.errors import InvalidRequest
+from planner.hands import load_hand
+from planner.validate import Validator
+from planner.validate.protocol import open_posture_deg
+from planner.validate.scene import build_scene, material_of
+from planner.validate.settings import load_materials
+
+MEDIUM_BALL = 2
+TRIPOD = 1
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return load_hand("icub")
+
+
+@pytest.fixture(scope="module")
+def validator(hand):
+    return Validator(hand, workers=2)
+
+
+@pytest.fixture(scope="module")
+def tripod_on_ball_deg(hand, data_dir) -> np.ndarray:
+    data = load_grasp_data(hand, data_dir)
+    row = np.flatnonzero((data.configuration_ids == MEDIUM_BALL) & (data.grasp_type_ids == TRIPOD))[0]
+    return np.array(data.positions_deg[row])
+
+
+def _assert_no_warnings(data: mujoco.MjData) -> None:
+    assert [int(w.number) for w in data.warning] == [0] * len(data.warning)
+
+
+def test_scene_xml_compiles_and_steps_one_second_without_warnings(hand):
+    model = mujoco.MjModel.from_xml_path(str(hand.folder / "scene.xml"))
+    data = mujoco.MjData(model)
+    for _ in range(round(1.0 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    _assert_no_warnings(data)
+    assert model.opt.gravity[2] > 0  # palm down: gravity along the palmar normal
+
+
+def test_every_data_set_object_builds_a_scene_that_steps_without_warnings(hand, validator):
+    materials = load_materials(hand.folder / "materials.toml")
+    coupling = validator._coupling
+    for obj in hand.configurations.values():
+        scene = build_scene(str(hand.folder / "scene.xml"), obj, material_of(obj, materials), coupling)
+        data = mujoco.MjData(scene.model)
+        data.qpos[scene.object_qpos : scene.object_qpos + 3] = [0.05, 0.0, 0.2]  # clear of the hand
+        for _ in range(100):
+            mujoco.mj_step(scene.model, data)
+        _assert_no_warnings(data)
+
+
+def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
+    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=3, seed=0)
+    assert report.success and report.held_runs == 3 and report.first_failing_step == -1
+    assert report.grip_margin_n > 1.0
+    for run in report.run_reports:
+        assert all("thumb" in w.fingers_in_contact for w in run.waypoints)
+        assert all(w.normal_force_n > 0 for w in run.waypoints)
+        assert len(run.margin_by_direction_n) == len(validator.settings.margin_directions)
+
+
+def test_an_opening_hand_drops_the_object(validator, hand, tripod_on_ball_deg):
+    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg, hand.lower_deg], runs=1)
+    assert not report.success and report.held_runs == 0
+    assert report.first_failing_step == 1
+    assert "left the hand" in report.failure_reason
+    assert report.grip_margin_n == 0.0
+
+
+def test_a_trajectory_that_opens_midway_fails_at_that_waypoint(validator, hand, tripod_on_ball_deg):
+    waypoints = [tripod_on_ball_deg] * 5 + [hand.lower_deg] + [tripod_on_ball_deg] * 5
+    report = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=1)
+    assert report.first_failing_step == 5
+    run = report.run_reports[0]
+    assert all("thumb" in w.fingers_in_contact for w in run.waypoints[:5])
+
+
+def test_a_posture_too_open_for_the_object_fails_at_the_first_waypoint(validator, hand, tripod_on_ball_deg):
+    too_open = open_posture_deg(hand.lower_deg, tripod_on_ball_deg)  # flexions open
+    report = validator.validate(hand.configurations[MEDIUM_BALL], [too_open] * 2, runs=1)
+    assert not report.success and report.first_failing_step == 0
+
+
+def test_validation_is_deterministic_for_a_seed(validator, hand, tripod_on_ball_deg):
+    waypoints = np.linspace(tripod_on_ball_deg, tripod_on_ball_deg + 3.0, 4)
+    a = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=7)
+    b = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=7)
+    c = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=8)
+    assert a.run_reports == b.run_reports and a.precheck == b.precheck
+    assert [r.mass_kg for r in a.run_reports] != [r.mass_kg for r in c.run_reports]
+    assert a.run_reports[0].mass_kg != a.run_reports[1].mass_kg  # each run its own perturbation
+
+
+def test_the_precheck_reports_distances_along_the_trajectory(validator, hand, tripod_on_ball_deg):
+    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1)
+    # The recorded tripod closes tighter than the ball: the fingers enter its starting pose.
+    assert report.precheck.min_finger_object_distance_mm < 0
+    assert np.isfinite(report.precheck.min_finger_finger_distance_mm)
+
+
+@pytest.mark.parametrize("runs", [0, -1, 17])
+def test_runs_outside_the_documented_range_are_rejected(validator, hand, tripod_on_ball_deg, runs):
+    with pytest.raises(InvalidRequest) as error:
+        validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=runs)
+    assert error.value.field == "runs"
