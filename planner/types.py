@@ -9,8 +9,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import numpy.typing as npt
+
+if TYPE_CHECKING:  # the report types live with the validator; importing them here would load MuJoCo
+    from planner.validate.report import ValidationReport
 
 
 def frozen_array(values: npt.ArrayLike) -> np.ndarray:
@@ -114,6 +119,19 @@ class RegraspRequest:
     size_offset: float | None = None  # None -> the hand's default (-0.5, paper 000)
     validate: bool = False
     model: str = "cvae"
+    runs: int = 0  # validation runs; 0 -> 3
+    seed: int = 0  # validation perturbation seed
+
+
+@dataclass(frozen=True)
+class ValidateRequest:
+    """Simulate a client's waypoints (ValidateTrajectory)."""
+
+    hand: str
+    object: ObjectSpec | None
+    waypoints: tuple[tuple[float, ...], ...]
+    runs: int = 0
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -144,3 +162,4 @@ class RegraspPlan:
     metrics: PlanMetrics
     solver: dict[str, object] = field(default_factory=dict)
     plan_ms: float = 0.0
+    validation: ValidationReport | None = None

@@ -98,11 +98,9 @@ def test_joint_postures_plan_like_library_grasps(ctx):
     np.testing.assert_allclose(by_name.positions_deg, by_joints.positions_deg)
 
 
-def test_optimised_and_validation_are_not_supported_yet(ctx):
+def test_optimised_is_not_supported_yet(ctx):
     with pytest.raises(NotSupported):
         plan_regrasp(request(planner=PlannerKind.OPTIMISED), ctx)
-    with pytest.raises(NotSupported):
-        plan_regrasp(request(validate=True), ctx)
 
 
 def test_library_covers_every_recorded_configuration_and_type(ctx, data_dir):

@@ -156,11 +156,10 @@ def test_library_grasp_missing_on_that_object_lists_the_recorded_ones(stub, ctx)
     assert all(t in info.value.details() for t in recorded)
 
 
-def test_optimised_and_validate_are_unimplemented_for_now(stub):
-    for req in (good_request(planner=pb.OPTIMISED), good_request(validate=True)):
-        with pytest.raises(grpc.RpcError) as info:
-            stub.PlanRegrasp(req, timeout=10)
-        assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
+def test_optimised_is_unimplemented_for_now(stub):
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(good_request(planner=pb.OPTIMISED), timeout=10)
+    assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
 
 
 def test_describe_unknown_hand_is_invalid(stub):

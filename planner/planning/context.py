@@ -9,6 +9,7 @@ from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_han
 from planner.library import GraspLibrary
 from planner.synergy.exported import Synergy, load_synergy
 from planner.errors import ModelNotFound
+from planner.validate import Validator
 
 
 @dataclass(frozen=True)
@@ -17,6 +18,7 @@ class HandContext:
     synergies: dict[str, Synergy]  # by model name ("cvae", "pca", ...), the CVAE first
     library: GraspLibrary
     models_dir: Path
+    validator: Validator
 
 
 # The order DescribeHand lists them in; "cvae" is required, the others are served when trained.
@@ -24,8 +26,13 @@ SYNERGY_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm
 
 
 def load_context(
-    hand_name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR, models_dir: Path = DEFAULT_MODELS_DIR
+    hand_name: str,
+    robots_dir: Path = DEFAULT_ROBOTS_DIR,
+    models_dir: Path = DEFAULT_MODELS_DIR,
+    validator_threads: int = 2,
 ) -> HandContext:
+    """``validator_threads``: mujoco.rollout threads per validation (1 inside a server worker
+    process, where the processes already use the cores)."""
     hand = load_hand(hand_name, robots_dir)
     synergies = {
         name: load_synergy(models_dir, hand.name, name)
@@ -37,4 +44,5 @@ def load_context(
         raise ModelNotFound(f"no grasp library {library_path}; run: python -m planner.train --hand {hand.name}")
     # Parse the kinematic model now, not inside the first request.
     _ = hand.kinematics
-    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir)
+    validator = Validator(hand, workers=validator_threads)  # compiles every object's scene once
+    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir, validator)

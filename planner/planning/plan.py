@@ -7,9 +7,10 @@ import time
 from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
-from planner.planning.resolve import resolve
+from planner.planning.resolve import resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
-from planner.types import PlannerKind, RegraspPlan, RegraspRequest, frozen_array
+from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, frozen_array
+from planner.validate.report import ValidationReport
 
 
 def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = NEVER) -> RegraspPlan:
@@ -38,6 +39,9 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
         decode_condition = r.decode_condition
     stop.raise_if_stopped("planning")
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
+    validation = None
+    if r.validate:
+        validation = ctx.validator.validate(r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped)
     return RegraspPlan(
         planner=r.planner,
         model=r.model if latent is not None else "",
@@ -50,4 +54,12 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
         decode_condition=decode_condition,
         metrics=metrics,
         plan_ms=(time.perf_counter() - started) * 1e3,
+        validation=validation,
     )
+
+
+def validate_trajectory(request: ValidateRequest, ctx: HandContext, stop: StopSignal = NEVER) -> ValidationReport:
+    """Simulate a client's waypoints on the hand holding the object. Raises InvalidRequest."""
+    stop.raise_if_stopped("request checks")
+    r = resolve_validation(request, ctx)
+    return ctx.validator.validate(r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped)

@@ -22,11 +22,13 @@ from planner.types import (
     ObjectConfig,
     PlannerKind,
     RegraspRequest,
+    ValidateRequest,
     frozen_array,
 )
 
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
+DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,8 @@ class ResolvedRequest:
     initial_deg: np.ndarray
     target_deg: np.ndarray
     validate: bool
+    runs: int
+    seed: int
 
 
 def _finite(value: float) -> bool:
@@ -77,6 +81,34 @@ def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
     raise InvalidRequest("object", f"unsupported object spec {type(spec).__name__}")
 
 
+def check_posture(values: object, field: str, ctx: HandContext) -> np.ndarray:
+    """A motor vector: right length, finite, within the limits plus the documented tolerance."""
+    hand = ctx.hand
+    q = np.asarray(values, dtype=np.float64)
+    if q.shape != (hand.n_motors,):
+        raise InvalidRequest(field, f"has {q.size} values; the {hand.name} hand has {hand.n_motors} motors ({', '.join(hand.motor_names)})")
+    if not np.all(np.isfinite(q)):
+        bad = [hand.motor_names[i] for i in np.flatnonzero(~np.isfinite(q))]
+        raise InvalidRequest(field, f"non-finite value for {', '.join(bad)}")
+    excess = hand.limit_excess_deg(q)
+    worst = int(np.argmax(excess))
+    if excess[worst] > hand.limit_tolerance_deg:
+        m = hand.motors[worst]
+        raise InvalidRequest(
+            field,
+            f"{m.name} = {q[worst]:.3f} deg is outside its limits [{m.min_deg}, {m.max_deg}] "
+            f"by more than the tolerance of {hand.limit_tolerance_deg} deg",
+        )
+    return frozen_array(q)
+
+
+def check_runs(runs: int, ctx: HandContext) -> int:
+    limit = ctx.validator.settings.max_runs
+    if runs < 0 or runs > limit:
+        raise InvalidRequest("runs", f"{runs} is outside [0, {limit}] (0 means {DEFAULT_RUNS})")
+    return runs or DEFAULT_RUNS
+
+
 def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: HandContext) -> np.ndarray:
     hand = ctx.hand
     if spec is None:
@@ -88,23 +120,7 @@ def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: Ha
             raise InvalidRequest(name_field, "library grasps need object.configuration_id (a custom object has none)")
         return ctx.library.lookup(obj.id, spec.grasp_type, name_field).positions_deg
     if isinstance(spec, JointsGrasp):
-        joints_field = f"{field}.joints.positions_deg"
-        q = np.asarray(spec.positions_deg, dtype=np.float64)
-        if q.shape != (hand.n_motors,):
-            raise InvalidRequest(joints_field, f"has {q.size} values; the {hand.name} hand has {hand.n_motors} motors ({', '.join(hand.motor_names)})")
-        if not np.all(np.isfinite(q)):
-            bad = [hand.motor_names[i] for i in np.flatnonzero(~np.isfinite(q))]
-            raise InvalidRequest(joints_field, f"non-finite value for {', '.join(bad)}")
-        excess = hand.limit_excess_deg(q)
-        worst = int(np.argmax(excess))
-        if excess[worst] > hand.limit_tolerance_deg:
-            m = hand.motors[worst]
-            raise InvalidRequest(
-                joints_field,
-                f"{m.name} = {q[worst]:.3f} deg is outside its limits [{m.min_deg}, {m.max_deg}] "
-                f"by more than the tolerance of {hand.limit_tolerance_deg} deg",
-            )
-        return frozen_array(q)
+        return check_posture(spec.positions_deg, f"{field}.joints.positions_deg", ctx)
     raise InvalidRequest(field, f"unsupported grasp spec {type(spec).__name__}")
 
 
@@ -141,8 +157,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         )
     if request.planner == PlannerKind.OPTIMISED:
         raise NotSupported("planner OPTIMISED is not implemented yet (issue 3)")
-    if request.validate:
-        raise NotSupported("validate = true is not implemented yet (issue 4)")
+    runs = check_runs(request.runs, ctx)
     return ResolvedRequest(
         planner=request.planner,
         model=model,
@@ -153,4 +168,29 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         initial_deg=initial,
         target_deg=target,
         validate=request.validate,
+        runs=runs,
+        seed=request.seed,
     )
+
+
+@dataclass(frozen=True)
+class ResolvedValidation:
+    object: ObjectConfig
+    positions_deg: np.ndarray  # (n_waypoints, n_motors)
+    runs: int
+    seed: int
+
+
+def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
+    hand = ctx.hand
+    if request.hand != hand.name:
+        raise InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {hand.name!r}")
+    obj = resolve_object(request.object, ctx)
+    if not request.waypoints:
+        raise InvalidRequest("waypoints", "need at least one waypoint")
+    if len(request.waypoints) > MAX_STEPS + 1:
+        raise InvalidRequest("waypoints", f"{len(request.waypoints)} waypoints; at most {MAX_STEPS + 1}")
+    positions = np.stack(
+        [check_posture(w, f"waypoints[{i}].positions_deg", ctx) for i, w in enumerate(request.waypoints)]
+    )
+    return ResolvedValidation(obj, frozen_array(positions), check_runs(request.runs, ctx), request.seed)

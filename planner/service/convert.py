@@ -17,7 +17,9 @@ from planner.types import (
     PlannerKind,
     RegraspPlan,
     RegraspRequest,
+    ValidateRequest,
 )
+from planner.validate.report import ValidationReport, WaypointContact
 
 PLANNER_FROM_PB = {
     pb.PLANNER_UNSPECIFIED: PlannerKind.LINEAR,
@@ -74,6 +76,56 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         size_offset=msg.size_offset if msg.HasField("size_offset") else None,
         validate=msg.validate,
         model=msg.model,
+        runs=msg.runs,
+        seed=msg.seed,
+    )
+
+
+def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateRequest:
+    return ValidateRequest(
+        hand=msg.hand,
+        object=object_from_pb(msg.object, msg.HasField("object")),
+        waypoints=tuple(tuple(w.positions_deg) for w in msg.waypoints),
+        runs=msg.runs,
+        seed=msg.seed,
+    )
+
+
+def _contact_to_pb(c: WaypointContact) -> pb.WaypointContact:
+    return pb.WaypointContact(
+        step=c.step, fingers_in_contact=list(c.fingers_in_contact), n_contacts=c.n_contacts,
+        normal_force_n=c.normal_force_n, displacement_mm=c.displacement_mm, rotation_deg=c.rotation_deg,
+        max_displacement_mm=c.max_displacement_mm,
+    )
+
+
+def validation_to_pb(report: ValidationReport) -> pb.ValidationReport:
+    failing = [r for r in report.run_reports if not r.held]
+    shown = min(failing, key=lambda r: r.first_failing_step) if failing else report.run_reports[0]
+    p = report.precheck
+    return pb.ValidationReport(
+        runs=report.runs,
+        held_runs=report.held_runs,
+        success=report.success,
+        first_failing_step=report.first_failing_step,
+        failure_reason=report.failure_reason,
+        grip_margin_n=report.grip_margin_n,
+        waypoints=[_contact_to_pb(c) for c in shown.waypoints],
+        run_reports=[
+            pb.RunReport(
+                held=r.held, first_failing_step=r.first_failing_step, failure_reason=r.failure_reason,
+                waypoints=[_contact_to_pb(c) for c in r.waypoints], grip_margin_n=r.grip_margin_n,
+                mass_kg=r.mass_kg, friction=r.friction,
+            )
+            for r in report.run_reports
+        ],
+        precheck=pb.PrecheckReport(
+            min_finger_object_distance_mm=p.min_finger_object_distance_mm,
+            min_finger_finger_distance_mm=p.min_finger_finger_distance_mm,
+            penetrating_steps=list(p.penetrating_steps),
+            colliding_steps=list(p.colliding_steps),
+        ),
+        sim_ms=report.sim_ms,
     )
 
 
@@ -105,6 +157,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
         encode_condition=condition_to_pb(plan.condition),
         decode_condition=condition_to_pb(plan.decode_condition),
         plan_ms=plan.plan_ms,
+        validation=None if plan.validation is None else validation_to_pb(plan.validation),
     )
 
 
@@ -137,4 +190,5 @@ def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) 
         size_label_min=hand.size_label_range[0],
         size_label_max=hand.size_label_range[1],
         max_steps=MAX_STEPS,
+        max_runs=ctx.validator.settings.max_runs,
     )

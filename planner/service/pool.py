@@ -17,9 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from planner.errors import Overloaded
-from planner.planning import HandContext, load_context, plan_regrasp
+from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
-from planner.types import RegraspPlan, RegraspRequest
+from planner.types import RegraspRequest, ValidateRequest
+
+# What a worker can be asked to do, by request type: the pure functions of planner.planning.
+JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,8 @@ _worker_flags = None
 
 def _init_worker(config: PoolConfig, flags) -> None:
     global _worker_ctx, _worker_flags
-    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
+    # The processes already use the cores: one simulation thread each avoids oversubscription.
+    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
     _worker_flags = flags
 
 
@@ -47,10 +51,10 @@ def _warm_up() -> int:
     return os.getpid()
 
 
-def _run_in_worker(request: RegraspRequest, deadline_monotonic_s: float | None, slot: int) -> RegraspPlan:
+def _run_in_worker(request: RegraspRequest | ValidateRequest, deadline_monotonic_s: float | None, slot: int):
     flags = _worker_flags
     stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
-    return plan_regrasp(request, _worker_ctx, stop)
+    return JOBS[type(request)](request, _worker_ctx, stop)
 
 
 class Admission:
@@ -112,13 +116,14 @@ class PlanningPool:
         with self._lock:
             return self.config.max_in_flight - len(self._free)
 
-    def submit(self, request: RegraspRequest, admission: Admission, deadline_monotonic_s: float | None) -> Future:
+    def submit(self, request: RegraspRequest | ValidateRequest, admission: Admission, deadline_monotonic_s: float | None) -> Future:
+        """Run plan_regrasp or validate_trajectory (by the request's type) in a worker."""
         if self._executor is None:
             future: Future = Future()
             flags, slot = self._flags, admission.slot
             stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
             try:
-                future.set_result(plan_regrasp(request, self._local_ctx, stop))
+                future.set_result(JOBS[type(request)](request, self._local_ctx, stop))
             except BaseException as error:  # handed to the caller through the future, as the pool does
                 future.set_exception(error)
             return future

@@ -51,43 +51,47 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
         self._pool = pool
         self._log = request_log or RequestLog(as_json=False)
 
-    def PlanRegrasp(self, request: pb.PlanRegraspRequest, context: grpc.ServicerContext) -> pb.PlanRegraspResponse:
+    def _run(self, plan_request, context: grpc.ServicerContext):
+        """Admit, hand to a worker with the client's deadline, wait; raises PlanningError."""
+        remaining = context.time_remaining()
+        budget_s = MAX_REQUEST_S if remaining is None else min(remaining, MAX_REQUEST_S)
+        deadline = time.monotonic() + budget_s
+        admission = self._pool.admit()
+        try:
+            context.add_callback(admission.cancel)
+            future = self._pool.submit(plan_request, admission, deadline)
+            try:
+                return future.result(timeout=budget_s + RESULT_SLACK_S)
+            except FutureTimeout:
+                raise DeadlineExceeded("the request did not finish before the deadline") from None
+        finally:
+            admission.release()
+
+    def _handle(self, rpc: str, convert_in, convert_out, request, context: grpc.ServicerContext, log_fields: dict):
         started = time.perf_counter()
         code = grpc.StatusCode.OK
         try:
-            plan_request = convert.request_from_pb(request)
-            remaining = context.time_remaining()
-            budget_s = MAX_REQUEST_S if remaining is None else min(remaining, MAX_REQUEST_S)
-            deadline = time.monotonic() + budget_s
-            admission = self._pool.admit()
-            try:
-                context.add_callback(admission.cancel)
-                future = self._pool.submit(plan_request, admission, deadline)
-                try:
-                    plan = future.result(timeout=budget_s + RESULT_SLACK_S)
-                except FutureTimeout:
-                    raise DeadlineExceeded("the plan did not finish before the deadline") from None
-            finally:
-                admission.release()
-            return convert.plan_to_pb(plan)
+            return convert_out(self._run(convert_in(request), context))
         except PlanningError as error:
             code = status_for(error)
             context.abort(code, str(error))
         except Exception:
             code = grpc.StatusCode.INTERNAL
-            log.exception("PlanRegrasp failed")
+            log.exception("%s failed", rpc)
             context.abort(code, "internal error (logged on the server)")
         finally:
-            self._log.emit(
-                rpc="PlanRegrasp",
-                hand=request.hand,
-                planner=_planner_name(request.planner),
-                model=request.model or "cvae",
-                steps=request.steps,
-                validate=request.validate,
-                status=code.name,
-                ms=round((time.perf_counter() - started) * 1e3, 2),
-            )
+            self._log.emit(rpc=rpc, **log_fields, status=code.name, ms=round((time.perf_counter() - started) * 1e3, 2))
+
+    def PlanRegrasp(self, request: pb.PlanRegraspRequest, context: grpc.ServicerContext) -> pb.PlanRegraspResponse:
+        fields = dict(
+            hand=request.hand, planner=_planner_name(request.planner), model=request.model or "cvae",
+            steps=request.steps, validate=request.validate,
+        )
+        return self._handle("PlanRegrasp", convert.request_from_pb, convert.plan_to_pb, request, context, fields)
+
+    def ValidateTrajectory(self, request: pb.ValidateTrajectoryRequest, context: grpc.ServicerContext) -> pb.ValidationReport:
+        fields = dict(hand=request.hand, waypoints=len(request.waypoints), runs=request.runs)
+        return self._handle("ValidateTrajectory", convert.validate_request_from_pb, convert.validation_to_pb, request, context, fields)
 
     def DescribeHand(self, request: pb.DescribeHandRequest, context: grpc.ServicerContext) -> pb.HandDescription:
         started = time.perf_counter()

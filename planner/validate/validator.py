@@ -8,6 +8,8 @@ of them per call) with the GIL released.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import threading
 import time
 from dataclasses import dataclass
@@ -82,6 +84,10 @@ class Simulation:
     nominal_pose: np.ndarray
 
 
+# 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine.
+ROLLOUT_CHUNK_STEPS = 1000
+
+
 class Validator:
     """Built once per hand at start-up (compiles/caches what it can); safe for concurrent use: fresh MjData per run."""
 
@@ -118,12 +124,15 @@ class Validator:
         runs: int = 3,
         seed: int = 0,
         grasp_type: str | None = None,
+        stop: Callable[[str], None] | None = None,
     ) -> ValidationReport:
         """Simulate ``runs`` perturbed executions of the waypoints (n_waypoints, n_motors), degrees.
 
         grasp_type is accepted for the caller's records; the placement rule is geometric
-        (planner/validate/placement.py) and does not need it.
+        (planner/validate/placement.py) and does not need it. ``stop(where)`` is called between
+        the phases (a rollout runs in C++ and is not interrupted) and raises to abandon the run.
         """
+        stop = stop or (lambda where: None)
         started = time.perf_counter()
         settings = self.settings
         if not 1 <= runs <= settings.max_runs:
@@ -133,7 +142,8 @@ class Validator:
             raise InvalidRequest("waypoints", f"need (n >= 1, {self.hand.n_motors}) motor angles, got {positions.shape}")
         if not obj.geometry_mm:
             raise InvalidRequest("object", f"object {obj.name!r} has no geometry_mm to simulate")
-        sim = self.simulate(obj, positions, range(runs), seed)
+        stop("validation set-up")
+        sim = self.simulate(obj, positions, range(runs), seed, stop)
         scene, lay, plan, models, states, perturbations = (
             sim.scene, sim.layout, sim.schedule, sim.models, sim.states, sim.perturbations
         )
@@ -142,13 +152,26 @@ class Validator:
             self._analyse_run(scene, lay, plan, models[r], states[r], perturbations[r]) for r in range(runs)
         ]
         reports = self._with_margins(scene, lay, plan, models, states, reports)
+        stop("grip margin")
         check = precheck(self.hand, obj, positions, nominal_pose, settings.precheck_penetration_mm)
         return _summarise(reports, check, (time.perf_counter() - started) * 1e3)
 
     # --- simulation ---------------------------------------------------------------------------
 
-    def simulate(self, obj: ObjectConfig, positions_deg: np.ndarray, runs: "range | list[int]", seed: int) -> "Simulation":
-        """Roll out the protocol for the given run indices; also used by the renderer."""
+    def simulate(
+        self,
+        obj: ObjectConfig,
+        positions_deg: np.ndarray,
+        runs: "range | list[int]",
+        seed: int,
+        stop: Callable[[str], None] | None = None,
+    ) -> "Simulation":
+        """Roll out the protocol for the given run indices; also used by the renderer.
+
+        The tracking part runs in chunks of ROLLOUT_CHUNK_STEPS so that ``stop`` (a deadline or
+        a cancellation) is honoured within one chunk's wall time, even on long trajectories.
+        """
+        stop = stop or (lambda where: None)
         settings = self.settings
         positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
         scene = self.scene(obj)
@@ -166,8 +189,12 @@ class Validator:
         ]
         # Two segments: up to the end of the damped settle with the damped models, then on.
         head = self._rollout(damped, states0, plan.control[None, : plan.damped_end])
-        tail = self._rollout(models, head[:, -1], plan.control[None, plan.damped_end :])
-        states = np.concatenate([head, tail], axis=1)
+        parts = [head]
+        for begin in range(plan.damped_end, plan.control.shape[0], ROLLOUT_CHUNK_STEPS):
+            stop("simulation")
+            end = min(begin + ROLLOUT_CHUNK_STEPS, plan.control.shape[0])
+            parts.append(self._rollout(models, parts[-1][:, -1], plan.control[None, begin:end]))
+        states = np.concatenate(parts, axis=1)
         return Simulation(scene, lay, plan, models, states, perturbations, nominal_pose)
 
     def _rollout(self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray) -> np.ndarray:

@@ -66,7 +66,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -76,6 +76,8 @@ class PlanRegraspRequest(_message.Message):
     SIZE_OFFSET_FIELD_NUMBER: _ClassVar[int]
     VALIDATE_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
+    RUNS_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -85,7 +87,9 @@ class PlanRegraspRequest(_message.Message):
     size_offset: float
     validate: bool
     model: str
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ...) -> None: ...
+    runs: int
+    seed: int
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class Waypoint(_message.Message):
     __slots__ = ("positions_deg", "latent")
@@ -120,7 +124,7 @@ class Condition(_message.Message):
     def __init__(self, size_label: _Optional[float] = ..., shape: _Optional[_Union[Shape, str]] = ...) -> None: ...
 
 class PlanRegraspResponse(_message.Message):
-    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms")
+    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation")
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
     PLANNER_FIELD_NUMBER: _ClassVar[int]
@@ -128,6 +132,7 @@ class PlanRegraspResponse(_message.Message):
     ENCODE_CONDITION_FIELD_NUMBER: _ClassVar[int]
     DECODE_CONDITION_FIELD_NUMBER: _ClassVar[int]
     PLAN_MS_FIELD_NUMBER: _ClassVar[int]
+    VALIDATION_FIELD_NUMBER: _ClassVar[int]
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
     metrics: PlanMetrics
     planner: Planner
@@ -135,7 +140,94 @@ class PlanRegraspResponse(_message.Message):
     encode_condition: Condition
     decode_condition: Condition
     plan_ms: float
-    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ...) -> None: ...
+    validation: ValidationReport
+    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ...) -> None: ...
+
+class WaypointContact(_message.Message):
+    __slots__ = ("step", "fingers_in_contact", "n_contacts", "normal_force_n", "displacement_mm", "rotation_deg", "max_displacement_mm")
+    STEP_FIELD_NUMBER: _ClassVar[int]
+    FINGERS_IN_CONTACT_FIELD_NUMBER: _ClassVar[int]
+    N_CONTACTS_FIELD_NUMBER: _ClassVar[int]
+    NORMAL_FORCE_N_FIELD_NUMBER: _ClassVar[int]
+    DISPLACEMENT_MM_FIELD_NUMBER: _ClassVar[int]
+    ROTATION_DEG_FIELD_NUMBER: _ClassVar[int]
+    MAX_DISPLACEMENT_MM_FIELD_NUMBER: _ClassVar[int]
+    step: int
+    fingers_in_contact: _containers.RepeatedScalarFieldContainer[str]
+    n_contacts: int
+    normal_force_n: float
+    displacement_mm: float
+    rotation_deg: float
+    max_displacement_mm: float
+    def __init__(self, step: _Optional[int] = ..., fingers_in_contact: _Optional[_Iterable[str]] = ..., n_contacts: _Optional[int] = ..., normal_force_n: _Optional[float] = ..., displacement_mm: _Optional[float] = ..., rotation_deg: _Optional[float] = ..., max_displacement_mm: _Optional[float] = ...) -> None: ...
+
+class RunReport(_message.Message):
+    __slots__ = ("held", "first_failing_step", "failure_reason", "waypoints", "grip_margin_n", "mass_kg", "friction")
+    HELD_FIELD_NUMBER: _ClassVar[int]
+    FIRST_FAILING_STEP_FIELD_NUMBER: _ClassVar[int]
+    FAILURE_REASON_FIELD_NUMBER: _ClassVar[int]
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
+    GRIP_MARGIN_N_FIELD_NUMBER: _ClassVar[int]
+    MASS_KG_FIELD_NUMBER: _ClassVar[int]
+    FRICTION_FIELD_NUMBER: _ClassVar[int]
+    held: bool
+    first_failing_step: int
+    failure_reason: str
+    waypoints: _containers.RepeatedCompositeFieldContainer[WaypointContact]
+    grip_margin_n: float
+    mass_kg: float
+    friction: float
+    def __init__(self, held: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., grip_margin_n: _Optional[float] = ..., mass_kg: _Optional[float] = ..., friction: _Optional[float] = ...) -> None: ...
+
+class PrecheckReport(_message.Message):
+    __slots__ = ("min_finger_object_distance_mm", "min_finger_finger_distance_mm", "penetrating_steps", "colliding_steps")
+    MIN_FINGER_OBJECT_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
+    MIN_FINGER_FINGER_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
+    PENETRATING_STEPS_FIELD_NUMBER: _ClassVar[int]
+    COLLIDING_STEPS_FIELD_NUMBER: _ClassVar[int]
+    min_finger_object_distance_mm: float
+    min_finger_finger_distance_mm: float
+    penetrating_steps: _containers.RepeatedScalarFieldContainer[int]
+    colliding_steps: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., penetrating_steps: _Optional[_Iterable[int]] = ..., colliding_steps: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class ValidationReport(_message.Message):
+    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms")
+    RUNS_FIELD_NUMBER: _ClassVar[int]
+    HELD_RUNS_FIELD_NUMBER: _ClassVar[int]
+    SUCCESS_FIELD_NUMBER: _ClassVar[int]
+    FIRST_FAILING_STEP_FIELD_NUMBER: _ClassVar[int]
+    FAILURE_REASON_FIELD_NUMBER: _ClassVar[int]
+    GRIP_MARGIN_N_FIELD_NUMBER: _ClassVar[int]
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
+    RUN_REPORTS_FIELD_NUMBER: _ClassVar[int]
+    PRECHECK_FIELD_NUMBER: _ClassVar[int]
+    SIM_MS_FIELD_NUMBER: _ClassVar[int]
+    runs: int
+    held_runs: int
+    success: bool
+    first_failing_step: int
+    failure_reason: str
+    grip_margin_n: float
+    waypoints: _containers.RepeatedCompositeFieldContainer[WaypointContact]
+    run_reports: _containers.RepeatedCompositeFieldContainer[RunReport]
+    precheck: PrecheckReport
+    sim_ms: float
+    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ...) -> None: ...
+
+class ValidateTrajectoryRequest(_message.Message):
+    __slots__ = ("hand", "object", "waypoints", "runs", "seed")
+    HAND_FIELD_NUMBER: _ClassVar[int]
+    OBJECT_FIELD_NUMBER: _ClassVar[int]
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
+    RUNS_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
+    hand: str
+    object: ObjectSpec
+    waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
+    runs: int
+    seed: int
+    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class DescribeHandRequest(_message.Message):
     __slots__ = ("hand",)
@@ -176,7 +268,7 @@ class ObjectConfiguration(_message.Message):
     def __init__(self, id: _Optional[int] = ..., name: _Optional[str] = ..., shape: _Optional[_Union[Shape, str]] = ..., dimensions_mm: _Optional[_Iterable[float]] = ..., size_label: _Optional[float] = ..., opposition_width_mm: _Optional[float] = ..., material: _Optional[str] = ..., in_training: _Optional[bool] = ..., library_grasps: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class HandDescription(_message.Message):
-    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps")
+    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps", "max_runs")
     HAND_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
     MOTORS_FIELD_NUMBER: _ClassVar[int]
@@ -190,6 +282,7 @@ class HandDescription(_message.Message):
     SIZE_LABEL_MIN_FIELD_NUMBER: _ClassVar[int]
     SIZE_LABEL_MAX_FIELD_NUMBER: _ClassVar[int]
     MAX_STEPS_FIELD_NUMBER: _ClassVar[int]
+    MAX_RUNS_FIELD_NUMBER: _ClassVar[int]
     hand: str
     description: str
     motors: _containers.RepeatedCompositeFieldContainer[Motor]
@@ -203,4 +296,5 @@ class HandDescription(_message.Message):
     size_label_min: float
     size_label_max: float
     max_steps: int
-    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ...) -> None: ...
+    max_runs: int
+    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ..., max_runs: _Optional[int] = ...) -> None: ...

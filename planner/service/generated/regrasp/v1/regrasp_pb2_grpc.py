@@ -44,6 +44,11 @@ class RegraspPlannerStub:
                 request_serializer=regrasp_dot_v1_dot_regrasp__pb2.DescribeHandRequest.SerializeToString,
                 response_deserializer=regrasp_dot_v1_dot_regrasp__pb2.HandDescription.FromString,
                 _registered_method=True)
+        self.ValidateTrajectory = channel.unary_unary(
+                '/regrasp.v1.RegraspPlanner/ValidateTrajectory',
+                request_serializer=regrasp_dot_v1_dot_regrasp__pb2.ValidateTrajectoryRequest.SerializeToString,
+                response_deserializer=regrasp_dot_v1_dot_regrasp__pb2.ValidationReport.FromString,
+                _registered_method=True)
 
 
 class RegraspPlannerServicer:
@@ -65,6 +70,14 @@ class RegraspPlannerServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ValidateTrajectory(self, request, context):
+        """Simulates waypoints a client sends on the hand holding the object (MuJoCo) and reports
+        whether the object stays held; the same check as PlanRegrasp with validate = true.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_RegraspPlannerServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -77,6 +90,11 @@ def add_RegraspPlannerServicer_to_server(servicer, server):
                     servicer.DescribeHand,
                     request_deserializer=regrasp_dot_v1_dot_regrasp__pb2.DescribeHandRequest.FromString,
                     response_serializer=regrasp_dot_v1_dot_regrasp__pb2.HandDescription.SerializeToString,
+            ),
+            'ValidateTrajectory': grpc.unary_unary_rpc_method_handler(
+                    servicer.ValidateTrajectory,
+                    request_deserializer=regrasp_dot_v1_dot_regrasp__pb2.ValidateTrajectoryRequest.FromString,
+                    response_serializer=regrasp_dot_v1_dot_regrasp__pb2.ValidationReport.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -133,6 +151,33 @@ class RegraspPlanner:
             '/regrasp.v1.RegraspPlanner/DescribeHand',
             regrasp_dot_v1_dot_regrasp__pb2.DescribeHandRequest.SerializeToString,
             regrasp_dot_v1_dot_regrasp__pb2.HandDescription.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ValidateTrajectory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/regrasp.v1.RegraspPlanner/ValidateTrajectory',
+            regrasp_dot_v1_dot_regrasp__pb2.ValidateTrajectoryRequest.SerializeToString,
+            regrasp_dot_v1_dot_regrasp__pb2.ValidationReport.FromString,
             options,
             channel_credentials,
             insecure,
