@@ -1,0 +1,136 @@
+"""The optimiser's inputs and outputs as frozen values: weights, settings, report, path.
+
+Units of the weights: the cost is a sum of squared residuals, each in its own unit, so a weight
+is "cost per unit squared" of its term (per deg², mm² or latent unit²). The defaults were chosen
+on the paper-protocol benchmark (python -m planner.bench.optimise): with them the jump terms and
+the aperture term of a typical straight line are of the same order (about 1e3 each), and the
+prior and collision terms act as guards (about 1e1-1e2). Aperture 4 -> 10 took the median
+aperture deviation from 0.50x to 0.32x the straight line's at the same max-jump ratio (0.56x).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from planner.errors import InvalidRequest
+
+METHODS = ("osqp", "ipopt")
+
+
+@dataclass(frozen=True)
+class OptimiserWeights:
+    """Weights of the latent-waypoint objective; every one finite and >= 0 (0 switches a term off).
+
+    joint_jump: per deg² of sum_i ||q_{i+1} - q_i||² (all N jumps).
+    max_jump:   per deg² of max_i ||q_{i+1} - q_i||², through a slack s >= every squared jump,
+                so no single step dominates; 0 drops the slack and its constraints.
+    aperture:   per mm² of sum over interior waypoints and opposing fingers of (D - D*)², D the
+                thumb-to-fingertip distance, D* its linear blend between the endpoints' values.
+    prior:      per latent unit² of sum over interior waypoints of ||z_i||² (the N(0, I) prior's
+                negative log density up to a factor 2): keeps waypoints where the CVAE saw data.
+    collision:  per mm² of sum of squared penetrations deeper than the endpoints' own (finger-
+                object and finger-finger; see planner/optimise/collision.py for why "deeper").
+    """
+
+    joint_jump: float = 1.0
+    max_jump: float = 2.0
+    aperture: float = 10.0
+    prior: float = 10.0
+    collision: float = 2.0
+
+    def validated(self, field_prefix: str = "weights") -> "OptimiserWeights":
+        """self, or InvalidRequest naming the first negative or non-finite weight."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be a number, got {type(value).__name__}")
+            if not math.isfinite(value) or value < 0:
+                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be finite and >= 0, got {value}")
+        return self
+
+
+# Grasp types whose thumb opposes more than the index. Empty by default: the issue's default is
+# thumb-index for every type, which is also what the plan metrics measure.
+DEFAULT_OPPOSING: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+
+@dataclass(frozen=True)
+class OptimiserSettings:
+    """How the problem is solved. Lengths in the latent space are in latent units (the CVAE's
+    N(0, I) coordinates); the trust region is a box (infinity norm) on each SQP step."""
+
+    method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": CasADi nlpsol reference
+    max_iterations: int = 25  # SQP iterations (QPs solved, accepted or rejected steps)
+    trust_radius: float = 0.3  # initial trust-region half width, latent units
+    min_trust_radius: float = 1e-4  # below this the SQP stops (converged: no step helps)
+    max_trust_radius: float = 1.0
+    relative_tolerance: float = 1e-4  # stop when the predicted decrease < this x the cost
+    limit_tolerance_deg: float = 0.05  # a trial step may exceed a (linearised) motor limit by this much
+    osqp_eps: float = 1e-4  # OSQP eps_abs = eps_rel (with polishing, which makes the active set exact)
+    ipopt_tolerance: float = 1e-6
+    ipopt_max_iterations: int = 300  # method "ipopt" only
+    # (grasp type, opposing fingers) pairs; types not named oppose the thumb with default_opposing.
+    opposing: tuple[tuple[str, tuple[str, ...]], ...] = DEFAULT_OPPOSING
+    default_opposing: tuple[str, ...] = ("index",)
+    # Finger pairs of the finger-finger collision term (and the reported minimum). The thumb is
+    # the finger that crosses the others during a regrasp; neighbouring fingers move together.
+    finger_pairs: tuple[tuple[str, str], ...] = (
+        ("thumb", "index"),
+        ("thumb", "middle"),
+        ("thumb", "ring"),
+        ("thumb", "little"),
+    )
+
+    def opposing_for(self, grasp_type: str | None) -> tuple[str, ...]:
+        for name, fingers in self.opposing:
+            if name == grasp_type:
+                return tuple(fingers)
+        return tuple(self.default_opposing)
+
+    def validated(self, field_prefix: str = "settings") -> "OptimiserSettings":
+        if self.method not in METHODS:
+            raise InvalidRequest(f"{field_prefix}.method", f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        for name in ("trust_radius", "min_trust_radius", "max_trust_radius", "relative_tolerance", "osqp_eps", "ipopt_tolerance"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidRequest(f"{field_prefix}.{name}", f"must be finite and > 0, got {value}")
+        if not self.min_trust_radius <= self.trust_radius <= self.max_trust_radius:
+            raise InvalidRequest(f"{field_prefix}.trust_radius", "need min_trust_radius <= trust_radius <= max_trust_radius")
+        if not (math.isfinite(self.limit_tolerance_deg) and self.limit_tolerance_deg >= 0):
+            raise InvalidRequest(f"{field_prefix}.limit_tolerance_deg", "must be finite and >= 0")
+        for name in ("max_iterations", "ipopt_max_iterations"):
+            if getattr(self, name) < 0:
+                raise InvalidRequest(f"{field_prefix}.{name}", "must be >= 0")
+        return self
+
+
+@dataclass(frozen=True)
+class SolverReport:
+    """What the solver did; cost dicts have one entry per term (OptimiserWeights names) and "total"."""
+
+    method: str
+    # converged | max_iterations | cancelled | no_improvement | failed. "failed": OSQP returned a
+    # status other than solved, or IPOPT did not succeed; the plan is then the straight line
+    # unless the SQP had already accepted decreasing steps (fell_back_to_linear tells which).
+    status: str
+    iterations: int
+    converged: bool
+    fell_back_to_linear: bool  # True: positions are the straight line (Algorithm 1)
+    cost_before: dict[str, float]  # the straight line's
+    cost_after: dict[str, float]  # the returned plan's
+    solve_ms: float
+    min_finger_object_distance_mm: float  # along the returned plan; +inf when the object has no geometry
+    min_finger_finger_distance_mm: float  # over settings.finger_pairs along the returned plan
+    accepted_steps: int = 0
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class OptimisedPath:
+    latent: np.ndarray  # (steps + 1, latent_dim); z_0, z_N the encoded ends, fixed
+    positions_deg: np.ndarray  # (steps + 1, n_motors), decoded under the decode condition
+    report: SolverReport
+    extras: dict = field(default_factory=dict)

@@ -1,0 +1,118 @@
+"""CasADi functions of the decoder, built once per synergy and cached.
+
+The decoder is small (2 -> 64 -> 64 -> 9 tanh MLP): one batched CasADi call gives all waypoints'
+postures and exact Jacobians in about 0.26 ms, while building the graph and the Function costs
+milliseconds, so they are built once per synergy (and per number of waypoints) and cached.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from typing import NamedTuple
+
+import casadi
+import numpy as np
+import numpy.typing as npt
+
+from planner.synergy.exported import ExportedCVAE
+
+
+class DecodedBatch(NamedTuple):
+    positions_deg: np.ndarray  # (m, n_motors)
+    jacobians_deg_per_latent: np.ndarray  # (m, n_motors, latent_dim): d q_i / d z_i
+
+
+class DecoderFunctions:
+    """decode(z, c) -> q and decode_with_jacobian(z, c) -> (q, dq_dz), scalar and mapped over m waypoints."""
+
+    def __init__(self, synergy: ExportedCVAE) -> None:
+        self.latent_dim = synergy.latent_dim
+        self.condition_dim = synergy.condition_dim
+        self.decode: casadi.Function = synergy.casadi_decoder
+        z = casadi.SX.sym("z", synergy.latent_dim)
+        c = casadi.SX.sym("c", synergy.condition_dim)
+        q = self.decode(z, c)
+        self.n_motors = int(q.shape[0])
+        self.decode_with_jacobian = casadi.Function(
+            "decode_with_jacobian", [z, c], [q, casadi.jacobian(q, z)], ["z", "c"], ["q", "dq_dz"]
+        )
+        # The decoder's own weights (the symbolic graph above is built by the synergy itself).
+        self._mlp = synergy.decoder
+        self._std_deg = np.asarray(synergy.std_deg, dtype=np.float64)
+        self._mean_deg = np.asarray(synergy.mean_deg, dtype=np.float64)
+        self._mapped: dict[int, casadi.Function] = {}
+        self._lock = threading.Lock()
+
+    def mapped(self, m: int) -> casadi.Function:
+        """decode_batch(Z, c) -> (Q, dQ_dz_0, .., dQ_dz_{d-1}) for Z (latent_dim, m), c (condition_dim, 1).
+
+        An MX graph on the whole batch: each layer is one dense (64 x m) product, and because
+        waypoint i's posture depends on z_i only, the Jacobian's d blocks per waypoint come from
+        d forward directional derivatives seeded on one latent coordinate of every waypoint at
+        once (casadi.jtimes). Five to seven times faster than an SX map of the per-waypoint
+        Jacobian (0.26 ms against 1.9 ms for 9 waypoints on the 2-core machine).
+        """
+        with self._lock:
+            function = self._mapped.get(m)
+            if function is None:
+                function = self._build_batch(m)
+                self._mapped[m] = function
+            return function
+
+    def _build_batch(self, m: int) -> casadi.Function:
+        z = casadi.MX.sym("z", self.latent_dim, m)
+        c = casadi.MX.sym("c", self.condition_dim)
+        h = casadi.vertcat(z, casadi.repmat(c, 1, m))
+        last = len(self._mlp.weights) - 1
+        for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
+            h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
+            if k < last:
+                h = casadi.tanh(h)
+        q = h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
+        derivatives = []
+        for j in range(self.latent_dim):
+            seed = np.zeros((self.latent_dim, m))
+            seed[j] = 1.0
+            derivatives.append(casadi.jtimes(q, z, casadi.DM(seed)))
+        names = [f"dq_dz{j}" for j in range(self.latent_dim)]
+        return casadi.Function("decode_batch", [z, c], [q, *derivatives], ["z", "c"], ["q", *names])
+
+    def batch(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> DecodedBatch:
+        """Positions and exact Jacobians for latent (m, latent_dim) under one condition."""
+        z = np.asarray(latent, dtype=np.float64)
+        m = z.shape[0]
+        q, *derivatives = self.mapped(m)(z.T, np.asarray(condition, dtype=np.float64))
+        positions = np.asarray(q).T
+        jacobians = np.stack([np.asarray(dq).T for dq in derivatives], axis=-1)  # (m, n_motors, d)
+        return DecodedBatch(np.ascontiguousarray(positions), np.ascontiguousarray(jacobians))
+
+
+class _Cache:
+    """Per-synergy DecoderFunctions, dropped when the synergy is garbage collected.
+
+    ExportedCVAE holds numpy arrays and so is not hashable; the cache keys on id() and a
+    weakref.finalize removes the entry before that id can be reused.
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[int, DecoderFunctions] = {}
+        self._lock = threading.Lock()
+
+    def get(self, synergy: ExportedCVAE) -> DecoderFunctions:
+        key = id(synergy)
+        with self._lock:
+            functions = self._entries.get(key)
+            if functions is None:
+                functions = DecoderFunctions(synergy)
+                self._entries[key] = functions
+                weakref.finalize(synergy, self._entries.pop, key, None)
+            return functions
+
+
+_CACHE = _Cache()
+
+
+def decoder_functions(synergy: ExportedCVAE) -> DecoderFunctions:
+    """The cached CasADi functions of ``synergy`` (built on first use)."""
+    return _CACHE.get(synergy)

@@ -1,0 +1,161 @@
+"""optimise_path: the pure entry point the service's OPTIMISED planner calls."""
+
+from __future__ import annotations
+
+import threading
+import time
+import weakref
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from planner.errors import InvalidRequest
+from planner.hands import Hand
+from planner.kinematics import HandKinematics
+from planner.kinematics.placement import object_shape
+from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
+from planner.optimise.decoder import decoder_functions
+from planner.optimise.problem import Iterate, build_problem, min_distances_mm
+from planner.optimise.reference import solve_ipopt
+from planner.optimise.sqp import solve_sqp
+from planner.optimise.terms import KinematicTerms
+from planner.synergy.exported import ExportedCVAE
+from planner.types import ObjectConfig, frozen_array
+
+
+class _TermsCache:
+    """KinematicTerms per (hand kinematics, finger pairs, object shape): copying the collision
+    model and registering ~80 pairs costs about a millisecond, so it is done once per object."""
+
+    def __init__(self) -> None:
+        self._entries: dict[tuple, KinematicTerms] = {}
+        self._lock = threading.Lock()
+
+    def get(self, kinematics: HandKinematics, finger_pairs: tuple, obj: ObjectConfig | None) -> KinematicTerms:
+        has_shape = obj is not None and bool(obj.geometry_mm)
+        shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis) if has_shape else None
+        key = (id(kinematics), tuple(finger_pairs), shape_key)
+        with self._lock:
+            terms = self._entries.get(key)
+            if terms is None:
+                geometry = object_shape(obj)[0] if has_shape else None
+                terms = KinematicTerms(kinematics, finger_pairs, geometry)
+                if not any(k[0] == key[0] for k in self._entries):
+                    weakref.finalize(kinematics, self._drop, key[0])
+                self._entries[key] = terms
+            return terms
+
+    def _drop(self, kinematics_id: int) -> None:
+        with self._lock:
+            for key in [k for k in self._entries if k[0] == kinematics_id]:
+                del self._entries[key]
+
+
+_TERMS = _TermsCache()
+
+
+def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig | None) -> KinematicTerms:
+    return _TERMS.get(hand.kinematics, settings.finger_pairs, obj)
+
+
+def _vector(values: npt.ArrayLike, size: int, field: str) -> np.ndarray:
+    array = np.asarray(values, dtype=np.float64)
+    if array.shape != (size,):
+        raise InvalidRequest(field, f"expected {size} values, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidRequest(field, "non-finite value")
+    return array
+
+
+def optimise_path(
+    hand: Hand,
+    synergy: ExportedCVAE,
+    obj: ObjectConfig | None,
+    initial_deg: npt.ArrayLike,
+    target_deg: npt.ArrayLike,
+    encode_condition: npt.ArrayLike,
+    decode_condition: npt.ArrayLike,
+    steps: int,
+    weights: OptimiserWeights = OptimiserWeights(),
+    settings: OptimiserSettings = OptimiserSettings(),
+    initial_grasp_type: str | None = None,
+    target_grasp_type: str | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> OptimisedPath:
+    """Latent waypoints z_1..z_{N-1} optimised from the straight line (Algorithm 1).
+
+    The result is never worse than the straight line on the objective of planner/optimise/
+    problem.py: only decreasing steps are accepted, and a failed or non-improving solve returns
+    the straight line with fell_back_to_linear = True. Deterministic for the same inputs.
+    should_stop is polled once per iteration; when it returns True the best iterate so far is
+    returned with status "cancelled".
+    """
+    started = time.perf_counter()
+    weights = weights.validated("weights")
+    settings = settings.validated("settings")
+    if steps < 1:
+        raise InvalidRequest("steps", f"must be >= 1, got {steps}")
+    initial = _vector(initial_deg, hand.n_motors, "initial")
+    target = _vector(target_deg, hand.n_motors, "target")
+    encode_c = _vector(encode_condition, synergy.condition_dim, "encode_condition")
+    decode_c = _vector(decode_condition, synergy.condition_dim, "decode_condition")
+
+    functions = decoder_functions(synergy)
+    terms = kinematic_terms(hand, settings, obj)
+    z_first = synergy.encode(initial, encode_c)
+    z_last = synergy.encode(target, encode_c)
+    scratch = terms.scratch()  # per request: pin.Data and GeometryData are not shared between threads
+    problem = build_problem(
+        terms, functions, obj, z_first, z_last, decode_c, steps, weights, settings,
+        hand.lower_deg, hand.upper_deg, initial_grasp_type, target_grasp_type, scratch,
+    )
+    extras: dict = {}
+    if settings.method == "osqp":
+        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch)
+        start, best, iterations = sqp.start, sqp.best, sqp.iterations
+        status, converged, message = sqp.status, sqp.converged, sqp.message
+        failed = status == "failed"
+        extras["accepted_steps"] = sqp.accepted_steps
+    else:
+        ipopt = solve_ipopt(problem, functions, terms, settings, should_stop, scratch)
+        start, best, iterations = ipopt.start, ipopt.best, ipopt.iterations
+        converged = ipopt.success
+        failed = not ipopt.success and not ipopt.cancelled
+        status = "cancelled" if ipopt.cancelled else ("converged" if ipopt.success else "failed")
+        message = f"IPOPT {ipopt.status}"
+        extras.update(ipopt_ms=ipopt.ipopt_ms, callback_evaluations=ipopt.callback_evaluations)
+
+    improved = best.costs["total"] < start.costs["total"]
+    fell_back = False
+    chosen: Iterate = best
+    if failed and not improved:
+        fell_back, chosen = True, start
+    elif not improved or (settings.method == "ipopt" and failed):
+        # IPOPT's point after a failure is not a trusted optimum; nor is any non-improvement.
+        fell_back, chosen = True, start
+        if status not in ("failed", "cancelled"):
+            status = "no_improvement"
+    if fell_back:
+        message = (message + "; " if message else "") + "returned the straight line"
+    min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
+    report = SolverReport(
+        method=settings.method,
+        status=status,
+        iterations=iterations,
+        converged=converged,
+        fell_back_to_linear=fell_back,
+        cost_before=dict(start.costs),
+        cost_after=dict(chosen.costs),
+        solve_ms=(time.perf_counter() - started) * 1e3,
+        min_finger_object_distance_mm=min_object,
+        min_finger_finger_distance_mm=min_finger,
+        accepted_steps=int(extras.get("accepted_steps", 0)),
+        message=message,
+    )
+    return OptimisedPath(
+        latent=frozen_array(problem.full_latent(chosen.latent)),
+        positions_deg=frozen_array(chosen.positions_deg),
+        report=report,
+        extras=extras,
+    )

@@ -1,0 +1,419 @@
+"""The latent-waypoint problem: built once per request, evaluated at iterates, linearised into QPs.
+
+Variables: the interior waypoints Z = (z_1 .. z_{N-1}), flattened waypoint-major (z_1 first);
+z_0 and z_N are the encoded grasps and stay fixed. With q_i = decode(z_i, c') the objective is
+
+    f(Z) = w_jump  sum_{i<N} ||q_{i+1} - q_i||²                     (deg²)
+         + w_max   max_{i<N} ||q_{i+1} - q_i||²                     (deg², via a slack s)
+         + w_ap    sum_{0<i<N} sum_f (D_f(q_i) - D*_{f,i})²          (mm²)
+         + w_prior sum_{0<i<N} ||z_i||²                              (latent units²)
+         + w_coll  sum_{0<i<N} sum_pairs max(0, d*_p - d_p(q_i))²    (mm²)
+
+subject to lower' <= q_i <= upper' for the interior waypoints, lower'/upper' the motor limits
+widened to the straight line's own range (the fixed ends are decoded and may sit past a
+limit; a bound the straight line itself breaks would leave no feasible start).
+
+D_f is the thumb-to-f fingertip distance (Pinocchio), D*_{f,i} its linear blend between the
+decoded ends. The collision thresholds d*_p are explained in ``collision_thresholds_mm``.
+
+All terms but the max are sums of squared residuals r(Z), so Gauss-Newton applies: the QP at an
+iterate minimises ||r + J dZ||² + w_max s over (dZ, s) with s >= g_i + grad g_i dZ (g_i the
+squared jumps), the limits linearised through dq/dz, and a box trust region on dZ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from planner.kinematics.placement import grasp_frame, object_shape
+from planner.optimise.config import OptimiserSettings, OptimiserWeights
+from planner.optimise.decoder import DecoderFunctions
+from planner.optimise.terms import FINGER_FINGER, FINGER_OBJECT, KinematicTerms, object_placements_blended
+from planner.types import ObjectConfig
+
+TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision")
+
+
+@dataclass(frozen=True, eq=False)
+class PathProblem:
+    """Everything fixed for one request. Shapes: N = steps, m = N - 1 interior waypoints."""
+
+    steps: int
+    latent_dim: int
+    n_motors: int
+    z_first: np.ndarray  # (latent_dim,)
+    z_last: np.ndarray
+    q_first_deg: np.ndarray  # (n_motors,), decoded under decode_condition
+    q_last_deg: np.ndarray
+    decode_condition: np.ndarray
+    weights: OptimiserWeights
+    lower_deg: np.ndarray  # (n_motors,), effective bounds (see module docstring)
+    upper_deg: np.ndarray
+    aperture_tips: tuple[int, ...]  # indices into the fingertips of the opposing fingers
+    thumb_tip: int
+    aperture_targets_mm: np.ndarray  # (m, n_aperture)
+    all_object_placements: tuple[pin.SE3 | None, ...]  # (N + 1,) object pose in the palm per waypoint
+    thresholds_mm: np.ndarray  # (m, n_pairs): penetration below this is penalised
+    z_line: np.ndarray  # (m, latent_dim): the straight line's interior waypoints
+    # Scales of the QP only (the objective is unchanged): OSQP's ADMM converges in ~10x fewer
+    # iterations when the QP's cost is O(1) and the slack is in units of the line's largest
+    # squared jump rather than in deg² (measured: 500-900 -> 50-100 iterations).
+    cost_scale: float = 1.0  # the straight line's total cost
+    slack_scale_deg2: float = 1.0  # the straight line's largest squared jump
+    end_distances_mm: np.ndarray | None = None  # (2, n_pairs) at the two ends
+    line: "Iterate | None" = None  # the straight line evaluated (the solvers' start)
+
+    @property
+    def object_placements(self) -> tuple[pin.SE3 | None, ...]:
+        return self.all_object_placements[1:-1]
+
+    @property
+    def n_interior(self) -> int:
+        return self.steps - 1
+
+    @property
+    def n_variables(self) -> int:
+        return self.n_interior * self.latent_dim
+
+    @property
+    def uses_slack(self) -> bool:
+        return self.weights.max_jump > 0
+
+    @property
+    def uses_collision(self) -> bool:
+        return self.weights.collision > 0
+
+    def times(self) -> np.ndarray:
+        return np.arange(self.steps + 1, dtype=np.float64) / self.steps
+
+    def full_latent(self, interior: np.ndarray) -> np.ndarray:
+        return np.vstack([self.z_first, np.reshape(interior, (self.n_interior, self.latent_dim)), self.z_last])
+
+
+class Iterate(NamedTuple):
+    """The problem evaluated at one Z, with every derivative the QP needs."""
+
+    latent: np.ndarray  # (m, latent_dim) interior
+    positions_deg: np.ndarray  # (N + 1, n_motors), ends included
+    dq_dz: np.ndarray  # (m, n_motors, latent_dim)
+    jumps_deg: np.ndarray  # (N, n_motors)
+    kinematic_residuals: np.ndarray  # (m, n_aperture + n_pairs), weighted
+    kinematic_jacobian: np.ndarray  # (m, n_aperture + n_pairs, n_motors), weighted, d/d q_i
+    distances_mm: np.ndarray  # (m, n_pairs)
+    costs: dict[str, float]
+
+
+class LeastSquares(NamedTuple):
+    residuals: np.ndarray  # (n_res,) weighted
+    jacobian: np.ndarray  # (n_res, n_variables)
+    jump_jacobians: np.ndarray  # (N, n_motors, n_variables): d jump_i / d Z
+
+
+class QpMatrices(NamedTuple):
+    """min 1/2 x'Px + q'x  s.t.  l <= Ax <= u;  x = (dZ, s) (s only when the slack is used). Dense."""
+
+    P: np.ndarray
+    q: np.ndarray
+    A: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+
+
+def collision_thresholds_mm(end_distances_mm: np.ndarray, n_interior: int) -> np.ndarray:
+    """d*_p = min(0, d_p at the start, d_p at the end), the same for every interior waypoint.
+
+    The recorded grasps close 10-50 mm tighter than the object (the operator squeezed; the
+    kinematic model has rigid capsules), and the decoder under the -0.5 size offset tighter
+    still, so both ends already "penetrate" the object, and some finger pairs touch. A term
+    penalising all penetration would fight the grasps themselves and pull the fingers open
+    mid-regrasp (the object would drop). Penalising only penetration deeper than the deeper of
+    the two ends keeps what the grasps do and catches what a regrasp must not do: a finger
+    clear of the object (or of another finger) at both ends sweeping through it on the way.
+    end_distances_mm: (2, n_pairs), rows the start and the end.
+    """
+    threshold = np.minimum(0.0, np.min(end_distances_mm, axis=0))
+    threshold = np.where(np.isfinite(threshold), threshold, 0.0)
+    return np.tile(threshold, (n_interior, 1))
+
+
+def build_problem(
+    terms: KinematicTerms,
+    functions: DecoderFunctions,
+    obj: ObjectConfig | None,
+    z_first: np.ndarray,
+    z_last: np.ndarray,
+    decode_condition: np.ndarray,
+    steps: int,
+    weights: OptimiserWeights,
+    settings: OptimiserSettings,
+    lower_deg: np.ndarray,
+    upper_deg: np.ndarray,
+    initial_grasp_type: str | None = None,
+    target_grasp_type: str | None = None,
+    scratch=None,
+) -> PathProblem:
+    """The request's fixed data: decoded ends, aperture targets, object poses, bounds."""
+    scratch = terms.scratch() if scratch is None else scratch
+    times = np.arange(steps + 1, dtype=np.float64) / steps
+    z_line = (1.0 - times[:, None]) * z_first + times[:, None] * z_last
+    ends = functions.batch(np.vstack([z_first, z_last]), decode_condition).positions_deg
+    line = functions.batch(z_line, decode_condition).positions_deg
+
+    tip_names = terms.tip_names
+    opposing_first = settings.opposing_for(initial_grasp_type)
+    opposing_last = settings.opposing_for(target_grasp_type)
+    aperture_names = tuple(dict.fromkeys(opposing_first + opposing_last))
+    unknown = [n for n in aperture_names if n not in tip_names or n == "thumb"]
+    if unknown:
+        raise ValueError(f"opposing fingers {unknown}: valid: {', '.join(t for t in tip_names if t != 'thumb')}")
+    thumb = tip_names.index("thumb")
+    aperture_tips = tuple(tip_names.index(n) for n in aperture_names)
+
+    end_values = terms.evaluate(ends, distances=False, scratch=scratch)
+    end_apertures = np.linalg.norm(
+        end_values.tips_m[:, aperture_tips, :] - end_values.tips_m[:, [thumb], :], axis=-1
+    ) * 1000.0  # (2, n_aperture)
+    interior_t = times[1:-1, None]
+    aperture_targets = (1.0 - interior_t) * end_apertures[0] + interior_t * end_apertures[1]
+
+    # The object sits in the grasp frame of each end (placement.py: midway between the thumb and
+    # its opposing fingers) and moves between the two on the SE(3) geodesic, one fixed pose per
+    # waypoint. Fixed per waypoint, not re-placed from each iterate's fingertips: a pose that
+    # followed the iterate would move the object out of the way of a sweeping finger, and the
+    # distance gradient would need the object's motion as well.
+    placements: tuple[pin.SE3 | None, ...] = (None,) * (steps + 1)
+    end_placements: list[pin.SE3 | None] = [None, None]
+    if obj is not None and obj.geometry_mm and terms.object_index >= 0:
+        _, in_frame = object_shape(obj)
+        frames = [
+            grasp_frame(end_values.tips_m[0], tip_names, opposing_first).placement,
+            grasp_frame(end_values.tips_m[1], tip_names, opposing_last).placement,
+        ]
+        blended = object_placements_blended(frames[0], frames[1], times)
+        placements = tuple(f * in_frame for f in blended)
+        end_placements = [placements[0], placements[-1]]
+    end_distances = terms.evaluate(ends, end_placements, scratch=scratch).distances_mm
+    thresholds = collision_thresholds_mm(end_distances, steps - 1)
+
+    problem = PathProblem(
+        steps=steps,
+        latent_dim=functions.latent_dim,
+        n_motors=functions.n_motors,
+        z_first=np.asarray(z_first, dtype=np.float64),
+        z_last=np.asarray(z_last, dtype=np.float64),
+        q_first_deg=ends[0],
+        q_last_deg=ends[1],
+        decode_condition=np.asarray(decode_condition, dtype=np.float64),
+        weights=weights,
+        lower_deg=np.minimum(lower_deg, line.min(axis=0)),
+        upper_deg=np.maximum(upper_deg, line.max(axis=0)),
+        aperture_tips=aperture_tips,
+        thumb_tip=thumb,
+        aperture_targets_mm=aperture_targets,
+        all_object_placements=placements,
+        thresholds_mm=thresholds,
+        z_line=z_line[1:-1].copy(),
+    )
+    line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
+    start = evaluate(problem, functions, terms, problem.z_line, scratch)
+    return dataclasses.replace(
+        problem,
+        cost_scale=max(start.costs["total"], 1e-9),
+        slack_scale_deg2=max(float(line_jumps.max()), 1e-9),
+        end_distances_mm=end_distances,
+        line=start,
+    )
+
+
+def kinematic_residuals(
+    problem: PathProblem, terms: KinematicTerms, positions_deg: np.ndarray, scratch=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Pinocchio/coal residuals at interior postures (m, n_motors), weighted.
+
+    Returns (residuals (m, n_ap + n_pairs), d residuals / d q_i (m, n_ap + n_pairs, n_motors),
+    distances_mm (m, n_pairs)). Aperture residuals sqrt(w_ap) (D - D*), then penetration
+    residuals sqrt(w_coll) max(0, d* - d).
+    """
+    w = problem.weights
+    use_collision = problem.uses_collision
+    values = terms.evaluate(
+        positions_deg,
+        problem.object_placements,
+        gradient_below_mm=problem.thresholds_mm if use_collision else None,
+        scratch=scratch,
+        distances=use_collision,
+        tips=(problem.thumb_tip, *problem.aperture_tips),
+    )
+    thumb = problem.thumb_tip
+    tips = list(problem.aperture_tips)
+    difference = values.tips_m[:, tips, :] - values.tips_m[:, [thumb], :]  # (m, n_ap, 3)
+    length = np.linalg.norm(difference, axis=-1)  # metres
+    unit = np.divide(difference, length[..., None], out=np.zeros_like(difference), where=length[..., None] > 0)
+    d_difference = values.tip_jacobians_m_per_deg[:, tips] - values.tip_jacobians_m_per_deg[:, [thumb]]
+    aperture_grad = 1000.0 * np.einsum("mac,macn->man", unit, d_difference)
+    root_ap = np.sqrt(w.aperture)
+    aperture_res = root_ap * (1000.0 * length - problem.aperture_targets_mm)
+
+    n_pairs = problem.thresholds_mm.shape[1]
+    m = positions_deg.shape[0]
+    if use_collision:
+        root_c = np.sqrt(w.collision)
+        shortfall = problem.thresholds_mm - values.distances_mm
+        active = shortfall > 0
+        penetration_res = root_c * np.where(active, shortfall, 0.0)
+        penetration_grad = -root_c * values.distance_gradients_mm_per_deg * active[..., None]
+    else:
+        penetration_res = np.zeros((m, n_pairs))
+        penetration_grad = np.zeros((m, n_pairs, problem.n_motors))
+    residuals = np.concatenate([aperture_res, penetration_res], axis=1)
+    jacobian = np.concatenate([root_ap * aperture_grad, penetration_grad], axis=1)
+    return residuals, jacobian, values.distances_mm
+
+
+def evaluate(
+    problem: PathProblem, functions: DecoderFunctions, terms: KinematicTerms, interior: np.ndarray, scratch=None
+) -> Iterate:
+    """Decode Z, run Pinocchio/coal on the interior postures, and price every term."""
+    latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
+    decoded = functions.batch(latent, problem.decode_condition)
+    positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
+    jumps = np.diff(positions, axis=0)
+    residuals, jacobian, distances = kinematic_residuals(problem, terms, decoded.positions_deg, scratch)
+    n_ap = len(problem.aperture_tips)
+    w = problem.weights
+    squared_jumps = np.sum(jumps**2, axis=1)
+    costs = {
+        "joint_jump": float(w.joint_jump * squared_jumps.sum()),
+        "max_jump": float(w.max_jump * squared_jumps.max()),
+        "aperture": float(np.sum(residuals[:, :n_ap] ** 2)),
+        "prior": float(w.prior * np.sum(latent**2)),
+        "collision": float(np.sum(residuals[:, n_ap:] ** 2)),
+    }
+    costs["total"] = float(sum(costs[t] for t in TERMS))
+    return Iterate(latent, positions, decoded.jacobians_deg_per_latent, jumps, residuals, jacobian, distances, costs)
+
+
+def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
+    """Stack the weighted residuals r and their Jacobian J = dr/dZ (the chain rule through dq/dz).
+
+    Order: sqrt(w_jump) jumps (N x n_motors), the kinematic residuals (m x (n_ap + n_pairs)),
+    sqrt(w_prior) z (m x latent_dim).
+    """
+    n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
+    w = problem.weights
+    jump_jac = np.zeros((problem.steps, n_motors, n))
+    for k in range(m):  # interior waypoint k + 1 ends jump k and starts jump k + 1
+        cols = slice(k * d, (k + 1) * d)
+        jump_jac[k, :, cols] += it.dq_dz[k]
+        jump_jac[k + 1, :, cols] -= it.dq_dz[k]
+    n_kin = it.kinematic_residuals.shape[1]
+    kin_jac = np.zeros((m, n_kin, n))
+    for k in range(m):
+        kin_jac[k, :, k * d : (k + 1) * d] = it.kinematic_jacobian[k] @ it.dq_dz[k]
+    root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
+    residuals = np.concatenate(
+        [root_j * it.jumps_deg.ravel(), it.kinematic_residuals.ravel(), root_p * it.latent.ravel()]
+    )
+    jacobian = np.vstack(
+        [root_j * jump_jac.reshape(-1, n), kin_jac.reshape(-1, n), root_p * np.eye(n)]
+    )
+    return LeastSquares(residuals, jacobian, jump_jac)
+
+
+def squared_jump_gradients(it: Iterate, ls: LeastSquares) -> tuple[np.ndarray, np.ndarray]:
+    """g_i = ||jump_i||² (N,) and d g_i / d Z (N, n_variables)."""
+    g = np.sum(it.jumps_deg**2, axis=1)
+    grad = 2.0 * np.einsum("ij,ijn->in", it.jumps_deg, ls.jump_jacobians)
+    return g, grad
+
+
+def build_qp(
+    problem: PathProblem, it: Iterate, ls: LeastSquares, radius: float, multipliers: np.ndarray | None = None
+) -> QpMatrices:
+    """The trust-region QP at ``it`` (dense; ``QpPattern`` turns it into OSQP's CSC).
+
+    Scaled: x = (dZ, s / slack_scale_deg2) and the QP's cost is the model's divided by
+    cost_scale, so OSQP's duals are the model's divided by cost_scale too.
+
+    multipliers: the jump constraints' duals (in the model's units) from the previous QP; they add the Gauss-Newton
+    curvature of the squared jumps, sum_i y_i 2 A_i'A_i, to P (the Lagrangian's Hessian, without
+    which the max-jump slack would see a linear model and bounce between trust-region corners).
+    Rows: trust region on dZ (n), [s >= 0 (1)], motor limits (m x n_motors), [jumps (N)].
+    """
+    n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
+    slack = problem.uses_slack
+    nx = n + (1 if slack else 0)
+    J, r = ls.jacobian, ls.residuals
+    P = np.zeros((nx, nx))
+    P[:n, :n] = 2.0 * J.T @ J
+    q = np.zeros(nx)
+    q[:n] = 2.0 * J.T @ r
+    S = problem.slack_scale_deg2
+    rows_A, rows_l, rows_u = [], [], []
+
+    box = np.zeros((nx, nx))
+    box[:n, :n] = np.eye(n)
+    lo_box, hi_box = np.full(nx, -radius), np.full(nx, radius)
+    if slack:
+        box[n, n] = 1.0
+        lo_box[n], hi_box[n] = 0.0, np.inf
+    rows_A.append(box), rows_l.append(lo_box), rows_u.append(hi_box)
+
+    limits = np.zeros((m * n_motors, nx))
+    q_interior = it.positions_deg[1:-1]
+    for k in range(m):
+        limits[k * n_motors : (k + 1) * n_motors, k * d : (k + 1) * d] = it.dq_dz[k]
+    # Never demand a correction a trust region might not allow, only forbid going further out:
+    # a trial point may end up to limit_tolerance_deg past a bound through the linearisation.
+    rows_A.append(limits)
+    rows_l.append(np.minimum((problem.lower_deg - q_interior).ravel(), 0.0))
+    rows_u.append(np.maximum((problem.upper_deg - q_interior).ravel(), 0.0))
+
+    if slack:
+        g, grad_g = squared_jump_gradients(it, ls)
+        jumps = np.zeros((problem.steps, nx))
+        jumps[:, :n] = grad_g
+        jumps[:, n] = -S
+        rows_A.append(jumps), rows_l.append(np.full(problem.steps, -np.inf)), rows_u.append(-g)
+        q[n] = problem.weights.max_jump * S
+        if multipliers is not None:
+            y = np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
+            P[:n, :n] += 2.0 * np.einsum("i,ijn,ijp->np", y, ls.jump_jacobians, ls.jump_jacobians)
+    return QpMatrices(P / problem.cost_scale, q / problem.cost_scale, np.vstack(rows_A), np.concatenate(rows_l), np.concatenate(rows_u))
+
+
+def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.ndarray) -> float:
+    """The Gauss-Newton model of f at Z + step: ||r + J step||² + w_max max_i ||jump_i + A_i step||²."""
+    predicted = ls.residuals + ls.jacobian @ step
+    cost = float(predicted @ predicted)
+    if problem.uses_slack:
+        jumps = it.jumps_deg + ls.jump_jacobians @ step
+        cost += problem.weights.max_jump * float(np.max(np.sum(jumps**2, axis=1)))
+    return cost
+
+
+def limit_excess_deg(problem: PathProblem, positions_deg: np.ndarray) -> float:
+    """How far any interior waypoint is past the effective bounds, degrees (0 inside)."""
+    interior = positions_deg[1:-1]
+    return float(np.max(np.maximum(0.0, np.maximum(problem.lower_deg - interior, interior - problem.upper_deg)), initial=0.0))
+
+
+def min_distances_mm(
+    problem: PathProblem, terms: KinematicTerms, positions_deg: np.ndarray, scratch=None, it: Iterate | None = None
+) -> tuple[float, float]:
+    """(min finger-object, min finger-finger) signed distance along the whole plan, ends included, mm.
+
+    it: the Iterate of these positions, whose interior distances are reused when it has them.
+    """
+    if it is not None and problem.end_distances_mm is not None and np.all(np.isfinite(it.distances_mm)):
+        d = np.vstack([problem.end_distances_mm, it.distances_mm])
+    else:
+        d = terms.evaluate(positions_deg, problem.all_object_placements, scratch=scratch, tips=()).distances_mm
+    ff = d[:, terms.pair_kinds == FINGER_FINGER]
+    fo = d[:, terms.pair_kinds == FINGER_OBJECT]
+    return (float(fo.min()) if fo.size else float("inf"), float(ff.min()) if ff.size else float("inf"))

@@ -1,0 +1,328 @@
+"""The OPTIMISED planner through its pure API, and the pieces it is built from."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.errors import InvalidRequest
+from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
+from planner.optimise.decoder import decoder_functions
+from planner.optimise.path import kinematic_terms
+from planner.optimise.problem import build_problem, build_qp, evaluate, least_squares, squared_jump_gradients
+from planner.optimise.terms import FINGER_OBJECT
+from planner.planning.linear import synergy_line
+from planner.planning.metrics import plan_metrics
+from planner.types import Condition
+
+STEPS = 10
+# (configuration id, initial grasp type, target grasp type): library grasps on four objects.
+PAIRS = [(1, 0, 1), (3, 0, 2), (8, 1, 0), (11, 0, 1), (5, 1, 2), (12, 2, 0)]
+
+
+def _request(ctx, configuration_id: int, a: int, b: int) -> dict:
+    hand = ctx.hand
+    obj = hand.configurations[configuration_id]
+    types = ctx.library.grasp_types_for(configuration_id)
+    a, b = types[a % len(types)], types[b % len(types)]
+    condition = Condition(obj.size_label, obj.shape)
+    return dict(
+        hand=hand,
+        synergy=ctx.synergies["cvae"],
+        obj=obj,
+        initial_deg=ctx.library.lookup(configuration_id, a, "initial").positions_deg,
+        target_deg=ctx.library.lookup(configuration_id, b, "target").positions_deg,
+        encode_condition=condition.vector(hand.shapes),
+        decode_condition=condition.shifted(hand.default_size_offset).vector(hand.shapes),
+        steps=STEPS,
+        initial_grasp_type=a,
+        target_grasp_type=b,
+    )
+
+
+@pytest.fixture(scope="module")
+def requests(ctx) -> list[dict]:
+    return [_request(ctx, *p) for p in PAIRS]
+
+
+@pytest.fixture(scope="module")
+def results(requests):
+    return [optimise_path(**r) for r in requests]
+
+
+def _problem(request: dict, weights: OptimiserWeights = OptimiserWeights()):
+    settings = OptimiserSettings()
+    hand, synergy = request["hand"], request["synergy"]
+    functions = decoder_functions(synergy)
+    terms = kinematic_terms(hand, settings, request["obj"])
+    problem = build_problem(
+        terms, functions, request["obj"],
+        synergy.encode(request["initial_deg"], request["encode_condition"]),
+        synergy.encode(request["target_deg"], request["encode_condition"]),
+        request["decode_condition"], request["steps"], weights, settings,
+        hand.lower_deg, hand.upper_deg, request["initial_grasp_type"], request["target_grasp_type"],
+    )
+    return problem, functions, terms
+
+
+def test_optimised_path_has_steps_plus_one_waypoints_and_keeps_the_encoded_ends(requests, results):
+    for request, result in zip(requests, results):
+        synergy = request["synergy"]
+        z0 = synergy.encode(request["initial_deg"], request["encode_condition"])
+        z1 = synergy.encode(request["target_deg"], request["encode_condition"])
+        assert result.latent.shape == (STEPS + 1, synergy.latent_dim)
+        assert result.positions_deg.shape == (STEPS + 1, request["hand"].n_motors)
+        np.testing.assert_allclose(result.latent[0], z0, atol=1e-12)
+        np.testing.assert_allclose(result.latent[-1], z1, atol=1e-12)
+        np.testing.assert_allclose(result.positions_deg, synergy.decode(result.latent, request["decode_condition"]), atol=1e-9)
+
+
+def test_the_objective_is_never_above_the_straight_lines_and_cost_before_is_the_lines(requests, results):
+    for request, result in zip(requests, results):
+        problem, functions, terms = _problem(request)
+        line = evaluate(problem, functions, terms, problem.z_line)
+        report = result.report
+        # coal's GJK (capsule vs box or cylinder) is iterative to ~1e-6 m and warm-starts from the
+        # previous query, so a re-evaluation in another order agrees to ~1e-7 only
+        assert report.cost_before["total"] == pytest.approx(line.costs["total"], rel=1e-5)
+        assert report.cost_after["total"] <= report.cost_before["total"]
+        again = evaluate(problem, functions, terms, result.latent[1:-1])
+        assert again.costs["total"] == pytest.approx(report.cost_after["total"], rel=1e-5)
+        assert sum(v for k, v in report.cost_after.items() if k != "total") == pytest.approx(report.cost_after["total"])
+    # and on these pairs the optimiser does improve
+    assert all(r.report.cost_after["total"] < 0.95 * r.report.cost_before["total"] for r in results)
+    assert all(not r.report.fell_back_to_linear for r in results)
+
+
+def test_the_returned_plan_stays_within_the_motor_limits_as_far_as_the_line_does(requests, results):
+    for request, result in zip(requests, results):
+        hand = request["hand"]
+        _, line = synergy_line(request["synergy"], request["initial_deg"], request["target_deg"], request["encode_condition"], request["decode_condition"], STEPS)
+        lower = np.minimum(hand.lower_deg, line.min(axis=0)) - OptimiserSettings().limit_tolerance_deg
+        upper = np.maximum(hand.upper_deg, line.max(axis=0)) + OptimiserSettings().limit_tolerance_deg
+        assert np.all(result.positions_deg >= lower - 1e-9) and np.all(result.positions_deg <= upper + 1e-9)
+
+
+def _residual_function(problem, functions, terms):
+    return lambda z: least_squares(problem, evaluate(problem, functions, terms, z)).residuals
+
+
+def test_least_squares_jacobian_matches_central_differences(requests):
+    # Without the collision term: its hinge switches pairs on and off, which differences cannot follow.
+    problem, functions, terms = _problem(requests[0], OptimiserWeights(collision=0.0))
+    z = problem.z_line + 0.05 * np.sin(np.arange(problem.z_line.size)).reshape(problem.z_line.shape)
+    it = evaluate(problem, functions, terms, z)
+    ls = least_squares(problem, it)
+    residuals = _residual_function(problem, functions, terms)
+    h = 1e-6
+    flat = z.ravel()
+    for j in range(flat.size):
+        e = np.zeros_like(flat)
+        e[j] = h
+        fd = (residuals(flat + e) - residuals(flat - e)) / (2 * h)
+        np.testing.assert_allclose(ls.jacobian[:, j], fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(fd).max()))
+
+
+def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requests):
+    problem, functions, terms = _problem(requests[1], OptimiserWeights(collision=0.0))
+    z = problem.z_line.copy()
+    it = evaluate(problem, functions, terms, z)
+    ls = least_squares(problem, it)
+    radius = 0.2
+    qp = build_qp(problem, it, ls, radius)
+    n, h = problem.n_variables, 1e-6
+    residuals = _residual_function(problem, functions, terms)
+
+    def squared_jumps(flat):
+        return np.sum(evaluate(problem, functions, terms, flat).jumps_deg ** 2, axis=1)
+
+    def interior(flat):
+        return evaluate(problem, functions, terms, flat).positions_deg[1:-1].ravel()
+
+    flat = z.ravel()
+    J_fd = np.zeros((ls.residuals.size, n))
+    g_fd = np.zeros((problem.steps, n))
+    q_fd = np.zeros((problem.n_interior * problem.n_motors, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        J_fd[:, j] = (residuals(flat + e) - residuals(flat - e)) / (2 * h)
+        g_fd[:, j] = (squared_jumps(flat + e) - squared_jumps(flat - e)) / (2 * h)
+        q_fd[:, j] = (interior(flat + e) - interior(flat - e)) / (2 * h)
+    scale = problem.cost_scale
+    r = residuals(flat)
+    # cost: ||r + J dz||² / scale  ->  P = 2 J'J / scale, q = 2 J'r / scale; slack cost w_max S sigma
+    np.testing.assert_allclose(qp.P[:n, :n], 2 * J_fd.T @ J_fd / scale, rtol=1e-4, atol=1e-6 * np.abs(qp.P).max())
+    np.testing.assert_allclose(qp.q[:n], 2 * J_fd.T @ r / scale, rtol=1e-4, atol=1e-6 * np.abs(qp.q).max())
+    assert qp.q[n] == pytest.approx(problem.weights.max_jump * problem.slack_scale_deg2 / scale)
+    # rows: trust box (n) and slack >= 0, motor limits, then the squared-jump rows
+    np.testing.assert_array_equal(qp.A[:n, :n], np.eye(n))
+    np.testing.assert_array_equal(qp.l[:n], -radius)
+    np.testing.assert_array_equal(qp.u[:n], radius)
+    limits = slice(n + 1, n + 1 + q_fd.shape[0])
+    np.testing.assert_allclose(qp.A[limits, :n], q_fd, rtol=1e-5, atol=1e-6)
+    q_now = interior(flat)
+    np.testing.assert_allclose(qp.l[limits], np.minimum(np.tile(problem.lower_deg, problem.n_interior) - q_now, 0))
+    np.testing.assert_allclose(qp.u[limits], np.maximum(np.tile(problem.upper_deg, problem.n_interior) - q_now, 0))
+    jumps = slice(limits.stop, limits.stop + problem.steps)
+    np.testing.assert_allclose(qp.A[jumps, :n], g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+    np.testing.assert_allclose(qp.A[jumps, n], -problem.slack_scale_deg2)
+    np.testing.assert_allclose(qp.u[jumps], -squared_jumps(flat))
+    g, grad = squared_jump_gradients(it, ls)
+    np.testing.assert_allclose(grad, g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+
+
+def test_batched_decoder_equals_the_numeric_and_symbolic_decoders_and_its_jacobian_the_differences(ctx):
+    synergy = ctx.synergies["cvae"]
+    functions = decoder_functions(synergy)
+    rng = np.random.default_rng(3)
+    z = rng.normal(scale=0.6, size=(7, synergy.latent_dim))
+    c = np.array([0.5, 0.0, 1.0, 0.0])
+    batch = functions.batch(z, c)
+    np.testing.assert_allclose(batch.positions_deg, synergy.decode(z, c), atol=1e-10)
+    for k in range(len(z)):
+        np.testing.assert_allclose(np.asarray(synergy.casadi_decoder(z[k], c)).ravel(), batch.positions_deg[k], atol=1e-10)
+        _, jac = functions.decode_with_jacobian(z[k], c)
+        np.testing.assert_allclose(np.asarray(jac), batch.jacobians_deg_per_latent[k], atol=1e-10)
+    h = 1e-6
+    for j in range(synergy.latent_dim):
+        e = np.zeros(synergy.latent_dim)
+        e[j] = h
+        fd = (synergy.decode(z + e, c) - synergy.decode(z - e, c)) / (2 * h)
+        np.testing.assert_allclose(batch.jacobians_deg_per_latent[:, :, j], fd, rtol=1e-6, atol=1e-6)
+    assert decoder_functions(synergy) is functions  # built once per synergy
+
+
+def test_aperture_and_distance_gradients_match_central_differences(ctx, requests):
+    problem, functions, terms = _problem(requests[0])
+    kin = ctx.hand.kinematics
+    q = problem.q_first_deg * 0.7 + problem.q_last_deg * 0.3
+    placement = problem.object_placements[2]
+    values = terms.evaluate(q[None], [placement], gradient_below_mm=np.full((1, terms.n_pairs), np.inf))
+    # the aperture residual's gradient is HandKinematics' fingertip distance gradient
+    thumb, index = terms.tip_names.index("thumb"), terms.tip_names.index("index")
+    diff = values.tips_m[0, index] - values.tips_m[0, thumb]
+    grad_ap = 1000 * diff / np.linalg.norm(diff) @ (values.tip_jacobians_m_per_deg[0, index] - values.tip_jacobians_m_per_deg[0, thumb])
+    np.testing.assert_allclose(grad_ap, kin.fingertip_distance_gradient_mm_per_deg(q), rtol=1e-9, atol=1e-12)
+    h = 1e-4
+    fd_ap = np.array([(kin.fingertip_distance_mm(q + h * e) - kin.fingertip_distance_mm(q - h * e)) / (2 * h) for e in np.eye(len(q))])
+    np.testing.assert_allclose(grad_ap, fd_ap, rtol=1e-5, atol=1e-6)
+    # signed distances (finger-finger and finger-object) against central differences
+    fd = np.zeros((terms.n_pairs, len(q)))
+    for j, e in enumerate(np.eye(len(q))):
+        up = terms.evaluate((q + h * e)[None], [placement]).distances_mm[0]
+        down = terms.evaluate((q - h * e)[None], [placement]).distances_mm[0]
+        fd[:, j] = (up - down) / (2 * h)
+    checked = 0
+    for p in range(terms.n_pairs):
+        if np.abs(fd[p]).max() > 50:  # a witness point jumping between features: no derivative
+            continue
+        np.testing.assert_allclose(values.distance_gradients_mm_per_deg[0, p], fd[p], atol=2e-3, err_msg=str(terms.pair_labels[p]))
+        checked += 1
+    assert checked >= 0.9 * terms.n_pairs
+
+
+def test_finger_object_distances_agree_with_hand_kinematics(ctx, requests):
+    problem, functions, terms = _problem(requests[2])
+    kin = ctx.hand.kinematics
+    q = problem.q_first_deg
+    placement = problem.all_object_placements[0]
+    values = terms.evaluate(q[None], [placement]).distances_mm[0]
+    from planner.kinematics.placement import object_shape
+
+    shape, _ = object_shape(requests[2]["obj"])
+    expected = kin.distances_to_shape_mm(q, shape, placement)
+    for finger, distance in expected.items():
+        mine = [d for d, (a, b), kind in zip(values, terms.pair_labels, terms.pair_kinds) if a == finger and kind == FINGER_OBJECT]
+        assert min(mine) == pytest.approx(distance, abs=1e-6)
+
+
+def test_osqp_and_ipopt_reach_the_same_cost(requests):
+    for request in requests[:2]:
+        sqp = optimise_path(**request)
+        ipopt = optimise_path(**request, settings=OptimiserSettings(method="ipopt"))
+        assert ipopt.report.converged and not ipopt.report.fell_back_to_linear, ipopt.report.message
+        # The problem is not convex: IPOPT may stop in another local minimum. The SQP must not be
+        # more than 1% above the reference (it may be below).
+        assert sqp.report.cost_after["total"] <= 1.01 * ipopt.report.cost_after["total"]
+        assert ipopt.report.cost_after["total"] < ipopt.report.cost_before["total"]
+
+
+def test_the_same_request_gives_the_same_plan(requests, results):
+    again = optimise_path(**requests[3])
+    np.testing.assert_array_equal(again.positions_deg, results[3].positions_deg)
+    np.testing.assert_array_equal(again.latent, results[3].latent)
+    assert again.report.cost_after == results[3].report.cost_after
+    assert again.report.iterations == results[3].report.iterations
+
+
+@pytest.mark.parametrize("name", ["joint_jump", "max_jump", "aperture", "prior", "collision"])
+@pytest.mark.parametrize("value", [-1.0, math.nan, math.inf])
+def test_negative_or_non_finite_weights_name_the_field(requests, name, value):
+    weights = OptimiserWeights(**{name: value})
+    with pytest.raises(InvalidRequest) as error:
+        weights.validated("optimiser.weights")
+    assert error.value.field == f"optimiser.weights.{name}"
+    with pytest.raises(InvalidRequest) as error:
+        optimise_path(**requests[0], weights=weights)
+    assert error.value.field == f"weights.{name}"
+
+
+def test_an_unknown_method_is_refused_with_the_valid_ones(requests):
+    with pytest.raises(InvalidRequest, match="osqp, ipopt"):
+        optimise_path(**requests[0], settings=OptimiserSettings(method="newton"))
+
+
+def test_a_stop_before_the_first_iteration_returns_the_straight_line_as_cancelled(requests):
+    request = requests[0]
+    result = optimise_path(**request, should_stop=lambda: True)
+    _, line = synergy_line(request["synergy"], request["initial_deg"], request["target_deg"], request["encode_condition"], request["decode_condition"], STEPS)
+    assert result.report.status == "cancelled"
+    assert result.report.fell_back_to_linear
+    np.testing.assert_allclose(result.positions_deg, line, atol=1e-9)
+
+
+def test_a_stop_after_some_iterations_keeps_the_best_iterate(requests):
+    calls = []
+
+    def stop_after_two() -> bool:
+        calls.append(1)
+        return len(calls) > 2
+
+    result = optimise_path(**requests[1], should_stop=stop_after_two)
+    assert result.report.status == "cancelled"
+    assert result.report.iterations == 2
+    assert result.report.cost_after["total"] <= result.report.cost_before["total"]
+
+
+def test_optimised_beats_linear_on_jumps_and_aperture_on_a_fixed_pair_set(requests, results):
+    linear, optimised = [], []
+    for request, result in zip(requests, results):
+        _, line = synergy_line(request["synergy"], request["initial_deg"], request["target_deg"], request["encode_condition"], request["decode_condition"], STEPS)
+        linear.append(plan_metrics(request["hand"], line, request["initial_deg"], request["target_deg"]))
+        optimised.append(plan_metrics(request["hand"], result.positions_deg, request["initial_deg"], request["target_deg"]))
+
+    def median(values, field):
+        return float(np.median([getattr(v, field) for v in values]))
+
+    assert median(optimised, "max_joint_jump_deg") <= 0.8 * median(linear, "max_joint_jump_deg")
+    assert median(optimised, "aperture_deviation_mm") <= median(linear, "aperture_deviation_mm")
+    for o, l in zip(optimised, linear):
+        assert o.max_joint_jump_deg <= l.max_joint_jump_deg + 1e-9
+
+
+def test_the_report_gives_the_minimum_distances_along_the_returned_plan(requests, results):
+    for request, result in zip(requests, results):
+        problem, functions, terms = _problem(request)
+        d = terms.evaluate(result.positions_deg, problem.all_object_placements).distances_mm
+        assert result.report.min_finger_object_distance_mm == pytest.approx(d[:, terms.pair_kinds == FINGER_OBJECT].min(), abs=1e-2)
+        assert result.report.min_finger_finger_distance_mm == pytest.approx(d[:, terms.pair_kinds != FINGER_OBJECT].min(), abs=1e-2)
+
+
+def test_one_step_has_nothing_to_optimise(requests):
+    request = dict(requests[0], steps=1)
+    result = optimise_path(**request)
+    assert result.positions_deg.shape[0] == 2
+    assert result.report.cost_after == result.report.cost_before
