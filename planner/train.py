@@ -29,7 +29,15 @@ MODEL_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_r
 GPLVM_MAX_ITERS = 300
 
 
-def train_model(name: str, positions_deg: np.ndarray, conditions: np.ndarray, seed: int, epochs: int, latent_dim: int = 2):
+def train_model(
+    name: str,
+    positions_deg: np.ndarray,
+    conditions: np.ndarray,
+    seed: int,
+    epochs: int,
+    latent_dim: int = 2,
+    gplvm_iters: int = GPLVM_MAX_ITERS,
+):
     """One synergy by name, exported; its info dict holds the training config."""
     if name in ("cvae", "vae", "ae"):
         synergy, _, _ = train_cvae(positions_deg, conditions, CvaeConfig(seed=seed, epochs=epochs, kind=name, latent_dim=latent_dim))
@@ -39,7 +47,7 @@ def train_model(name: str, positions_deg: np.ndarray, conditions: np.ndarray, se
     if name == "pca":
         return train_pca(positions_deg, conditions.shape[1], latent_dim)
     if name.startswith("gplvm_"):
-        config = GplvmConfig(mapping=name.removeprefix("gplvm_"), latent_dim=latent_dim, max_iters=GPLVM_MAX_ITERS, seed=seed)
+        config = GplvmConfig(mapping=name.removeprefix("gplvm_"), latent_dim=latent_dim, max_iters=gplvm_iters, seed=seed)
         return train_gplvm(positions_deg, conditions.shape[1], config)[0]
     raise ValueError(f"unknown model {name!r}; valid: {', '.join(MODEL_NAMES)}")
 

@@ -6,7 +6,7 @@ changed behind the back of whoever holds it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 from typing import TYPE_CHECKING
@@ -14,7 +14,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-if TYPE_CHECKING:  # the report types live with the validator; importing them here would load MuJoCo
+if TYPE_CHECKING:  # the report types live with their stages; importing them here would load MuJoCo
+    from planner.optimise.config import OptimiserWeights, SolverReport
     from planner.validate.report import ValidationReport
 
 
@@ -121,6 +122,8 @@ class RegraspRequest:
     model: str = "cvae"
     runs: int = 0  # validation runs; 0 -> 3
     seed: int = 0  # validation perturbation seed
+    weights: OptimiserWeights | None = None  # OPTIMISED: None -> the documented defaults
+    solver: str = "osqp"  # OPTIMISED: "osqp" (SQP) or "ipopt" (the reference)
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,6 @@ class RegraspPlan:
     condition: Condition  # the object's condition (encoding)
     decode_condition: Condition  # after the size offset (decoding)
     metrics: PlanMetrics
-    solver: dict[str, object] = field(default_factory=dict)
+    solver: SolverReport | None = None  # OPTIMISED only
     plan_ms: float = 0.0
     validation: ValidationReport | None = None

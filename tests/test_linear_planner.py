@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.errors import InvalidRequest, NotSupported
+from planner.errors import InvalidRequest
 from planner.planning import plan_regrasp
 from planner.planning.metrics import aperture_deviation_mm, apertures_mm, joint_jumps_deg
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
@@ -96,11 +96,6 @@ def test_joint_postures_plan_like_library_grasps(ctx):
     by_name = plan_regrasp(request(), ctx)
     by_joints = plan_regrasp(request(initial=JointsGrasp(tuple(entry.positions_deg)), target=JointsGrasp(tuple(target.positions_deg))), ctx)
     np.testing.assert_allclose(by_name.positions_deg, by_joints.positions_deg)
-
-
-def test_optimised_is_not_supported_yet(ctx):
-    with pytest.raises(NotSupported):
-        plan_regrasp(request(planner=PlannerKind.OPTIMISED), ctx)
 
 
 def test_library_covers_every_recorded_configuration_and_type(ctx, data_dir):

@@ -93,7 +93,7 @@ def test_describe_hand_lists_what_a_client_needs(stub):
     assert medium_ball.size_label == 0.5 and medium_ball.shape == pb.BALL and medium_ball.in_training
     assert "tripod" in medium_ball.library_grasps
     assert "palmar_pinch" in d.grasp_types and len(d.fingertips) == 5
-    assert set(d.planners) == {pb.LINEAR, pb.JOINT_LINEAR}
+    assert set(d.planners) == {pb.LINEAR, pb.OPTIMISED, pb.JOINT_LINEAR}
     assert list(d.models) == ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"]
 
 
@@ -154,12 +154,6 @@ def test_library_grasp_missing_on_that_object_lists_the_recorded_ones(stub, ctx)
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     assert info.value.details().startswith("target.library_grasp:")
     assert all(t in info.value.details() for t in recorded)
-
-
-def test_optimised_is_unimplemented_for_now(stub):
-    with pytest.raises(grpc.RpcError) as info:
-        stub.PlanRegrasp(good_request(planner=pb.OPTIMISED), timeout=10)
-    assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
 
 
 def test_describe_unknown_hand_is_invalid(stub):

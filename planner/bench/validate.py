@@ -24,6 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
+from planner.bench.pairs import PAIR_SEED, paper_pairs
 from planner.hands import Hand
 from planner.planning import load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
@@ -31,7 +32,7 @@ from planner.validate import Validator
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)
-PAIR_SEED = 0
+
 
 
 def timing_trajectory(hand: Hand, data: GraspData) -> tuple[int, np.ndarray]:
@@ -95,32 +96,20 @@ def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int)
     print("  failures: " + ", ".join(f"{k} x{n}" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1])))
 
 
-def paper_pairs(hand: Hand, data: GraspData, per_configuration: int) -> list[tuple[int, int, int]]:
-    """(configuration, row a, row b): paper 000's random pairs of one configuration, fixed seed."""
-    rng = np.random.default_rng(PAIR_SEED)
-    pairs = []
-    for config in hand.training_configuration_ids:
-        rows = np.flatnonzero(data.configuration_ids == config)
-        for _ in range(per_configuration):
-            a, b = rng.choice(rows, size=2, replace=False)
-            pairs.append((config, int(a), int(b)))
-    return pairs
-
-
 def bench_pairs(data: GraspData, validator: Validator, per_configuration: int, runs: int) -> None:
     ctx = load_context(validator.hand.name)
-    pairs = paper_pairs(validator.hand, data, per_configuration)
+    pairs = paper_pairs(validator.hand, data, per_configuration, PAIR_SEED)
     variants = (("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0), ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5), ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0))
     print(f"paper-protocol pairs: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {PAIR_SEED})")
     for label, planner, offset in variants:
         held_runs = total_runs = all_held = 0
         margins = []
-        for k, (config, a, b) in enumerate(pairs):
+        for k, pair in enumerate(pairs):
             request = RegraspRequest(
                 validator.hand.name,
-                JointsGrasp(tuple(data.positions_deg[a])),
-                JointsGrasp(tuple(data.positions_deg[b])),
-                ConfigurationRef(config),
+                JointsGrasp(tuple(pair.initial_deg)),
+                JointsGrasp(tuple(pair.target_deg)),
+                ConfigurationRef(pair.configuration_id),
                 planner,
                 10,
                 offset,

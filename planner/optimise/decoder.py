@@ -15,7 +15,7 @@ import casadi
 import numpy as np
 import numpy.typing as npt
 
-from planner.synergy.exported import ExportedCVAE
+from planner.synergy.exported import Synergy as ExportedCVAE
 
 
 class DecodedBatch(NamedTuple):
@@ -37,10 +37,18 @@ class DecoderFunctions:
         self.decode_with_jacobian = casadi.Function(
             "decode_with_jacobian", [z, c], [q, casadi.jacobian(q, z)], ["z", "c"], ["q", "dq_dz"]
         )
-        # The decoder's own weights (the symbolic graph above is built by the synergy itself).
-        self._mlp = synergy.decoder
-        self._std_deg = np.asarray(synergy.std_deg, dtype=np.float64)
-        self._mean_deg = np.asarray(synergy.mean_deg, dtype=np.float64)
+        # MLP synergies (CVAE, VAE, AE, PCA) get a hand-built batched graph from their weights;
+        # any other synergy (the GPLVMs) maps its own CasADi decoder over the waypoints.
+        self._mlp = getattr(synergy, "decoder", None)
+        self._conditional = bool(synergy.conditional)
+        self._std_deg = np.asarray(getattr(synergy, "std_deg", np.ones(self.n_motors)), dtype=np.float64)
+        self._mean_deg = np.asarray(getattr(synergy, "mean_deg", np.zeros(self.n_motors)), dtype=np.float64)
+        # The prior term measures z in units of the training encodings' spread around their
+        # centre: N(0, I) for the (C)VAE, and the same idea for models whose latent is in other
+        # units (PCA's is in degrees, where a raw ||z||^2 would swamp every other term).
+        box = np.asarray(synergy.info.get("metrics", {}).get("latent_box", [[-1.0, 1.0]] * self.latent_dim), dtype=np.float64)
+        self.prior_centre = box.mean(axis=1)
+        self.prior_scale = np.maximum(0.5 * (box[:, 1] - box[:, 0]), 1e-9)
         self._mapped: dict[int, casadi.Function] = {}
         self._lock = threading.Lock()
 
@@ -63,13 +71,16 @@ class DecoderFunctions:
     def _build_batch(self, m: int) -> casadi.Function:
         z = casadi.MX.sym("z", self.latent_dim, m)
         c = casadi.MX.sym("c", self.condition_dim)
-        h = casadi.vertcat(z, casadi.repmat(c, 1, m))
-        last = len(self._mlp.weights) - 1
-        for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
-            h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
-            if k < last:
-                h = casadi.tanh(h)
-        q = h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
+        if self._mlp is None:
+            q = self.decode.map(m)(z, casadi.repmat(c, 1, m))
+        else:
+            h = casadi.vertcat(z, casadi.repmat(c, 1, m)) if self._conditional else z
+            last = len(self._mlp.weights) - 1
+            for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
+                h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
+                if k < last:
+                    h = casadi.tanh(h)
+            q = h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
         derivatives = []
         for j in range(self.latent_dim):
             seed = np.zeros((self.latent_dim, m))

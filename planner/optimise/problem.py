@@ -6,7 +6,7 @@ z_0 and z_N are the encoded grasps and stay fixed. With q_i = decode(z_i, c') th
     f(Z) = w_jump  sum_{i<N} ||q_{i+1} - q_i||²                     (deg²)
          + w_max   max_{i<N} ||q_{i+1} - q_i||²                     (deg², via a slack s)
          + w_ap    sum_{0<i<N} sum_f (D_f(q_i) - D*_{f,i})²          (mm²)
-         + w_prior sum_{0<i<N} ||z_i||²                              (latent units²)
+         + w_prior sum_{0<i<N} ||(z_i - c) / s||²                    (c, s: centre and spread of the training encodings)
          + w_coll  sum_{0<i<N} sum_pairs max(0, d*_p - d_p(q_i))²    (mm²)
 
 subject to lower' <= q_i <= upper' for the interior waypoints, lower'/upper' the motor limits
@@ -67,6 +67,14 @@ class PathProblem:
     slack_scale_deg2: float = 1.0  # the straight line's largest squared jump
     end_distances_mm: np.ndarray | None = None  # (2, n_pairs) at the two ends
     line: "Iterate | None" = None  # the straight line evaluated (the solvers' start)
+    prior_centre: np.ndarray | None = None  # (latent_dim,) centre of the training encodings
+    prior_scale: np.ndarray | None = None  # (latent_dim,) their spread (1 std)
+
+    def prior_residual(self, latent: np.ndarray) -> np.ndarray:
+        """(z - centre) / scale for each interior waypoint, shape (m, latent_dim)."""
+        centre = 0.0 if self.prior_centre is None else self.prior_centre
+        scale = 1.0 if self.prior_scale is None else self.prior_scale
+        return (latent - centre) / scale
 
     @property
     def object_placements(self) -> tuple[pin.SE3 | None, ...]:
@@ -218,6 +226,8 @@ def build_problem(
         all_object_placements=placements,
         thresholds_mm=thresholds,
         z_line=z_line[1:-1].copy(),
+        prior_centre=functions.prior_centre,
+        prior_scale=functions.prior_scale,
     )
     line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
     start = evaluate(problem, functions, terms, problem.z_line, scratch)
@@ -291,7 +301,7 @@ def evaluate(
         "joint_jump": float(w.joint_jump * squared_jumps.sum()),
         "max_jump": float(w.max_jump * squared_jumps.max()),
         "aperture": float(np.sum(residuals[:, :n_ap] ** 2)),
-        "prior": float(w.prior * np.sum(latent**2)),
+        "prior": float(w.prior * np.sum(problem.prior_residual(latent) ** 2)),
         "collision": float(np.sum(residuals[:, n_ap:] ** 2)),
     }
     costs["total"] = float(sum(costs[t] for t in TERMS))
@@ -302,7 +312,7 @@ def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
     """Stack the weighted residuals r and their Jacobian J = dr/dZ (the chain rule through dq/dz).
 
     Order: sqrt(w_jump) jumps (N x n_motors), the kinematic residuals (m x (n_ap + n_pairs)),
-    sqrt(w_prior) z (m x latent_dim).
+    sqrt(w_prior) (z - centre) / scale (m x latent_dim).
     """
     n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
     w = problem.weights
@@ -317,10 +327,11 @@ def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
         kin_jac[k, :, k * d : (k + 1) * d] = it.kinematic_jacobian[k] @ it.dq_dz[k]
     root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
     residuals = np.concatenate(
-        [root_j * it.jumps_deg.ravel(), it.kinematic_residuals.ravel(), root_p * it.latent.ravel()]
+        [root_j * it.jumps_deg.ravel(), it.kinematic_residuals.ravel(), root_p * problem.prior_residual(it.latent).ravel()]
     )
+    scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
     jacobian = np.vstack(
-        [root_j * jump_jac.reshape(-1, n), kin_jac.reshape(-1, n), root_p * np.eye(n)]
+        [root_j * jump_jac.reshape(-1, n), kin_jac.reshape(-1, n), root_p * np.diag(np.tile(1.0 / scale, m))]
     )
     return LeastSquares(residuals, jacobian, jump_jac)
 

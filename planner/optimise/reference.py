@@ -189,7 +189,10 @@ def solve_ipopt(
     squared = casadi.sum1(jumps**2)  # (1, N)
     residuals = _KinematicResiduals("kinematic_residuals", problem, terms)
     kinematic = residuals(casadi.vec(interior))
-    objective = w.joint_jump * casadi.sum2(squared) + w.prior * casadi.sumsqr(Z) + casadi.sumsqr(kinematic)
+    centre = np.zeros(d) if problem.prior_centre is None else problem.prior_centre
+    scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
+    prior = (Z - casadi.repmat(casadi.DM(centre), 1, m)) / casadi.repmat(casadi.DM(scale), 1, m)
+    objective = w.joint_jump * casadi.sum2(squared) + w.prior * casadi.sumsqr(prior) + casadi.sumsqr(kinematic)
     x = casadi.vec(Z)
     constraints = [casadi.vec(interior)]
     lbg = [np.tile(problem.lower_deg, m)]

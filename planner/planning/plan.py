@@ -22,10 +22,26 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
     stop.raise_if_stopped("request checks")
     r = resolve(request, ctx)
     shapes = ctx.hand.shapes
+    solver = None
     if r.planner == PlannerKind.JOINT_LINEAR:
         latent = None
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
         decode_condition = r.condition
+    elif r.planner == PlannerKind.OPTIMISED:
+        from dataclasses import replace
+
+        from planner.optimise import OptimiserSettings, optimise_path
+
+        path = optimise_path(
+            ctx.hand, ctx.synergies[r.model], r.object, r.initial_deg, r.target_deg,
+            r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
+            weights=r.weights, settings=replace(OptimiserSettings(), method=r.solver),
+            initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
+        )
+        # a deadline or cancellation cut the solve short: answer that, not a half-optimised plan
+        stop.raise_if_stopped("optimisation")
+        latent, positions, solver = path.latent, path.positions_deg, path.report
+        decode_condition = r.decode_condition
     else:
         synergy = ctx.synergies[r.model]
         latent, positions = synergy_line(
@@ -53,6 +69,7 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
         condition=r.condition,
         decode_condition=decode_condition,
         metrics=metrics,
+        solver=solver,
         plan_ms=(time.perf_counter() - started) * 1e3,
         validation=validation,
     )

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.errors import InvalidRequest, NotSupported
+from planner.errors import InvalidRequest
 from planner.planning.context import HandContext
 from planner.types import (
     Condition,
@@ -29,6 +29,7 @@ from planner.types import (
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
 DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
+SOLVERS = ("osqp", "ipopt")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,10 @@ class ResolvedRequest:
     validate: bool
     runs: int
     seed: int
+    weights: object | None  # OptimiserWeights, checked; None unless OPTIMISED
+    solver: str
+    initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
+    target_type: str | None
 
 
 def _finite(value: float) -> bool:
@@ -155,8 +160,13 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
             "size_offset",
             f"size label {obj.size_label} + offset {size_offset} = {decode_condition.size_label} is outside [{lo}, {hi}]",
         )
+    weights = None
     if request.planner == PlannerKind.OPTIMISED:
-        raise NotSupported("planner OPTIMISED is not implemented yet (issue 3)")
+        from planner.optimise import OptimiserWeights
+
+        weights = (request.weights or OptimiserWeights()).validated("weights")
+        if request.solver not in SOLVERS:
+            raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(SOLVERS)}")
     runs = check_runs(request.runs, ctx)
     return ResolvedRequest(
         planner=request.planner,
@@ -170,6 +180,10 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         validate=request.validate,
         runs=runs,
         seed=request.seed,
+        weights=weights,
+        solver=request.solver,
+        initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
+        target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
     )
 
 

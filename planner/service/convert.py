@@ -78,6 +78,29 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         model=msg.model,
         runs=msg.runs,
         seed=msg.seed,
+        weights=weights_from_pb(msg.weights) if msg.HasField("weights") else None,
+        solver=SOLVER_FROM_PB.get(msg.solver, str(msg.solver)),
+    )
+
+
+SOLVER_FROM_PB = {pb.SOLVER_UNSPECIFIED: "osqp", pb.OSQP: "osqp", pb.IPOPT: "ipopt"}
+
+
+def weights_from_pb(msg: pb.OptimiserWeights):
+    from dataclasses import fields
+
+    from planner.optimise import OptimiserWeights
+
+    given = {f.name: getattr(msg, f.name) for f in fields(OptimiserWeights) if msg.HasField(f.name)}
+    return OptimiserWeights(**given)
+
+
+def solver_to_pb(report) -> pb.SolverReport:
+    return pb.SolverReport(
+        method=report.method, status=report.status, iterations=report.iterations, converged=report.converged,
+        fell_back_to_linear=report.fell_back_to_linear, cost_before=report.cost_before, cost_after=report.cost_after,
+        solve_ms=report.solve_ms, min_finger_object_distance_mm=report.min_finger_object_distance_mm,
+        min_finger_finger_distance_mm=report.min_finger_finger_distance_mm, message=report.message,
     )
 
 
@@ -158,6 +181,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
         decode_condition=condition_to_pb(plan.decode_condition),
         plan_ms=plan.plan_ms,
         validation=None if plan.validation is None else validation_to_pb(plan.validation),
+        solver=None if plan.solver is None else solver_to_pb(plan.solver),
     )
 
 

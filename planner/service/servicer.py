@@ -20,8 +20,8 @@ from planner.types import PlannerKind
 
 log = logging.getLogger("regrasp.service")
 
-# Planners this build runs; the others answer UNIMPLEMENTED from the planning code.
-SERVED_PLANNERS = (PlannerKind.LINEAR, PlannerKind.JOINT_LINEAR)
+# Planners this build runs (DescribeHand lists them).
+SERVED_PLANNERS = (PlannerKind.LINEAR, PlannerKind.OPTIMISED, PlannerKind.JOINT_LINEAR)
 # A request without a client deadline still ends: the server's own limit, seconds.
 MAX_REQUEST_S = 120.0
 # Extra wait past the deadline for the worker's own DEADLINE_EXCEEDED before the front gives up.

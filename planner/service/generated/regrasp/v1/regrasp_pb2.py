@@ -24,17 +24,23 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18regrasp/v1/regrasp.proto\x12\nregrasp.v1\"\'\n\x0eJointPositions\x12\x15\n\rpositions_deg\x18\x01 \x03(\x01\"[\n\tGraspSpec\x12,\n\x06joints\x18\x01 \x01(\x0b\x32\x1a.regrasp.v1.JointPositionsH\x00\x12\x17\n\rlibrary_grasp\x18\x02 \x01(\tH\x00\x42\x07\n\x05grasp\"\x8a\x01\n\x0c\x43ustomObject\x12 \n\x05shape\x18\x01 \x01(\x0e\x32\x11.regrasp.v1.Shape\x12\x15\n\rdimensions_mm\x18\x02 \x03(\x01\x12\x12\n\nsize_label\x18\x03 \x01(\x01\x12\x10\n\x08material\x18\x04 \x01(\t\x12\x1b\n\x13opposition_width_mm\x18\x05 \x01(\x01\"^\n\nObjectSpec\x12\x1a\n\x10\x63onfiguration_id\x18\x01 \x01(\x05H\x00\x12*\n\x06\x63ustom\x18\x02 \x01(\x0b\x32\x18.regrasp.v1.CustomObjectH\x00\x42\x08\n\x06object\"\xb5\x02\n\x12PlanRegraspRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12&\n\x07initial\x18\x02 \x01(\x0b\x32\x15.regrasp.v1.GraspSpec\x12%\n\x06target\x18\x03 \x01(\x0b\x32\x15.regrasp.v1.GraspSpec\x12&\n\x06object\x18\x04 \x01(\x0b\x32\x16.regrasp.v1.ObjectSpec\x12$\n\x07planner\x18\x05 \x01(\x0e\x32\x13.regrasp.v1.Planner\x12\r\n\x05steps\x18\x06 \x01(\x05\x12\x18\n\x0bsize_offset\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\x10\n\x08validate\x18\x08 \x01(\x08\x12\r\n\x05model\x18\t \x01(\t\x12\x0c\n\x04runs\x18\n \x01(\x05\x12\x0c\n\x04seed\x18\x0b \x01(\rB\x0e\n\x0c_size_offset\"1\n\x08Waypoint\x12\x15\n\rpositions_deg\x18\x01 \x03(\x01\x12\x0e\n\x06latent\x18\x02 \x03(\x01\"\xb8\x01\n\x0bPlanMetrics\x12\x1a\n\x12max_joint_jump_deg\x18\x01 \x01(\x01\x12\x1b\n\x13mean_joint_jump_deg\x18\x02 \x01(\x01\x12\x19\n\x11initial_error_deg\x18\x03 \x01(\x01\x12\x18\n\x10target_error_deg\x18\x04 \x01(\x01\x12\x1d\n\x15\x61perture_deviation_mm\x18\x05 \x01(\x01\x12\x1c\n\x14max_limit_excess_deg\x18\x06 \x01(\x01\"A\n\tCondition\x12\x12\n\nsize_label\x18\x01 \x01(\x01\x12 \n\x05shape\x18\x02 \x01(\x0e\x32\x11.regrasp.v1.Shape\"\xc2\x02\n\x13PlanRegraspResponse\x12\'\n\twaypoints\x18\x01 \x03(\x0b\x32\x14.regrasp.v1.Waypoint\x12(\n\x07metrics\x18\x02 \x01(\x0b\x32\x17.regrasp.v1.PlanMetrics\x12$\n\x07planner\x18\x03 \x01(\x0e\x32\x13.regrasp.v1.Planner\x12\r\n\x05model\x18\x04 \x01(\t\x12/\n\x10\x65ncode_condition\x18\x05 \x01(\x0b\x32\x15.regrasp.v1.Condition\x12/\n\x10\x64\x65\x63ode_condition\x18\x06 \x01(\x0b\x32\x15.regrasp.v1.Condition\x12\x0f\n\x07plan_ms\x18\x07 \x01(\x01\x12\x30\n\nvalidation\x18\x08 \x01(\x0b\x32\x1c.regrasp.v1.ValidationReport\"\xb3\x01\n\x0fWaypointContact\x12\x0c\n\x04step\x18\x01 \x01(\x05\x12\x1a\n\x12\x66ingers_in_contact\x18\x02 \x03(\t\x12\x12\n\nn_contacts\x18\x03 \x01(\x05\x12\x16\n\x0enormal_force_n\x18\x04 \x01(\x01\x12\x17\n\x0f\x64isplacement_mm\x18\x05 \x01(\x01\x12\x14\n\x0crotation_deg\x18\x06 \x01(\x01\x12\x1b\n\x13max_displacement_mm\x18\x07 \x01(\x01\"\xb7\x01\n\tRunReport\x12\x0c\n\x04held\x18\x01 \x01(\x08\x12\x1a\n\x12\x66irst_failing_step\x18\x02 \x01(\x05\x12\x16\n\x0e\x66\x61ilure_reason\x18\x03 \x01(\t\x12.\n\twaypoints\x18\x04 \x03(\x0b\x32\x1b.regrasp.v1.WaypointContact\x12\x15\n\rgrip_margin_n\x18\x05 \x01(\x01\x12\x0f\n\x07mass_kg\x18\x06 \x01(\x01\x12\x10\n\x08\x66riction\x18\x07 \x01(\x01\"\x92\x01\n\x0ePrecheckReport\x12%\n\x1dmin_finger_object_distance_mm\x18\x01 \x01(\x01\x12%\n\x1dmin_finger_finger_distance_mm\x18\x02 \x01(\x01\x12\x19\n\x11penetrating_steps\x18\x03 \x03(\x05\x12\x17\n\x0f\x63olliding_steps\x18\x04 \x03(\x05\"\xa9\x02\n\x10ValidationReport\x12\x0c\n\x04runs\x18\x01 \x01(\x05\x12\x11\n\theld_runs\x18\x02 \x01(\x05\x12\x0f\n\x07success\x18\x03 \x01(\x08\x12\x1a\n\x12\x66irst_failing_step\x18\x04 \x01(\x05\x12\x16\n\x0e\x66\x61ilure_reason\x18\x05 \x01(\t\x12\x15\n\rgrip_margin_n\x18\x06 \x01(\x01\x12.\n\twaypoints\x18\x07 \x03(\x0b\x32\x1b.regrasp.v1.WaypointContact\x12*\n\x0brun_reports\x18\x08 \x03(\x0b\x32\x15.regrasp.v1.RunReport\x12,\n\x08precheck\x18\t \x01(\x0b\x32\x1a.regrasp.v1.PrecheckReport\x12\x0e\n\x06sim_ms\x18\n \x01(\x01\"\x96\x01\n\x19ValidateTrajectoryRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12&\n\x06object\x18\x02 \x01(\x0b\x32\x16.regrasp.v1.ObjectSpec\x12\'\n\twaypoints\x18\x03 \x03(\x0b\x32\x14.regrasp.v1.Waypoint\x12\x0c\n\x04runs\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\r\"#\n\x13\x44\x65scribeHandRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\"7\n\x05Motor\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07min_deg\x18\x02 \x01(\x01\x12\x0f\n\x07max_deg\x18\x03 \x01(\x01\"\xd8\x01\n\x13ObjectConfiguration\x12\n\n\x02id\x18\x01 \x01(\x05\x12\x0c\n\x04name\x18\x02 \x01(\t\x12 \n\x05shape\x18\x03 \x01(\x0e\x32\x11.regrasp.v1.Shape\x12\x15\n\rdimensions_mm\x18\x04 \x03(\x01\x12\x12\n\nsize_label\x18\x05 \x01(\x01\x12\x1b\n\x13opposition_width_mm\x18\x06 \x01(\x01\x12\x10\n\x08material\x18\x07 \x01(\t\x12\x13\n\x0bin_training\x18\x08 \x01(\x08\x12\x16\n\x0elibrary_grasps\x18\t \x03(\t\"\xf8\x02\n\x0fHandDescription\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12\x13\n\x0b\x64\x65scription\x18\x02 \x01(\t\x12!\n\x06motors\x18\x03 \x03(\x0b\x32\x11.regrasp.v1.Motor\x12\x1b\n\x13limit_tolerance_deg\x18\x04 \x01(\x01\x12\x12\n\nfingertips\x18\x05 \x03(\t\x12\x13\n\x0bgrasp_types\x18\x06 \x03(\t\x12\x30\n\x07objects\x18\x07 \x03(\x0b\x32\x1f.regrasp.v1.ObjectConfiguration\x12%\n\x08planners\x18\x08 \x03(\x0e\x32\x13.regrasp.v1.Planner\x12\x0e\n\x06models\x18\t \x03(\t\x12\x1b\n\x13\x64\x65\x66\x61ult_size_offset\x18\n \x01(\x01\x12\x16\n\x0esize_label_min\x18\x0b \x01(\x01\x12\x16\n\x0esize_label_max\x18\x0c \x01(\x01\x12\x11\n\tmax_steps\x18\r \x01(\x05\x12\x10\n\x08max_runs\x18\x0e \x01(\x05*O\n\x07Planner\x12\x17\n\x13PLANNER_UNSPECIFIED\x10\x00\x12\n\n\x06LINEAR\x10\x01\x12\r\n\tOPTIMISED\x10\x02\x12\x10\n\x0cJOINT_LINEAR\x10\x03*?\n\x05Shape\x12\x15\n\x11SHAPE_UNSPECIFIED\x10\x00\x12\x08\n\x04\x42\x41LL\x10\x01\x12\x0c\n\x08\x43YLINDER\x10\x02\x12\x07\n\x03\x42OX\x10\x03\x32\x89\x02\n\x0eRegraspPlanner\x12N\n\x0bPlanRegrasp\x12\x1e.regrasp.v1.PlanRegraspRequest\x1a\x1f.regrasp.v1.PlanRegraspResponse\x12L\n\x0c\x44\x65scribeHand\x12\x1f.regrasp.v1.DescribeHandRequest\x1a\x1b.regrasp.v1.HandDescription\x12Y\n\x12ValidateTrajectory\x12%.regrasp.v1.ValidateTrajectoryRequest\x1a\x1c.regrasp.v1.ValidationReportb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18regrasp/v1/regrasp.proto\x12\nregrasp.v1\"\'\n\x0eJointPositions\x12\x15\n\rpositions_deg\x18\x01 \x03(\x01\"[\n\tGraspSpec\x12,\n\x06joints\x18\x01 \x01(\x0b\x32\x1a.regrasp.v1.JointPositionsH\x00\x12\x17\n\rlibrary_grasp\x18\x02 \x01(\tH\x00\x42\x07\n\x05grasp\"\x8a\x01\n\x0c\x43ustomObject\x12 \n\x05shape\x18\x01 \x01(\x0e\x32\x11.regrasp.v1.Shape\x12\x15\n\rdimensions_mm\x18\x02 \x03(\x01\x12\x12\n\nsize_label\x18\x03 \x01(\x01\x12\x10\n\x08material\x18\x04 \x01(\t\x12\x1b\n\x13opposition_width_mm\x18\x05 \x01(\x01\"^\n\nObjectSpec\x12\x1a\n\x10\x63onfiguration_id\x18\x01 \x01(\x05H\x00\x12*\n\x06\x63ustom\x18\x02 \x01(\x0b\x32\x18.regrasp.v1.CustomObjectH\x00\x42\x08\n\x06object\"\x88\x03\n\x12PlanRegraspRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12&\n\x07initial\x18\x02 \x01(\x0b\x32\x15.regrasp.v1.GraspSpec\x12%\n\x06target\x18\x03 \x01(\x0b\x32\x15.regrasp.v1.GraspSpec\x12&\n\x06object\x18\x04 \x01(\x0b\x32\x16.regrasp.v1.ObjectSpec\x12$\n\x07planner\x18\x05 \x01(\x0e\x32\x13.regrasp.v1.Planner\x12\r\n\x05steps\x18\x06 \x01(\x05\x12\x18\n\x0bsize_offset\x18\x07 \x01(\x01H\x00\x88\x01\x01\x12\x10\n\x08validate\x18\x08 \x01(\x08\x12\r\n\x05model\x18\t \x01(\t\x12\x0c\n\x04runs\x18\n \x01(\x05\x12\x0c\n\x04seed\x18\x0b \x01(\r\x12-\n\x07weights\x18\x0c \x01(\x0b\x32\x1c.regrasp.v1.OptimiserWeights\x12\"\n\x06solver\x18\r \x01(\x0e\x32\x12.regrasp.v1.SolverB\x0e\n\x0c_size_offset\"\xc6\x01\n\x10OptimiserWeights\x12\x17\n\njoint_jump\x18\x01 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\x08max_jump\x18\x02 \x01(\x01H\x01\x88\x01\x01\x12\x15\n\x08\x61perture\x18\x03 \x01(\x01H\x02\x88\x01\x01\x12\x12\n\x05prior\x18\x04 \x01(\x01H\x03\x88\x01\x01\x12\x16\n\tcollision\x18\x05 \x01(\x01H\x04\x88\x01\x01\x42\r\n\x0b_joint_jumpB\x0b\n\t_max_jumpB\x0b\n\t_apertureB\x08\n\x06_priorB\x0c\n\n_collision\"\xc4\x03\n\x0cSolverReport\x12\x0e\n\x06method\x18\x01 \x01(\t\x12\x0e\n\x06status\x18\x02 \x01(\t\x12\x12\n\niterations\x18\x03 \x01(\x05\x12\x11\n\tconverged\x18\x04 \x01(\x08\x12\x1b\n\x13\x66\x65ll_back_to_linear\x18\x05 \x01(\x08\x12=\n\x0b\x63ost_before\x18\x06 \x03(\x0b\x32(.regrasp.v1.SolverReport.CostBeforeEntry\x12;\n\ncost_after\x18\x07 \x03(\x0b\x32\'.regrasp.v1.SolverReport.CostAfterEntry\x12\x10\n\x08solve_ms\x18\x08 \x01(\x01\x12%\n\x1dmin_finger_object_distance_mm\x18\t \x01(\x01\x12%\n\x1dmin_finger_finger_distance_mm\x18\n \x01(\x01\x12\x0f\n\x07message\x18\x0b \x01(\t\x1a\x31\n\x0f\x43ostBeforeEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x1a\x30\n\x0e\x43ostAfterEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"1\n\x08Waypoint\x12\x15\n\rpositions_deg\x18\x01 \x03(\x01\x12\x0e\n\x06latent\x18\x02 \x03(\x01\"\xb8\x01\n\x0bPlanMetrics\x12\x1a\n\x12max_joint_jump_deg\x18\x01 \x01(\x01\x12\x1b\n\x13mean_joint_jump_deg\x18\x02 \x01(\x01\x12\x19\n\x11initial_error_deg\x18\x03 \x01(\x01\x12\x18\n\x10target_error_deg\x18\x04 \x01(\x01\x12\x1d\n\x15\x61perture_deviation_mm\x18\x05 \x01(\x01\x12\x1c\n\x14max_limit_excess_deg\x18\x06 \x01(\x01\"A\n\tCondition\x12\x12\n\nsize_label\x18\x01 \x01(\x01\x12 \n\x05shape\x18\x02 \x01(\x0e\x32\x11.regrasp.v1.Shape\"\xec\x02\n\x13PlanRegraspResponse\x12\'\n\twaypoints\x18\x01 \x03(\x0b\x32\x14.regrasp.v1.Waypoint\x12(\n\x07metrics\x18\x02 \x01(\x0b\x32\x17.regrasp.v1.PlanMetrics\x12$\n\x07planner\x18\x03 \x01(\x0e\x32\x13.regrasp.v1.Planner\x12\r\n\x05model\x18\x04 \x01(\t\x12/\n\x10\x65ncode_condition\x18\x05 \x01(\x0b\x32\x15.regrasp.v1.Condition\x12/\n\x10\x64\x65\x63ode_condition\x18\x06 \x01(\x0b\x32\x15.regrasp.v1.Condition\x12\x0f\n\x07plan_ms\x18\x07 \x01(\x01\x12\x30\n\nvalidation\x18\x08 \x01(\x0b\x32\x1c.regrasp.v1.ValidationReport\x12(\n\x06solver\x18\t \x01(\x0b\x32\x18.regrasp.v1.SolverReport\"\xb3\x01\n\x0fWaypointContact\x12\x0c\n\x04step\x18\x01 \x01(\x05\x12\x1a\n\x12\x66ingers_in_contact\x18\x02 \x03(\t\x12\x12\n\nn_contacts\x18\x03 \x01(\x05\x12\x16\n\x0enormal_force_n\x18\x04 \x01(\x01\x12\x17\n\x0f\x64isplacement_mm\x18\x05 \x01(\x01\x12\x14\n\x0crotation_deg\x18\x06 \x01(\x01\x12\x1b\n\x13max_displacement_mm\x18\x07 \x01(\x01\"\xb7\x01\n\tRunReport\x12\x0c\n\x04held\x18\x01 \x01(\x08\x12\x1a\n\x12\x66irst_failing_step\x18\x02 \x01(\x05\x12\x16\n\x0e\x66\x61ilure_reason\x18\x03 \x01(\t\x12.\n\twaypoints\x18\x04 \x03(\x0b\x32\x1b.regrasp.v1.WaypointContact\x12\x15\n\rgrip_margin_n\x18\x05 \x01(\x01\x12\x0f\n\x07mass_kg\x18\x06 \x01(\x01\x12\x10\n\x08\x66riction\x18\x07 \x01(\x01\"\x92\x01\n\x0ePrecheckReport\x12%\n\x1dmin_finger_object_distance_mm\x18\x01 \x01(\x01\x12%\n\x1dmin_finger_finger_distance_mm\x18\x02 \x01(\x01\x12\x19\n\x11penetrating_steps\x18\x03 \x03(\x05\x12\x17\n\x0f\x63olliding_steps\x18\x04 \x03(\x05\"\xa9\x02\n\x10ValidationReport\x12\x0c\n\x04runs\x18\x01 \x01(\x05\x12\x11\n\theld_runs\x18\x02 \x01(\x05\x12\x0f\n\x07success\x18\x03 \x01(\x08\x12\x1a\n\x12\x66irst_failing_step\x18\x04 \x01(\x05\x12\x16\n\x0e\x66\x61ilure_reason\x18\x05 \x01(\t\x12\x15\n\rgrip_margin_n\x18\x06 \x01(\x01\x12.\n\twaypoints\x18\x07 \x03(\x0b\x32\x1b.regrasp.v1.WaypointContact\x12*\n\x0brun_reports\x18\x08 \x03(\x0b\x32\x15.regrasp.v1.RunReport\x12,\n\x08precheck\x18\t \x01(\x0b\x32\x1a.regrasp.v1.PrecheckReport\x12\x0e\n\x06sim_ms\x18\n \x01(\x01\"\x96\x01\n\x19ValidateTrajectoryRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12&\n\x06object\x18\x02 \x01(\x0b\x32\x16.regrasp.v1.ObjectSpec\x12\'\n\twaypoints\x18\x03 \x03(\x0b\x32\x14.regrasp.v1.Waypoint\x12\x0c\n\x04runs\x18\x04 \x01(\x05\x12\x0c\n\x04seed\x18\x05 \x01(\r\"#\n\x13\x44\x65scribeHandRequest\x12\x0c\n\x04hand\x18\x01 \x01(\t\"7\n\x05Motor\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07min_deg\x18\x02 \x01(\x01\x12\x0f\n\x07max_deg\x18\x03 \x01(\x01\"\xd8\x01\n\x13ObjectConfiguration\x12\n\n\x02id\x18\x01 \x01(\x05\x12\x0c\n\x04name\x18\x02 \x01(\t\x12 \n\x05shape\x18\x03 \x01(\x0e\x32\x11.regrasp.v1.Shape\x12\x15\n\rdimensions_mm\x18\x04 \x03(\x01\x12\x12\n\nsize_label\x18\x05 \x01(\x01\x12\x1b\n\x13opposition_width_mm\x18\x06 \x01(\x01\x12\x10\n\x08material\x18\x07 \x01(\t\x12\x13\n\x0bin_training\x18\x08 \x01(\x08\x12\x16\n\x0elibrary_grasps\x18\t \x03(\t\"\xf8\x02\n\x0fHandDescription\x12\x0c\n\x04hand\x18\x01 \x01(\t\x12\x13\n\x0b\x64\x65scription\x18\x02 \x01(\t\x12!\n\x06motors\x18\x03 \x03(\x0b\x32\x11.regrasp.v1.Motor\x12\x1b\n\x13limit_tolerance_deg\x18\x04 \x01(\x01\x12\x12\n\nfingertips\x18\x05 \x03(\t\x12\x13\n\x0bgrasp_types\x18\x06 \x03(\t\x12\x30\n\x07objects\x18\x07 \x03(\x0b\x32\x1f.regrasp.v1.ObjectConfiguration\x12%\n\x08planners\x18\x08 \x03(\x0e\x32\x13.regrasp.v1.Planner\x12\x0e\n\x06models\x18\t \x03(\t\x12\x1b\n\x13\x64\x65\x66\x61ult_size_offset\x18\n \x01(\x01\x12\x16\n\x0esize_label_min\x18\x0b \x01(\x01\x12\x16\n\x0esize_label_max\x18\x0c \x01(\x01\x12\x11\n\tmax_steps\x18\r \x01(\x05\x12\x10\n\x08max_runs\x18\x0e \x01(\x05*O\n\x07Planner\x12\x17\n\x13PLANNER_UNSPECIFIED\x10\x00\x12\n\n\x06LINEAR\x10\x01\x12\r\n\tOPTIMISED\x10\x02\x12\x10\n\x0cJOINT_LINEAR\x10\x03*?\n\x05Shape\x12\x15\n\x11SHAPE_UNSPECIFIED\x10\x00\x12\x08\n\x04\x42\x41LL\x10\x01\x12\x0c\n\x08\x43YLINDER\x10\x02\x12\x07\n\x03\x42OX\x10\x03*5\n\x06Solver\x12\x16\n\x12SOLVER_UNSPECIFIED\x10\x00\x12\x08\n\x04OSQP\x10\x01\x12\t\n\x05IPOPT\x10\x02\x32\x89\x02\n\x0eRegraspPlanner\x12N\n\x0bPlanRegrasp\x12\x1e.regrasp.v1.PlanRegraspRequest\x1a\x1f.regrasp.v1.PlanRegraspResponse\x12L\n\x0c\x44\x65scribeHand\x12\x1f.regrasp.v1.DescribeHandRequest\x1a\x1b.regrasp.v1.HandDescription\x12Y\n\x12ValidateTrajectory\x12%.regrasp.v1.ValidateTrajectoryRequest\x1a\x1c.regrasp.v1.ValidationReportb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'regrasp.v1.regrasp_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_PLANNER']._serialized_start=3015
-  _globals['_PLANNER']._serialized_end=3094
-  _globals['_SHAPE']._serialized_start=3096
-  _globals['_SHAPE']._serialized_end=3159
+  _globals['_SOLVERREPORT_COSTBEFOREENTRY']._loaded_options = None
+  _globals['_SOLVERREPORT_COSTBEFOREENTRY']._serialized_options = b'8\001'
+  _globals['_SOLVERREPORT_COSTAFTERENTRY']._loaded_options = None
+  _globals['_SOLVERREPORT_COSTAFTERENTRY']._serialized_options = b'8\001'
+  _globals['_PLANNER']._serialized_start=3796
+  _globals['_PLANNER']._serialized_end=3875
+  _globals['_SHAPE']._serialized_start=3877
+  _globals['_SHAPE']._serialized_end=3940
+  _globals['_SOLVER']._serialized_start=3942
+  _globals['_SOLVER']._serialized_end=3995
   _globals['_JOINTPOSITIONS']._serialized_start=40
   _globals['_JOINTPOSITIONS']._serialized_end=79
   _globals['_GRASPSPEC']._serialized_start=81
@@ -44,33 +50,41 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_OBJECTSPEC']._serialized_start=315
   _globals['_OBJECTSPEC']._serialized_end=409
   _globals['_PLANREGRASPREQUEST']._serialized_start=412
-  _globals['_PLANREGRASPREQUEST']._serialized_end=721
-  _globals['_WAYPOINT']._serialized_start=723
-  _globals['_WAYPOINT']._serialized_end=772
-  _globals['_PLANMETRICS']._serialized_start=775
-  _globals['_PLANMETRICS']._serialized_end=959
-  _globals['_CONDITION']._serialized_start=961
-  _globals['_CONDITION']._serialized_end=1026
-  _globals['_PLANREGRASPRESPONSE']._serialized_start=1029
-  _globals['_PLANREGRASPRESPONSE']._serialized_end=1351
-  _globals['_WAYPOINTCONTACT']._serialized_start=1354
-  _globals['_WAYPOINTCONTACT']._serialized_end=1533
-  _globals['_RUNREPORT']._serialized_start=1536
-  _globals['_RUNREPORT']._serialized_end=1719
-  _globals['_PRECHECKREPORT']._serialized_start=1722
-  _globals['_PRECHECKREPORT']._serialized_end=1868
-  _globals['_VALIDATIONREPORT']._serialized_start=1871
-  _globals['_VALIDATIONREPORT']._serialized_end=2168
-  _globals['_VALIDATETRAJECTORYREQUEST']._serialized_start=2171
-  _globals['_VALIDATETRAJECTORYREQUEST']._serialized_end=2321
-  _globals['_DESCRIBEHANDREQUEST']._serialized_start=2323
-  _globals['_DESCRIBEHANDREQUEST']._serialized_end=2358
-  _globals['_MOTOR']._serialized_start=2360
-  _globals['_MOTOR']._serialized_end=2415
-  _globals['_OBJECTCONFIGURATION']._serialized_start=2418
-  _globals['_OBJECTCONFIGURATION']._serialized_end=2634
-  _globals['_HANDDESCRIPTION']._serialized_start=2637
-  _globals['_HANDDESCRIPTION']._serialized_end=3013
-  _globals['_REGRASPPLANNER']._serialized_start=3162
-  _globals['_REGRASPPLANNER']._serialized_end=3427
+  _globals['_PLANREGRASPREQUEST']._serialized_end=804
+  _globals['_OPTIMISERWEIGHTS']._serialized_start=807
+  _globals['_OPTIMISERWEIGHTS']._serialized_end=1005
+  _globals['_SOLVERREPORT']._serialized_start=1008
+  _globals['_SOLVERREPORT']._serialized_end=1460
+  _globals['_SOLVERREPORT_COSTBEFOREENTRY']._serialized_start=1361
+  _globals['_SOLVERREPORT_COSTBEFOREENTRY']._serialized_end=1410
+  _globals['_SOLVERREPORT_COSTAFTERENTRY']._serialized_start=1412
+  _globals['_SOLVERREPORT_COSTAFTERENTRY']._serialized_end=1460
+  _globals['_WAYPOINT']._serialized_start=1462
+  _globals['_WAYPOINT']._serialized_end=1511
+  _globals['_PLANMETRICS']._serialized_start=1514
+  _globals['_PLANMETRICS']._serialized_end=1698
+  _globals['_CONDITION']._serialized_start=1700
+  _globals['_CONDITION']._serialized_end=1765
+  _globals['_PLANREGRASPRESPONSE']._serialized_start=1768
+  _globals['_PLANREGRASPRESPONSE']._serialized_end=2132
+  _globals['_WAYPOINTCONTACT']._serialized_start=2135
+  _globals['_WAYPOINTCONTACT']._serialized_end=2314
+  _globals['_RUNREPORT']._serialized_start=2317
+  _globals['_RUNREPORT']._serialized_end=2500
+  _globals['_PRECHECKREPORT']._serialized_start=2503
+  _globals['_PRECHECKREPORT']._serialized_end=2649
+  _globals['_VALIDATIONREPORT']._serialized_start=2652
+  _globals['_VALIDATIONREPORT']._serialized_end=2949
+  _globals['_VALIDATETRAJECTORYREQUEST']._serialized_start=2952
+  _globals['_VALIDATETRAJECTORYREQUEST']._serialized_end=3102
+  _globals['_DESCRIBEHANDREQUEST']._serialized_start=3104
+  _globals['_DESCRIBEHANDREQUEST']._serialized_end=3139
+  _globals['_MOTOR']._serialized_start=3141
+  _globals['_MOTOR']._serialized_end=3196
+  _globals['_OBJECTCONFIGURATION']._serialized_start=3199
+  _globals['_OBJECTCONFIGURATION']._serialized_end=3415
+  _globals['_HANDDESCRIPTION']._serialized_start=3418
+  _globals['_HANDDESCRIPTION']._serialized_end=3794
+  _globals['_REGRASPPLANNER']._serialized_start=3998
+  _globals['_REGRASPPLANNER']._serialized_end=4263
 # @@protoc_insertion_point(module_scope)

@@ -20,6 +20,12 @@ class Shape(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     BALL: _ClassVar[Shape]
     CYLINDER: _ClassVar[Shape]
     BOX: _ClassVar[Shape]
+
+class Solver(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SOLVER_UNSPECIFIED: _ClassVar[Solver]
+    OSQP: _ClassVar[Solver]
+    IPOPT: _ClassVar[Solver]
 PLANNER_UNSPECIFIED: Planner
 LINEAR: Planner
 OPTIMISED: Planner
@@ -28,6 +34,9 @@ SHAPE_UNSPECIFIED: Shape
 BALL: Shape
 CYLINDER: Shape
 BOX: Shape
+SOLVER_UNSPECIFIED: Solver
+OSQP: Solver
+IPOPT: Solver
 
 class JointPositions(_message.Message):
     __slots__ = ("positions_deg",)
@@ -66,7 +75,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -78,6 +87,8 @@ class PlanRegraspRequest(_message.Message):
     MODEL_FIELD_NUMBER: _ClassVar[int]
     RUNS_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
+    WEIGHTS_FIELD_NUMBER: _ClassVar[int]
+    SOLVER_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -89,7 +100,63 @@ class PlanRegraspRequest(_message.Message):
     model: str
     runs: int
     seed: int
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
+    weights: OptimiserWeights
+    solver: Solver
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ...) -> None: ...
+
+class OptimiserWeights(_message.Message):
+    __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision")
+    JOINT_JUMP_FIELD_NUMBER: _ClassVar[int]
+    MAX_JUMP_FIELD_NUMBER: _ClassVar[int]
+    APERTURE_FIELD_NUMBER: _ClassVar[int]
+    PRIOR_FIELD_NUMBER: _ClassVar[int]
+    COLLISION_FIELD_NUMBER: _ClassVar[int]
+    joint_jump: float
+    max_jump: float
+    aperture: float
+    prior: float
+    collision: float
+    def __init__(self, joint_jump: _Optional[float] = ..., max_jump: _Optional[float] = ..., aperture: _Optional[float] = ..., prior: _Optional[float] = ..., collision: _Optional[float] = ...) -> None: ...
+
+class SolverReport(_message.Message):
+    __slots__ = ("method", "status", "iterations", "converged", "fell_back_to_linear", "cost_before", "cost_after", "solve_ms", "min_finger_object_distance_mm", "min_finger_finger_distance_mm", "message")
+    class CostBeforeEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    class CostAfterEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    METHOD_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    CONVERGED_FIELD_NUMBER: _ClassVar[int]
+    FELL_BACK_TO_LINEAR_FIELD_NUMBER: _ClassVar[int]
+    COST_BEFORE_FIELD_NUMBER: _ClassVar[int]
+    COST_AFTER_FIELD_NUMBER: _ClassVar[int]
+    SOLVE_MS_FIELD_NUMBER: _ClassVar[int]
+    MIN_FINGER_OBJECT_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
+    MIN_FINGER_FINGER_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    method: str
+    status: str
+    iterations: int
+    converged: bool
+    fell_back_to_linear: bool
+    cost_before: _containers.ScalarMap[str, float]
+    cost_after: _containers.ScalarMap[str, float]
+    solve_ms: float
+    min_finger_object_distance_mm: float
+    min_finger_finger_distance_mm: float
+    message: str
+    def __init__(self, method: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., converged: _Optional[bool] = ..., fell_back_to_linear: _Optional[bool] = ..., cost_before: _Optional[_Mapping[str, float]] = ..., cost_after: _Optional[_Mapping[str, float]] = ..., solve_ms: _Optional[float] = ..., min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., message: _Optional[str] = ...) -> None: ...
 
 class Waypoint(_message.Message):
     __slots__ = ("positions_deg", "latent")
@@ -124,7 +191,7 @@ class Condition(_message.Message):
     def __init__(self, size_label: _Optional[float] = ..., shape: _Optional[_Union[Shape, str]] = ...) -> None: ...
 
 class PlanRegraspResponse(_message.Message):
-    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation")
+    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation", "solver")
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
     PLANNER_FIELD_NUMBER: _ClassVar[int]
@@ -133,6 +200,7 @@ class PlanRegraspResponse(_message.Message):
     DECODE_CONDITION_FIELD_NUMBER: _ClassVar[int]
     PLAN_MS_FIELD_NUMBER: _ClassVar[int]
     VALIDATION_FIELD_NUMBER: _ClassVar[int]
+    SOLVER_FIELD_NUMBER: _ClassVar[int]
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
     metrics: PlanMetrics
     planner: Planner
@@ -141,7 +209,8 @@ class PlanRegraspResponse(_message.Message):
     decode_condition: Condition
     plan_ms: float
     validation: ValidationReport
-    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ...) -> None: ...
+    solver: SolverReport
+    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ...) -> None: ...
 
 class WaypointContact(_message.Message):
     __slots__ = ("step", "fingers_in_contact", "n_contacts", "normal_force_n", "displacement_mm", "rotation_deg", "max_displacement_mm")

@@ -1,0 +1,3 @@
+from planner.bench.report import main
+
+raise SystemExit(main())

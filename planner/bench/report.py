@@ -1,0 +1,291 @@
+"""Paper 000's evaluation as one command: synergy models and planners compared in one report.
+
+    python -m planner.bench --out report/ [--quick] [--workers 2] [--ray ADDRESS]
+
+Writes report/README.md with PNG plots: reconstruction against latent dimension (Fig. 4), the
+smoothness table (Table 2), the CVAE size sweep (Figs. 11-12) and regrasp success in MuJoCo per
+model x planner on the paper-protocol pairs (Fig. 8), with paper 000's numbers beside ours where
+it gives them. --quick runs a small version (the test suite runs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from planner.bench.evaluate import (
+    RegraspTask,
+    SweepTask,
+    Variant,
+    map_tasks,
+    run_regrasp_task,
+    run_sweep_task,
+    size_sweep,
+)
+from planner.bench.pairs import PAIR_SEED, paper_pairs
+from planner.data import load_grasp_data, resolve_data_dir
+from planner.hands import DEFAULT_MODELS_DIR
+from planner.planning import load_context
+from planner.train import GPLVM_MAX_ITERS, MODEL_NAMES
+from planner.synergy.train_cvae import CvaeConfig
+from planner.types import PlannerKind
+
+# Paper 000 Table 2 (iCub): smoothness mean (std), degrees, for N = 5, 15, 25.
+PAPER_SMOOTHNESS = {
+    "pca": ((26.0, 5.0), (7.4, 1.4), (4.3, 0.8)),
+    "ae": ((33.9, 8.9), (10.8, 2.9), (6.4, 1.7)),
+    "vae": ((29.1, 10.2), (8.7, 3.2), (5.1, 1.9)),
+    "cvae": ((21.9, 6.7), (6.3, 2.0), (3.7, 1.2)),
+    "gplvm_linear": ((28.2, 8.8), (12.1, 6.0), (7.3, 3.7)),
+    "gplvm_mlp": ((27.1, 8.3), (8.9, 3.5), (5.3, 2.1)),
+    "gplvm_rbf": ((46.2, 17.5), (26.6, 14.5), (17.1, 10.1)),
+}
+LABELS = {
+    "pca": "PCA", "ae": "AE", "vae": "VAE", "cvae": "CVAE",
+    "gplvm_linear": "BC-GPLVM (linear)", "gplvm_mlp": "BC-GPLVM (MLP)", "gplvm_rbf": "BC-GPLVM (RBF)",
+}
+
+
+def variants(ctx, with_optimised: bool) -> list[Variant]:
+    out = [Variant("JOINT_LINEAR", "cvae", PlannerKind.JOINT_LINEAR, 0.0)]
+    for name, synergy in ctx.synergies.items():
+        out.append(Variant(f"{name} LINEAR", name, PlannerKind.LINEAR, 0.0))
+        if synergy.conditional:
+            out.append(Variant(f"{name} LINEAR size -0.5", name, PlannerKind.LINEAR, -0.5))
+        if with_optimised:
+            out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
+    return out
+
+
+def optimised_available(ctx) -> bool:
+    from planner.errors import NotSupported
+    from planner.planning import plan_regrasp
+    from planner.types import ConfigurationRef, LibraryGrasp, RegraspRequest
+
+    try:
+        plan_regrasp(RegraspRequest(ctx.hand.name, LibraryGrasp("tripod"), LibraryGrasp("palmar_pinch"), ConfigurationRef(2), PlannerKind.OPTIMISED), ctx)
+    except NotSupported:
+        return False
+    return True
+
+
+def _plot_reconstruction(rows: list[dict], out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    by_model = defaultdict(dict)
+    for r in rows:
+        by_model[r["model"]][r["latent_dim"]] = r["mse_deg2"]
+    for model, values in by_model.items():
+        dims = sorted(values)
+        ax.plot(dims, [values[d] for d in dims], marker="o", label=LABELS[model])
+    ax.set_xlabel("latent dimension")
+    ax.set_ylabel("reconstruction MSE (deg²)")
+    ax.set_yscale("log")
+    ax.set_title("Reconstruction vs latent dimension (paper 000 Fig. 4)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "fig4_reconstruction.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_size_sweep(sizes: np.ndarray, distances: np.ndarray, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for row in distances:
+        a.plot(sizes, row, color="tab:blue", alpha=0.25, lw=0.8)
+    a.set_xlabel("size label")
+    a.set_ylabel("thumb-index tip distance (mm)")
+    a.set_title("CVAE grasps vs size label (Fig. 11)")
+    b.errorbar(sizes, distances.mean(axis=0), yerr=distances.std(axis=0), marker="o", capsize=3)
+    b.set_xlabel("size label")
+    b.set_title("mean ± std over latent points and shapes (Fig. 12)")
+    fig.tight_layout()
+    fig.savefig(out / "fig11_12_size_sweep.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_success(per_variant_run_rates: dict[str, list[float]], out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    labels = list(per_variant_run_rates)
+    fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(labels)), 4.5))
+    ax.boxplot([np.array(per_variant_run_rates[k]) * 100 for k in labels])
+    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("successful trajectories per run (%)")
+    ax.set_title("Regrasp success in MuJoCo (paper 000 Fig. 8: box over the runs)")
+    fig.tight_layout()
+    fig.savefig(out / "fig8_regrasp_success.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--hand", default="icub")
+    parser.add_argument("--out", type=Path, default=Path("report"))
+    parser.add_argument("--data", default=None, help="recorded data directory (else $REGRASP_DATA_DIR, else ../shared/data/<hand>)")
+    parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
+    parser.add_argument("--quick", action="store_true", help="small version: fewer dims, epochs, pairs")
+    parser.add_argument("--workers", type=int, default=2, help="processes for the independent evaluations (0 = in this process)")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the evaluations on this Ray cluster instead")
+    parser.add_argument("--runs", type=int, default=3)
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    ctx = load_context(args.hand, models_dir=args.models)
+    data = load_grasp_data(ctx.hand, resolve_data_dir(ctx.hand.name, args.data))
+    quick = args.quick
+    dims = (1, 2, 3) if quick else tuple(range(1, ctx.hand.n_motors + 1))
+    epochs = 300 if quick else CvaeConfig.epochs
+    gplvm_iters = 30 if quick else GPLVM_MAX_ITERS
+    per_configuration = 1 if quick else 5
+    n_size_points = 20 if quick else 100
+    models_dir = str(args.models)
+
+    # Fig. 4: reconstruction against latent dimension. The slow trainings (GPLVM MLP, then
+    # the networks) go first so the pool ends on short tasks.
+    sweep = [SweepTask(args.hand, args.data, m, d, epochs, gplvm_iters) for m in MODEL_NAMES for d in dims]
+    sweep.sort(key=lambda t: (t.model != "gplvm_mlp", t.model not in ("cvae", "vae", "ae"), -t.latent_dim))
+    sweep_rows = map_tasks(run_sweep_task, sweep, args.workers, args.ray, "reconstruction sweep")
+    _plot_reconstruction(sweep_rows, args.out)
+
+    # Figs. 11-12: fingertip distance against the size label.
+    sizes = np.linspace(-1.0, 2.0, 20)
+    distances = size_sweep(args.hand, models_dir, n_size_points, sizes)
+    _plot_size_sweep(sizes, distances, args.out)
+    slope_mm_per_label = float(np.polyfit(np.repeat(sizes[None], len(distances), 0).ravel(), distances.ravel(), 1)[0])
+
+    # Fig. 8: regrasp success in MuJoCo per model x planner.
+    pairs = paper_pairs(ctx.hand, data, per_configuration, PAIR_SEED)
+    with_optimised = optimised_available(ctx)
+    tasks = [
+        RegraspTask(args.hand, models_dir, v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), args.runs)
+        for v in variants(ctx, with_optimised)
+        for k, p in enumerate(pairs)
+    ]
+    results = map_tasks(run_regrasp_task, tasks, args.workers, args.ray, "regrasps in MuJoCo")
+    by_variant = defaultdict(list)
+    for r in results:
+        by_variant[r["variant"]].append(r)
+    success = {}
+    for label, rows in by_variant.items():
+        run_rates = [float(np.mean([r["run_held"][k] for r in rows])) for k in range(args.runs)]
+        success[label] = {
+            "held_run_rate": sum(r["held_runs"] for r in rows) / sum(r["runs"] for r in rows),
+            "all_runs_held": sum(r["held_runs"] == r["runs"] for r in rows) / len(rows),
+            "run_rates": run_rates,
+            "median_grip_margin_n": float(np.median([r["grip_margin_n"] for r in rows])),
+            "median_max_jump_deg": float(np.median([r["max_joint_jump_deg"] for r in rows])),
+            "median_aperture_deviation_mm": float(np.median([r["aperture_deviation_mm"] for r in rows])),
+            "n_trajectories": len(rows),
+        }
+    _plot_success({k: v["run_rates"] for k, v in success.items()}, args.out)
+
+    summary = {
+        "quick": quick,
+        "reconstruction": sweep_rows,
+        "smoothness": {name: s.info["metrics"].get("smoothness_deg") for name, s in ctx.synergies.items()},
+        "reconstruction_2d": {name: s.info["metrics"]["reconstruction_mse_deg2"] for name, s in ctx.synergies.items()},
+        "mean_posture_mse_deg2": float(np.mean((data.positions_deg - data.positions_deg.mean(axis=0)) ** 2)),
+        "size_sweep": {"sizes": sizes.tolist(), "mean_mm": distances.mean(axis=0).tolist(), "std_mm": distances.std(axis=0).tolist(),
+                       "slope_mm_per_label": slope_mm_per_label},
+        "regrasp": success,
+        "pairs": len(pairs),
+        "runs": args.runs,
+        "optimised": with_optimised,
+        "seconds": round(time.perf_counter() - started, 1),
+    }
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (args.out / "README.md").write_text(render_markdown(summary, ctx))
+    print(f"report written to {args.out}/ in {summary['seconds']} s")
+    return 0
+
+
+def render_markdown(summary: dict, ctx) -> str:
+    lines = [
+        "# Synergy models and planners compared (paper 000's evaluation)",
+        "",
+        f"Generated by `python -m planner.bench{' --quick' if summary['quick'] else ''}` in {summary['seconds']} s "
+        "on a 2-core machine. Our numbers come first, paper 000's (iCub) beside them where it gives them.",
+        "",
+        "## Reconstruction against latent dimension (Fig. 4)",
+        "",
+        "![reconstruction](fig4_reconstruction.png)",
+        "",
+        "MSE (deg²) of decode(encode(x)) on the 330 training grasps:",
+        "",
+    ]
+    dims = sorted({r["latent_dim"] for r in summary["reconstruction"]})
+    lines.append("| model | " + " | ".join(f"d = {d}" for d in dims) + " |")
+    lines.append("|---|" + "---|" * len(dims))
+    table = defaultdict(dict)
+    for r in summary["reconstruction"]:
+        table[r["model"]][r["latent_dim"]] = r["mse_deg2"]
+    for model in MODEL_NAMES:
+        if model in table:
+            lines.append(f"| {LABELS[model]} | " + " | ".join(f"{table[model].get(d, float('nan')):.1f}" for d in dims) + " |")
+    lines += [
+        "",
+        f"For scale: predicting the mean posture gives {summary['mean_posture_mse_deg2']:.1f} deg² (all 536 grasps).",
+        "",
+        "## Smoothness of the 2-D synergy spaces (Table 2)",
+        "",
+        "Mean (std) in degrees of ||d(z_a) − d(z_b)|| between neighbouring points of an N × N grid spanning ±1 std of the "
+        "training encodings (the paper does not state its grid's extent), pooled over the training conditions. Shipped models.",
+        "",
+        "| model | recon. MSE (deg²) | N = 5 | N = 15 | N = 25 | paper N = 5 | paper N = 15 | paper N = 25 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for model in MODEL_NAMES:
+        s = summary["smoothness"].get(model)
+        if not s:
+            continue
+        ours = " | ".join(f"{s[n]['mean']:.1f} ({s[n]['std']:.1f})" for n in ("5", "15", "25"))
+        paper = " | ".join(f"{m:.1f} ({sd:.1f})" for m, sd in PAPER_SMOOTHNESS[model])
+        lines.append(f"| {LABELS[model]} | {summary['reconstruction_2d'][model]:.1f} | {ours} | {paper} |")
+    sw = summary["size_sweep"]
+    lines += [
+        "",
+        "## The size label (Figs. 11-12)",
+        "",
+        "![size sweep](fig11_12_size_sweep.png)",
+        "",
+        f"Thumb-index fingertip distance (Pinocchio) of CVAE grasps decoded from random latent points and shapes, "
+        f"20 size labels in [−1, 2]: the fitted slope is {sw['slope_mm_per_label']:.1f} mm per unit of size label "
+        f"(mean {sw['mean_mm'][0]:.1f} mm at −1, {sw['mean_mm'][-1]:.1f} mm at 2). Paper 000: the distance grows almost linearly.",
+        "",
+        "## Regrasp success in MuJoCo (Fig. 8)",
+        "",
+        "![regrasp success](fig8_regrasp_success.png)",
+        "",
+        f"{summary['pairs']} paper-protocol pairs (random pairs of recorded grasps per training configuration, seed {PAIR_SEED}), "
+        f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction perturbed). Held run = thumb and another "
+        "finger on the object at every waypoint and no drift past 35 mm (robots/icub/README.md, Simulation)."
+        + ("" if summary["optimised"] else " OPTIMISED was not available in this build."),
+        "",
+        "| variant | held runs | trajectories held in every run | median grip margin (N) | median max jump (deg) | median aperture dev. (mm) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, s in summary["regrasp"].items():
+        lines.append(
+            f"| {label} | {s['held_run_rate']:.1%} | {s['all_runs_held']:.1%} | {s['median_grip_margin_n']:.2f} | "
+            f"{s['median_max_jump_deg']:.1f} | {s['median_aperture_deviation_mm']:.1f} |"
+        )
+    lines += [
+        "",
+        "Paper 000 (real iCub, Fig. 8) gives no table; its text says the CVAE with the size label lowered by 0.5 produced "
+        "about twice as many successful regrasps as the CVAE with the original labels, which did not surpass the other models.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
