@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bench.pairs import PaperPair, paper_pairs
 from planner.data import load_grasp_data, resolve_data_dir
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
@@ -30,36 +30,7 @@ from planner.planning.metrics import plan_metrics
 from planner.types import Condition
 
 
-@dataclass(frozen=True)
-class Pair:
-    configuration_id: int
-    initial_deg: np.ndarray
-    target_deg: np.ndarray
-    initial_type: str
-    target_type: str
-
-
-def paper_pairs(hand, data, per_configuration: int, seed: int) -> list[Pair]:
-    """Paper 000's protocol: per training configuration, random pairs of its recorded grasps."""
-    rng = np.random.default_rng(seed)
-    pairs = []
-    for cid in hand.training_configuration_ids:
-        rows = np.flatnonzero(data.configuration_ids == cid)
-        for _ in range(per_configuration):
-            a, b = rng.choice(rows, size=2, replace=False)
-            pairs.append(
-                Pair(
-                    int(cid),
-                    np.array(data.positions_deg[a]),
-                    np.array(data.positions_deg[b]),
-                    hand.grasp_types[int(data.grasp_type_ids[a])],
-                    hand.grasp_types[int(data.grasp_type_ids[b])],
-                )
-            )
-    return pairs
-
-
-def conditions(hand, pair: Pair) -> tuple[np.ndarray, np.ndarray]:
+def conditions(hand, pair: PaperPair) -> tuple[np.ndarray, np.ndarray]:
     cfg = hand.configurations[pair.configuration_id]
     c = Condition(cfg.size_label, cfg.shape)
     return c.vector(hand.shapes), c.shifted(hand.default_size_offset).vector(hand.shapes)
