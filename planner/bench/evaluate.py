@@ -128,10 +128,17 @@ def map_tasks(fn: Callable, tasks: Sequence, workers: int, ray_address: str | No
     """fn over tasks, results in task order, with a progress bar. ``ray_address``: a running Ray
     cluster (ray.util.multiprocessing.Pool); else a pool of ``workers`` processes (0 = here)."""
     if ray_address:
+        import ray
         from ray.util.multiprocessing import Pool
 
-        with Pool(ray_address=ray_address) as pool:
-            return list(tqdm(pool.imap(fn, tasks), total=len(tasks), desc=label))
+        connected_here = not ray.is_initialized()
+        try:
+            with Pool(ray_address=ray_address) as pool:
+                return list(tqdm(pool.imap(fn, tasks), total=len(tasks), desc=label))
+        finally:
+            # Leave no driver attached: a driver whose cluster later stops exits its process.
+            if connected_here:
+                ray.shutdown()
     if workers <= 0:
         return [fn(t) for t in tqdm(tasks, desc=label)]
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
