@@ -1,4 +1,4 @@
-"""Render a validated regrasp to PNG frames (and a GIF if Pillow is installed), headless.
+"""Render a validated regrasp to PNG frames and optionally a GIF (Pillow, the "render" extra), headless.
 
     MUJOCO_GL=egl python -m planner.validate.render --object 2 --from tripod --to palmar_pinch --out DIR
 
@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import struct
 import sys
-import zlib
 from pathlib import Path
 
 import mujoco
@@ -22,19 +20,12 @@ import numpy as np
 from planner.planning import load_context, plan_regrasp
 from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
 from planner.validate.protocol import STATE_SPEC
-from planner.validate.validator import Validator
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
-    """A minimal RGB PNG writer (zlib + the chunk layout of the PNG spec), so the CLI needs no imaging library."""
-    height, width, _ = rgb.shape
-    raw = b"".join(b"\x00" + rgb[row].tobytes() for row in range(height))
+    from PIL import Image  # the optional "render" extra: pip install -e '.[render]'
 
-    def chunk(kind: bytes, payload: bytes) -> bytes:
-        return struct.pack(">I", len(payload)) + kind + payload + struct.pack(">I", zlib.crc32(kind + payload) & 0xFFFFFFFF)
-
-    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    Image.fromarray(rgb).save(path)
 
 
 def camera() -> mujoco.MjvCamera:
@@ -71,13 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--object", type=int, required=True, help="configuration id")
     parser.add_argument("--from", dest="initial", required=True, help="library grasp type of the start")
     parser.add_argument("--to", dest="target", required=True, help="library grasp type of the goal")
-    parser.add_argument("--planner", default="linear", choices=[p.value for p in PlannerKind if p != PlannerKind.OPTIMISED])
+    parser.add_argument("--planner", default="linear", choices=[p.value for p in PlannerKind])
     parser.add_argument("--size-offset", type=float, default=None)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fps", type=float, default=25.0, help="frames per simulated second")
     parser.add_argument("--size", default="480x360", help="WIDTHxHEIGHT")
-    parser.add_argument("--gif", action="store_true", help="also write trajectory.gif (needs Pillow)")
+    parser.add_argument("--gif", action="store_true", help="also write trajectory.gif")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
 
@@ -87,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         PlannerKind(args.planner), args.steps, args.size_offset,
     )
     plan = plan_regrasp(request, ctx)
-    validator = Validator(ctx.hand, workers=1)
+    validator = ctx.validator
     report = validator.validate(plan.object, plan.positions_deg, runs=1, seed=args.seed)
     sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed)
     width, height = (int(v) for v in args.size.split("x"))
@@ -99,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, frame in enumerate(frames):
         write_png(args.out / f"frame_{k:04d}.png", frame)
     if args.gif:
-        from PIL import Image  # optional: only the GIF needs it
+        from PIL import Image
 
         images = [Image.fromarray(f) for f in frames]
         images[0].save(args.out / "trajectory.gif", save_all=True, append_images=images[1:], duration=int(1000 / args.fps), loop=0)

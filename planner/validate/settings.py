@@ -18,8 +18,9 @@ MAX_RUNS = 16  # more gives little over the seeded perturbations and costs linea
 class ValidationSettings:
     """Protocol timings, success rule and perturbations (README.md, "Simulation").
 
-    Phases of one run: the hand closes from fully open (motors at their lower limits) onto the
-    object frozen in place (close_s, then freeze_hold_s more at the first waypoint); the object
+    Phases of one run: the hand closes from a pre-shape (the first waypoint's abduction and
+    opposition, every flexion motor open) onto the object frozen in place (close_s, then
+    freeze_hold_s more at the first waypoint); the object
     is released and settles (settle_s, the first waypoint's window); each further waypoint is
     commanded for step_s; the last is then held for hold_s more (its window is step_s + hold_s).
     """
