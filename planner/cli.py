@@ -39,6 +39,18 @@ def print_plan(response: pb.PlanRegraspResponse, motor_names: list[str]) -> None
         f"{m.initial_error_deg:.2f} / {m.target_error_deg:.2f} deg  limit excess {m.max_limit_excess_deg:.2f} deg  "
         f"{response.plan_ms:.2f} ms"
     )
+    if response.HasField("solver"):
+        r = response.solver
+        print(
+            f"solver {r.method}: {r.status}, {r.iterations} iterations, cost {r.cost_before['total']:.1f} -> "
+            f"{r.cost_after['total']:.1f}{' (fell back to the straight line)' if r.fell_back_to_linear else ''}, {r.solve_ms:.1f} ms"
+        )
+    if response.HasField("validation"):
+        v = response.validation
+        verdict = "held" if v.success else f"failed at waypoint {v.first_failing_step}: {v.failure_reason}"
+        print(f"validation: {v.held_runs}/{v.runs} runs held ({verdict}); grip margin {v.grip_margin_n:.2f} N; {v.sim_ms:.0f} ms")
+        for c in v.waypoints:
+            print(f"  step {c.step:>3}: {', '.join(c.fingers_in_contact) or 'no contact':<36} {c.normal_force_n:6.2f} N  drift {c.displacement_mm:5.1f} mm")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     plan.add_argument("--steps", type=int, default=10)
     plan.add_argument("--size-offset", type=float, default=None, help="default -0.5 (paper 000)")
     plan.add_argument("--model", default="")
+    plan.add_argument("--validate", action="store_true", help="simulate the plan in MuJoCo and print the report")
+    plan.add_argument("--runs", type=int, default=0, help="validation runs (0 means 3)")
     sub.add_parser("describe", help="print the hand's motors, objects and library grasps")
     args = parser.parse_args(argv)
 
@@ -68,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             response = client.plan(
                 _grasp(args.initial), _grasp(args.target), args.object, hand=args.hand, planner=args.planner,
-                steps=args.steps, size_offset=args.size_offset, model=args.model,
+                steps=args.steps, size_offset=args.size_offset, model=args.model, validate=args.validate, runs=args.runs,
             )
         except grpc.RpcError as error:
             print(f"error: {error.code().name}: {error.details()}", file=sys.stderr)

@@ -218,6 +218,17 @@ def test_cli_prints_a_trajectory_table(server_address):
     assert "max jump" in result.stdout
 
 
+def test_cli_prints_the_solver_and_validation_reports(server_address):
+    result = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "--address", server_address, "plan", "--from", "tripod", "--to", "palmar_pinch",
+         "--object", "2", "--planner", "optimised", "--validate", "--runs", "1"],
+        capture_output=True, text=True, timeout=120, cwd=REPO_ROOT,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "solver osqp:" in result.stdout and "validation: " in result.stdout and "runs held" in result.stdout
+    assert "step  10:" in result.stdout
+
+
 def test_cli_reports_bad_input_without_a_traceback(server_address):
     result = subprocess.run(
         [sys.executable, "-m", "planner.cli", "--address", server_address, "plan", "--from", "tripod", "--to", "nope", "--object", "2"],

@@ -48,6 +48,8 @@ class RegraspClient:
         size_offset: float | None = None,
         validate: bool = False,
         model: str = "",
+        runs: int = 0,
+        seed: int = 0,
     ) -> pb.PlanRegraspResponse:
         request = pb.PlanRegraspRequest(
             hand=hand,
@@ -58,6 +60,8 @@ class RegraspClient:
             steps=steps,
             validate=validate,
             model=model,
+            runs=runs,
+            seed=seed,
         )
         if size_offset is not None:
             request.size_offset = size_offset
