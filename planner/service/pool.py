@@ -32,6 +32,10 @@ class PoolConfig:
     models_dir: Path
     workers: int = 2  # processes; 0 runs requests in the calling thread (debugging, tests)
     max_in_flight: int = 16  # admitted at once (running + queued for a worker)
+    # mujoco.rollout threads per validation. 2 on this 2-core machine: an idle server answers a
+    # validated plan in ~260 ms instead of ~350 ms with 1, and under load the throughput is the
+    # same (5.5 req/s for OPTIMISED + validation, 4 clients, 2 workers; planner.bench.load).
+    sim_threads: int = 2
 
 
 # Per-process state of a worker, set once by the pool initializer: the standard pattern for
@@ -42,8 +46,7 @@ _worker_flags = None
 
 def _init_worker(config: PoolConfig, flags) -> None:
     global _worker_ctx, _worker_flags
-    # The processes already use the cores: one simulation thread each avoids oversubscription.
-    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
+    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=config.sim_threads)
     _worker_flags = flags
 
 
