@@ -2,15 +2,39 @@
 
 from __future__ import annotations
 
+import json
 import os
+import tomllib
 from pathlib import Path
 
 import grpc
+import numpy as np
 import pytest
 
 from planner.hands import REPO_ROOT
 
 SHARED = Path(os.environ.get("REGRASP_SHARED_DIR", REPO_ROOT.parent / "shared"))
+ICUB_DIR = REPO_ROOT / "robots" / "icub"
+TOLERANCE_M = 1e-4  # 0.1 mm, the FK reference's own bar
+
+
+@pytest.fixture(scope="session")
+def fk_reference() -> dict:
+    """49 motor vectors with iKin's fingertips (REGRASP_REFERENCE_DIR overrides ../shared/reference)."""
+    reference_dir = Path(os.environ.get("REGRASP_REFERENCE_DIR", SHARED / "reference"))
+    return json.loads((reference_dir / "icub_fk_reference.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def icub_toml() -> dict:
+    with open(ICUB_DIR / "hand.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+@pytest.fixture(scope="session")
+def recorded_grasps_deg(data_dir) -> np.ndarray:
+    """The recorded data set's motor angles, shape (536, 9)."""
+    return np.load(data_dir / "grasps.npy")
 
 
 @pytest.fixture(scope="session")

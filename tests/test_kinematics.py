@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tomllib
-from pathlib import Path
 
 import coal
 import numpy as np
@@ -14,25 +10,7 @@ import pytest
 
 from planner.kinematics import Coupling, HandKinematics
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-ICUB_DIR = REPO_ROOT / "robots" / "icub"
-TOLERANCE_M = 1e-4  # 0.1 mm, the reference's own bar
-
-
-@pytest.fixture(scope="module")
-def fk_reference() -> dict:
-    """49 motor vectors with iKin's fingertips; REGRASP_REFERENCE_DIR overrides ../shared/reference."""
-    reference_dir = Path(os.environ.get("REGRASP_REFERENCE_DIR", REPO_ROOT.parent / "shared" / "reference"))
-    path = reference_dir / "icub_fk_reference.json"
-    if not path.is_file():
-        pytest.skip(f"{path} not found (set REGRASP_REFERENCE_DIR)")
-    return json.loads(path.read_text())
-
-
-@pytest.fixture(scope="module")
-def icub_toml() -> dict:
-    with open(ICUB_DIR / "hand.toml", "rb") as f:
-        return tomllib.load(f)
+from tests.conftest import ICUB_DIR, REPO_ROOT, TOLERANCE_M
 
 
 @pytest.fixture(scope="module")
