@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="planning processes (0: in the server's threads)")
     parser.add_argument("--max-in-flight", type=int, default=16, help="requests admitted at once; more get RESOURCE_EXHAUSTED")
     parser.add_argument("--sim-threads", type=int, default=2, help="MuJoCo rollout threads per validation")
+    parser.add_argument("--fast-lane", type=int, default=1, help="extra processes for LINEAR/JOINT_LINEAR plans without validation (0: none)")
     parser.add_argument("--grace-s", type=float, default=10.0, help="on SIGTERM, how long in-flight requests may run on")
     parser.add_argument("--log-json", action="store_true", help="one JSON object per log line")
     args = parser.parse_args(argv)
@@ -37,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
 
     ctx = load_context(args.hand, args.robots, args.models)
     pool = PlanningPool(
-        PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight, args.sim_threads), ctx
+        PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight, args.sim_threads, args.fast_lane),
+        ctx,
     )
     running = create_server(ctx, pool, f"{args.host}:{args.port}", log_json=args.log_json)
     stop = threading.Event()

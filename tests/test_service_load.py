@@ -194,3 +194,27 @@ def test_random_bytes_never_crash_the_server(channel, payload):
     except grpc.RpcError as error:
         assert error.code() in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.INTERNAL), error.code()
     assert health_status(channel) == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_cheap_plans_take_the_fast_lane_process(ctx):
+    """LINEAR without validation runs in its own process, so it never queues behind simulations."""
+    from planner.service.pool import is_cheap
+    from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
+
+    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=4, fast_lane_workers=1), ctx)
+    try:
+        assert len(pool.worker_pids) == 2
+        cheap = RegraspRequest("icub", LibraryGrasp("tripod"), LibraryGrasp("palmar_pinch"), ConfigurationRef(2))
+        heavy = RegraspRequest("icub", LibraryGrasp("tripod"), LibraryGrasp("palmar_pinch"), ConfigurationRef(2), PlannerKind.OPTIMISED, 40, validate=True, runs=3)
+        assert is_cheap(cheap) and not is_cheap(heavy)
+        admissions = [pool.admit(), pool.admit()]
+        heavy_future = pool.submit(heavy, admissions[0], None)
+        cheap_future = pool.submit(cheap, admissions[1], None)
+        # the cheap plan is answered while the heavy one still occupies the main worker
+        assert len(cheap_future.result(timeout=60).positions_deg) == 11
+        assert not heavy_future.done()  # ~1 s of simulation: with one FIFO the cheap plan would wait for it
+        assert heavy_future.result(timeout=120).validation is not None
+        for a in admissions:
+            a.release()
+    finally:
+        pool.shutdown()

@@ -19,7 +19,7 @@ from pathlib import Path
 from planner.errors import Overloaded
 from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
-from planner.types import RegraspRequest, ValidateRequest
+from planner.types import PlannerKind, RegraspRequest, ValidateRequest
 
 # What a worker can be asked to do, by request type: the pure functions of planner.planning.
 JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
@@ -36,6 +36,9 @@ class PoolConfig:
     # validated plan in ~260 ms instead of ~350 ms with 1, and under load the throughput is the
     # same (5.5 req/s for OPTIMISED + validation, 4 clients, 2 workers; planner.bench.load).
     sim_threads: int = 2
+    # A separate process for cheap requests (LINEAR / JOINT_LINEAR without validation, ~1 ms), so
+    # they never queue behind validations in the FIFO of the main workers. 0 disables it.
+    fast_lane_workers: int = 1
 
 
 # Per-process state of a worker, set once by the pool initializer: the standard pattern for
@@ -58,6 +61,19 @@ def _run_in_worker(request: RegraspRequest | ValidateRequest, deadline_monotonic
     flags = _worker_flags
     stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
     return JOBS[type(request)](request, _worker_ctx, stop)
+
+
+CHEAP_MAX_STEPS = 100
+
+
+def is_cheap(request: RegraspRequest | ValidateRequest) -> bool:
+    """Straight-line plans without simulation: about a millisecond of work (0.1 ms per step)."""
+    return (
+        isinstance(request, RegraspRequest)
+        and not request.validate
+        and request.planner in (PlannerKind.LINEAR, PlannerKind.JOINT_LINEAR)
+        and request.steps <= CHEAP_MAX_STEPS
+    )
 
 
 class Admission:
@@ -89,18 +105,29 @@ class PlanningPool:
         self._free = list(range(config.max_in_flight))
         self._lock = threading.Lock()
         self._executor: ProcessPoolExecutor | None = None
+        self._fast: ProcessPoolExecutor | None = None
         self._local_ctx = ctx
         if config.workers > 0:
-            self._executor = ProcessPoolExecutor(
-                config.workers, mp_context=mp, initializer=_init_worker, initargs=(config, self._flags)
+            self._executor = self._start(mp, config.workers)
+            if config.fast_lane_workers > 0:
+                self._fast = self._start(mp, config.fast_lane_workers)
+            self.worker_pids = tuple(
+                sorted(self._pids(self._executor, config.workers) | self._pids(self._fast, config.fast_lane_workers))
             )
-            # Start every worker and load its models now, not in the first requests.
-            pids = {f.result() for f in [self._executor.submit(_warm_up) for _ in range(4 * config.workers)]}
-            self.worker_pids = tuple(sorted(pids))
         else:
             if self._local_ctx is None:
                 self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
             self.worker_pids = (os.getpid(),)
+
+    def _start(self, mp, workers: int) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(workers, mp_context=mp, initializer=_init_worker, initargs=(self.config, self._flags))
+
+    @staticmethod
+    def _pids(executor: ProcessPoolExecutor | None, workers: int) -> set[int]:
+        """Start every worker and load its models now, not in the first requests."""
+        if executor is None:
+            return set()
+        return {f.result() for f in [executor.submit(_warm_up) for _ in range(4 * workers)]}
 
     def admit(self) -> Admission:
         with self._lock:
@@ -130,8 +157,10 @@ class PlanningPool:
             except BaseException as error:  # handed to the caller through the future, as the pool does
                 future.set_exception(error)
             return future
-        return self._executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot)
+        executor = self._fast if self._fast is not None and is_cheap(request) else self._executor
+        return executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot)
 
     def shutdown(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+        for executor in (self._executor, self._fast):
+            if executor is not None:
+                executor.shutdown(wait=True, cancel_futures=True)
