@@ -124,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-requests", type=int, default=20000)
     parser.add_argument("--timeout-s", type=float, default=10.0)
     parser.add_argument("--mix", default="linear=1,joint_linear=1")
+    parser.add_argument("--fast-lane", type=int, default=1, help="server's --fast-lane (0 to compare worker counts alone)")
+    parser.add_argument("--sim-threads", type=int, default=2, help="server's --sim-threads")
     args = parser.parse_args(argv)
     mix = {k: int(w) for k, w in (item.split("=") for item in args.mix.split(","))}
     unknown = set(mix) - set(KINDS)
@@ -137,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         port = _free_port()
         proc = subprocess.Popen(
             [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--host", "127.0.0.1", "--port", str(port),
-             "--workers", str(workers), "--max-in-flight", str(max(16, 2 * args.clients))],
+             "--workers", str(workers), "--max-in-flight", str(max(16, 2 * args.clients)), "--fast-lane", str(args.fast_lane),
+             "--sim-threads", str(args.sim_threads)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         try:

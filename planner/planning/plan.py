@@ -13,10 +13,13 @@ from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequ
 from planner.validate.report import ValidationReport
 
 
-def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = NEVER) -> RegraspPlan:
+def plan_regrasp(
+    request: RegraspRequest, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None
+) -> RegraspPlan:
     """Plan ``request`` on the hand of ``ctx``.
 
     Raises InvalidRequest, NotSupported, or DeadlineExceeded/Cancelled when ``stop`` fires.
+    ``sim_threads``: rollout threads for the validation (None: the validator's default).
     """
     started = time.perf_counter()
     stop.raise_if_stopped("request checks")
@@ -57,7 +60,9 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
     validation = None
     if r.validate:
-        validation = ctx.validator.validate(r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped)
+        validation = ctx.validator.validate(
+            r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads
+        )
     return RegraspPlan(
         planner=r.planner,
         model=r.model if latent is not None else "",
@@ -75,8 +80,10 @@ def plan_regrasp(request: RegraspRequest, ctx: HandContext, stop: StopSignal = N
     )
 
 
-def validate_trajectory(request: ValidateRequest, ctx: HandContext, stop: StopSignal = NEVER) -> ValidationReport:
+def validate_trajectory(
+    request: ValidateRequest, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None
+) -> ValidationReport:
     """Simulate a client's waypoints on the hand holding the object. Raises InvalidRequest."""
     stop.raise_if_stopped("request checks")
     r = resolve_validation(request, ctx)
-    return ctx.validator.validate(r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped)
+    return ctx.validator.validate(r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads)

@@ -32,9 +32,10 @@ class PoolConfig:
     models_dir: Path
     workers: int = 2  # processes; 0 runs requests in the calling thread (debugging, tests)
     max_in_flight: int = 16  # admitted at once (running + queued for a worker)
-    # mujoco.rollout threads per validation. 2 on this 2-core machine: an idle server answers a
-    # validated plan in ~260 ms instead of ~350 ms with 1, and under load the throughput is the
-    # same (5.5 req/s for OPTIMISED + validation, 4 clients, 2 workers; planner.bench.load).
+    # mujoco.rollout threads for a validation while at most one heavy request is in flight: an
+    # idle server answers a validated plan in ~260 ms with 2 instead of ~350 ms with 1. Under load
+    # every validation gets one thread, since the worker processes already use the cores
+    # (2 threads each there cost throughput: 5.1 against 5.8 req/s, planner.bench.load).
     sim_threads: int = 2
     # A separate process for cheap requests (LINEAR / JOINT_LINEAR without validation, ~1 ms), so
     # they never queue behind validations in the FIFO of the main workers. 0 disables it.
@@ -49,7 +50,7 @@ _worker_flags = None
 
 def _init_worker(config: PoolConfig, flags) -> None:
     global _worker_ctx, _worker_flags
-    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=config.sim_threads)
+    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
     _worker_flags = flags
 
 
@@ -57,10 +58,12 @@ def _warm_up() -> int:
     return os.getpid()
 
 
-def _run_in_worker(request: RegraspRequest | ValidateRequest, deadline_monotonic_s: float | None, slot: int):
+def _run_in_worker(
+    request: RegraspRequest | ValidateRequest, deadline_monotonic_s: float | None, slot: int, sim_threads: int
+):
     flags = _worker_flags
     stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
-    return JOBS[type(request)](request, _worker_ctx, stop)
+    return JOBS[type(request)](request, _worker_ctx, stop, sim_threads)
 
 
 CHEAP_MAX_STEPS = 100
@@ -82,6 +85,7 @@ class Admission:
     def __init__(self, pool: "PlanningPool", slot: int) -> None:
         self._pool = pool
         self.slot = slot
+        self.heavy = False  # set by submit: counted in the pool's heavy requests until released
         self._done = False
         self._lock = threading.Lock()
 
@@ -94,7 +98,7 @@ class Admission:
         with self._lock:
             if not self._done:
                 self._done = True
-                self._pool._release(self.slot)
+                self._pool._release(self.slot, self.heavy)
 
 
 class PlanningPool:
@@ -103,6 +107,7 @@ class PlanningPool:
         mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
         self._flags = mp.RawArray("b", config.max_in_flight)
         self._free = list(range(config.max_in_flight))
+        self._heavy_in_flight = 0
         self._lock = threading.Lock()
         self._executor: ProcessPoolExecutor | None = None
         self._fast: ProcessPoolExecutor | None = None
@@ -137,9 +142,10 @@ class PlanningPool:
         self._flags[slot] = 0
         return Admission(self, slot)
 
-    def _release(self, slot: int) -> None:
+    def _release(self, slot: int, heavy: bool) -> None:
         with self._lock:
             self._free.append(slot)
+            self._heavy_in_flight -= int(heavy)
 
     @property
     def in_flight(self) -> int:
@@ -148,17 +154,24 @@ class PlanningPool:
 
     def submit(self, request: RegraspRequest | ValidateRequest, admission: Admission, deadline_monotonic_s: float | None) -> Future:
         """Run plan_regrasp or validate_trajectory (by the request's type) in a worker."""
+        cheap = is_cheap(request)
+        with self._lock:
+            if not cheap:
+                admission.heavy = True
+                self._heavy_in_flight += 1
+            alone = self._heavy_in_flight <= 1
+        sim_threads = self.config.sim_threads if alone else 1
         if self._executor is None:
             future: Future = Future()
             flags, slot = self._flags, admission.slot
             stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
             try:
-                future.set_result(JOBS[type(request)](request, self._local_ctx, stop))
+                future.set_result(JOBS[type(request)](request, self._local_ctx, stop, sim_threads))
             except BaseException as error:  # handed to the caller through the future, as the pool does
                 future.set_exception(error)
             return future
-        executor = self._fast if self._fast is not None and is_cheap(request) else self._executor
-        return executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot)
+        executor = self._fast if self._fast is not None and cheap else self._executor
+        return executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot, sim_threads)
 
     def shutdown(self) -> None:
         for executor in (self._executor, self._fast):

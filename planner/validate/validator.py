@@ -125,14 +125,17 @@ class Validator:
         seed: int = 0,
         grasp_type: str | None = None,
         stop: Callable[[str], None] | None = None,
+        threads: int | None = None,
     ) -> ValidationReport:
         """Simulate ``runs`` perturbed executions of the waypoints (n_waypoints, n_motors), degrees.
 
         grasp_type is accepted for the caller's records; the placement rule is geometric
         (planner/validate/placement.py) and does not need it. ``stop(where)`` is called between
         the phases (a rollout runs in C++ and is not interrupted) and raises to abandon the run.
+        ``threads``: rollout threads for this call (None: the validator's ``workers``).
         """
         stop = stop or (lambda where: None)
+        threads = threads or self.workers
         started = time.perf_counter()
         settings = self.settings
         if not 1 <= runs <= settings.max_runs:
@@ -143,7 +146,7 @@ class Validator:
         if not obj.geometry_mm:
             raise InvalidRequest("object", f"object {obj.name!r} has no geometry_mm to simulate")
         stop("validation set-up")
-        sim = self.simulate(obj, positions, range(runs), seed, stop)
+        sim = self.simulate(obj, positions, range(runs), seed, stop, threads)
         scene, lay, plan, models, states, perturbations = (
             sim.scene, sim.layout, sim.schedule, sim.models, sim.states, sim.perturbations
         )
@@ -151,7 +154,7 @@ class Validator:
         reports = [
             self._analyse_run(scene, lay, plan, models[r], states[r], perturbations[r]) for r in range(runs)
         ]
-        reports = self._with_margins(scene, lay, plan, models, states, reports)
+        reports = self._with_margins(scene, lay, plan, models, states, reports, threads)
         stop("grip margin")
         check = precheck(self.hand, obj, positions, nominal_pose, settings.precheck_penetration_mm)
         return _summarise(reports, check, (time.perf_counter() - started) * 1e3)
@@ -165,6 +168,7 @@ class Validator:
         runs: "range | list[int]",
         seed: int,
         stop: Callable[[str], None] | None = None,
+        threads: int | None = None,
     ) -> "Simulation":
         """Roll out the protocol for the given run indices; also used by the renderer.
 
@@ -188,17 +192,19 @@ class Validator:
             damped_model(scene, m, settings.settle_damping_n_s_per_m, settings.settle_damping_nm_s_per_rad) for m in models
         ]
         # Two segments: up to the end of the damped settle with the damped models, then on.
-        head = self._rollout(damped, states0, plan.control[None, : plan.damped_end])
+        head = self._rollout(damped, states0, plan.control[None, : plan.damped_end], threads)
         parts = [head]
         for begin in range(plan.damped_end, plan.control.shape[0], ROLLOUT_CHUNK_STEPS):
             stop("simulation")
             end = min(begin + ROLLOUT_CHUNK_STEPS, plan.control.shape[0])
-            parts.append(self._rollout(models, parts[-1][:, -1], plan.control[None, begin:end]))
+            parts.append(self._rollout(models, parts[-1][:, -1], plan.control[None, begin:end], threads))
         states = np.concatenate(parts, axis=1)
         return Simulation(scene, lay, plan, models, states, perturbations, nominal_pose)
 
-    def _rollout(self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray) -> np.ndarray:
-        nthread = min(self.workers, len(models))
+    def _rollout(
+        self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
+    ) -> np.ndarray:
+        nthread = max(1, min(threads or self.workers, len(models)))
         datas = [mujoco.MjData(models[0]) for _ in range(nthread)]
         state, _ = mujoco.rollout.rollout(models, datas, states0, control, control_spec=CONTROL_SPEC)
         return state
@@ -253,6 +259,7 @@ class Validator:
         models: list[mujoco.MjModel],
         states: np.ndarray,
         reports: list[RunReport],
+        threads: int | None = None,
     ) -> list[RunReport]:
         """Grip margins of the held runs' final grasps, all directions in one rollout."""
         held = [r for r, report in enumerate(reports) if report.held]
@@ -265,7 +272,7 @@ class Validator:
         batch_models = [models[r] for r in held for _ in range(n_dir)]
         starts = np.stack([states[r, -1] for r in held for _ in range(n_dir)])
         batch_control = np.concatenate([control] * len(held))
-        ramps = self._rollout(batch_models, starts, batch_control)
+        ramps = self._rollout(batch_models, starts, batch_control, threads)
         sl = slice(lay.qpos + scene.object_qpos, lay.qpos + scene.object_qpos + 3)
         slip_mm = np.linalg.norm(ramps[:, :, sl] - starts[:, None, sl], axis=2) * 1e3
         slipped = slip_mm > settings.margin_slip_mm
