@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from planner.planning.context import HandContext
 from planner.planning.resolve import MAX_STEPS
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
@@ -19,7 +21,7 @@ from planner.types import (
     RegraspRequest,
     ValidateRequest,
 )
-from planner.validate.report import ValidationReport, WaypointContact
+from planner.validate.report import RunReport, ValidationReport
 
 PLANNER_FROM_PB = {
     pb.PLANNER_UNSPECIFIED: PlannerKind.LINEAR,
@@ -96,12 +98,7 @@ def weights_from_pb(msg: pb.OptimiserWeights):
 
 
 def solver_to_pb(report) -> pb.SolverReport:
-    return pb.SolverReport(
-        method=report.method, status=report.status, iterations=report.iterations, converged=report.converged,
-        fell_back_to_linear=report.fell_back_to_linear, cost_before=report.cost_before, cost_after=report.cost_after,
-        solve_ms=report.solve_ms, min_finger_object_distance_mm=report.min_finger_object_distance_mm,
-        min_finger_finger_distance_mm=report.min_finger_finger_distance_mm, message=report.message,
-    )
+    return _message(pb.SolverReport, report)
 
 
 def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateRequest:
@@ -114,41 +111,26 @@ def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateReque
     )
 
 
-def _contact_to_pb(c: WaypointContact) -> pb.WaypointContact:
-    return pb.WaypointContact(
-        step=c.step, fingers_in_contact=list(c.fingers_in_contact), n_contacts=c.n_contacts,
-        normal_force_n=c.normal_force_n, displacement_mm=c.displacement_mm, rotation_deg=c.rotation_deg,
-        max_displacement_mm=c.max_displacement_mm,
-    )
+def _message(cls, value, **overrides):
+    """A message from a frozen dataclass whose field names it shares (the others are left out)."""
+    names = set(cls.DESCRIPTOR.fields_by_name)
+    fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if f.name in names}
+    return cls(**{**fields, **overrides})
+
+
+def _run_to_pb(run: RunReport) -> pb.RunReport:
+    return _message(pb.RunReport, run, waypoints=[_message(pb.WaypointContact, c) for c in run.waypoints])
 
 
 def validation_to_pb(report: ValidationReport) -> pb.ValidationReport:
     failing = [r for r in report.run_reports if not r.held]
     shown = min(failing, key=lambda r: r.first_failing_step) if failing else report.run_reports[0]
-    p = report.precheck
-    return pb.ValidationReport(
-        runs=report.runs,
-        held_runs=report.held_runs,
-        success=report.success,
-        first_failing_step=report.first_failing_step,
-        failure_reason=report.failure_reason,
-        grip_margin_n=report.grip_margin_n,
-        waypoints=[_contact_to_pb(c) for c in shown.waypoints],
-        run_reports=[
-            pb.RunReport(
-                held=r.held, first_failing_step=r.first_failing_step, failure_reason=r.failure_reason,
-                waypoints=[_contact_to_pb(c) for c in r.waypoints], grip_margin_n=r.grip_margin_n,
-                mass_kg=r.mass_kg, friction=r.friction,
-            )
-            for r in report.run_reports
-        ],
-        precheck=pb.PrecheckReport(
-            min_finger_object_distance_mm=p.min_finger_object_distance_mm,
-            min_finger_finger_distance_mm=p.min_finger_finger_distance_mm,
-            penetrating_steps=list(p.penetrating_steps),
-            colliding_steps=list(p.colliding_steps),
-        ),
-        sim_ms=report.sim_ms,
+    return _message(
+        pb.ValidationReport,
+        report,
+        waypoints=[_message(pb.WaypointContact, c) for c in shown.waypoints],
+        run_reports=[_run_to_pb(r) for r in report.run_reports],
+        precheck=_message(pb.PrecheckReport, report.precheck),
     )
 
 
@@ -157,7 +139,6 @@ def condition_to_pb(condition: Condition) -> pb.Condition:
 
 
 def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
-    m = plan.metrics
     waypoints = [
         pb.Waypoint(
             positions_deg=plan.positions_deg[i].tolist(),
@@ -167,14 +148,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
     ]
     return pb.PlanRegraspResponse(
         waypoints=waypoints,
-        metrics=pb.PlanMetrics(
-            max_joint_jump_deg=m.max_joint_jump_deg,
-            mean_joint_jump_deg=m.mean_joint_jump_deg,
-            initial_error_deg=m.initial_error_deg,
-            target_error_deg=m.target_error_deg,
-            aperture_deviation_mm=m.aperture_deviation_mm,
-            max_limit_excess_deg=m.max_limit_excess_deg,
-        ),
+        metrics=_message(pb.PlanMetrics, plan.metrics),
         planner=PLANNER_TO_PB[plan.planner],
         model=plan.model,
         encode_condition=condition_to_pb(plan.condition),
