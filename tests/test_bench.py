@@ -33,11 +33,11 @@ def test_quick_report_writes_markdown_and_every_plot(quick_report):
     assert "Table 2" in text and "| CVAE |" in text
 
 
-def test_decoded_fingertip_distance_grows_with_the_size_label(quick_report):
+def test_decoded_fingertip_distance_grows_with_the_size_label_in_the_training_range(quick_report):
     sweep = quick_report[1]["size_sweep"]
-    assert sweep["slope_mm_per_label"] > 0
-    mean = np.array(sweep["mean_mm"])
-    assert mean[-1] > mean[0]
+    assert sweep["slope_training_range_mm_per_label"] > 0
+    sizes, mean = np.array(sweep["sizes"]), np.array(sweep["mean_mm"])
+    assert mean[np.argmin(np.abs(sizes - 1.0))] > mean[np.argmin(np.abs(sizes - 0.0))]
 
 
 def test_cvae_space_is_smooth_and_beats_the_mean_posture(quick_report):

@@ -125,6 +125,22 @@ def _plot_success(per_variant_run_rates: dict[str, list[float]], out: Path) -> N
     plt.close(fig)
 
 
+def size_sweep_summary(sizes: np.ndarray, mean_mm: np.ndarray, std_mm: np.ndarray) -> dict:
+    """Slopes of the mean aperture against the size label inside the training range [0, 1] and
+    below it (the grid is balanced, so the slope of the means is the pooled least-squares slope)."""
+    sizes, mean_mm = np.asarray(sizes), np.asarray(mean_mm)
+    inside = (sizes >= 0.0) & (sizes <= 1.0)
+    below = sizes <= 0.0
+    return {
+        "sizes": sizes.tolist(),
+        "mean_mm": mean_mm.tolist(),
+        "std_mm": np.asarray(std_mm).tolist(),
+        "slope_training_range_mm_per_label": float(np.polyfit(sizes[inside], mean_mm[inside], 1)[0]),
+        "slope_below_zero_mm_per_label": float(np.polyfit(sizes[below], mean_mm[below], 1)[0]),
+        "label_of_smallest_aperture": float(sizes[np.argmin(mean_mm)]),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--hand", default="icub")
@@ -160,7 +176,6 @@ def main(argv: list[str] | None = None) -> int:
     sizes = np.linspace(-1.0, 2.0, 20)
     distances = size_sweep(args.hand, models_dir, n_size_points, sizes)
     _plot_size_sweep(sizes, distances, args.out)
-    slope_mm_per_label = float(np.polyfit(np.repeat(sizes[None], len(distances), 0).ravel(), distances.ravel(), 1)[0])
 
     # Fig. 8: regrasp success in MuJoCo per model x planner.
     pairs = paper_pairs(ctx.hand, data, per_configuration, PAIR_SEED)
@@ -194,8 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         "smoothness": {name: s.info["metrics"].get("smoothness_deg") for name, s in ctx.synergies.items()},
         "reconstruction_2d": {name: s.info["metrics"]["reconstruction_mse_deg2"] for name, s in ctx.synergies.items()},
         "mean_posture_mse_deg2": float(np.mean((data.positions_deg - data.positions_deg.mean(axis=0)) ** 2)),
-        "size_sweep": {"sizes": sizes.tolist(), "mean_mm": distances.mean(axis=0).tolist(), "std_mm": distances.std(axis=0).tolist(),
-                       "slope_mm_per_label": slope_mm_per_label},
+        "size_sweep": size_sweep_summary(sizes, distances.mean(axis=0), distances.std(axis=0)),
         "regrasp": success,
         "pairs": len(pairs),
         "runs": args.runs,
@@ -258,8 +272,13 @@ def render_markdown(summary: dict, ctx) -> str:
         "![size sweep](fig11_12_size_sweep.png)",
         "",
         f"Thumb-index fingertip distance (Pinocchio) of CVAE grasps decoded from random latent points and shapes, "
-        f"20 size labels in [−1, 2]: the fitted slope is {sw['slope_mm_per_label']:.1f} mm per unit of size label "
-        f"(mean {sw['mean_mm'][0]:.1f} mm at −1, {sw['mean_mm'][-1]:.1f} mm at 2). Paper 000: the distance grows almost linearly.",
+        f"20 size labels in [−1, 2]. Inside the training range [0, 1] the mean distance grows by "
+        f"{sw['slope_training_range_mm_per_label']:.1f} mm per unit of size label, as paper 000 reports (almost linear growth). "
+        f"Below the training range our CVAE does not extrapolate that way: the mean distance is smallest near label "
+        f"{sw['label_of_smallest_aperture']:.2f} and grows again towards −1 ({sw['slope_below_zero_mm_per_label']:.1f} mm per unit "
+        f"below 0; {sw['mean_mm'][0]:.1f} mm at −1 against {min(sw['mean_mm']):.1f} mm at the minimum). So the −0.5 offset "
+        "tightens the grip for objects labelled 0.5 and 1 but opens it for those labelled 0 (half of the training "
+        "configurations), which is one reason it helps little in the simulated regrasps below.",
         "",
         "## Regrasp success in MuJoCo (Fig. 8)",
         "",
