@@ -19,7 +19,7 @@ from pathlib import Path
 from planner.errors import Overloaded
 from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
-from planner.types import PlannerKind, RegraspRequest, ValidateRequest
+from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest, ValidateRequest
 
 # What a worker can be asked to do, by request type: the pure functions of planner.planning.
 JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
@@ -52,6 +52,19 @@ def _init_worker(config: PoolConfig, flags) -> None:
     global _worker_ctx, _worker_flags
     _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
     _worker_flags = flags
+    _warm_up_planners(_worker_ctx)
+
+
+def _warm_up_planners(ctx: HandContext) -> None:
+    """One OPTIMISED plan with a one-run validation, so the CasADi functions of the optimiser and
+    the simulator's buffers are built at start-up rather than in the first client's request."""
+    configuration = next(c for c in ctx.hand.training_configuration_ids if len(ctx.library.grasp_types_for(c)) >= 2)
+    first, second = ctx.library.grasp_types_for(configuration)[:2]
+    request = RegraspRequest(
+        ctx.hand.name, LibraryGrasp(first), LibraryGrasp(second), ConfigurationRef(configuration),
+        PlannerKind.OPTIMISED, validate=True, runs=1,
+    )
+    plan_regrasp(request, ctx)
 
 
 def _warm_up() -> int:
