@@ -56,7 +56,9 @@ def variants(ctx, with_optimised: bool) -> list[Variant]:
     for name, synergy in ctx.synergies.items():
         out.append(Variant(f"{name} LINEAR", name, PlannerKind.LINEAR, 0.0))
         if synergy.conditional:
+            # the paper's offset, and half of it (below label 0 the CVAE's grip opens again)
             out.append(Variant(f"{name} LINEAR size -0.5", name, PlannerKind.LINEAR, -0.5))
+            out.append(Variant(f"{name} LINEAR size -0.25", name, PlannerKind.LINEAR, -0.25))
         if with_optimised:
             out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
     return out
