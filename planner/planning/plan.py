@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
+from planner.optimise import OptimiserSettings, optimise_path
 from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
@@ -31,10 +33,6 @@ def plan_regrasp(
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
         decode_condition = r.condition
     elif r.planner == PlannerKind.OPTIMISED:
-        from dataclasses import replace
-
-        from planner.optimise import OptimiserSettings, optimise_path
-
         path = optimise_path(
             ctx.hand, ctx.synergies[r.model], r.object, r.initial_deg, r.target_deg,
             r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import InvalidRequest
+from planner.optimise import OptimiserWeights
 from planner.planning.context import HandContext
 from planner.types import (
     Condition,
@@ -162,8 +163,6 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         )
     weights = None
     if request.planner == PlannerKind.OPTIMISED:
-        from planner.optimise import OptimiserWeights
-
         weights = (request.weights or OptimiserWeights()).validated("weights")
         if request.solver not in SOLVERS:
             raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(SOLVERS)}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from planner.optimise import OptimiserWeights, SolverReport
 from planner.planning.context import HandContext
 from planner.planning.resolve import MAX_STEPS
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
@@ -88,16 +89,12 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
 SOLVER_FROM_PB = {pb.SOLVER_UNSPECIFIED: "osqp", pb.OSQP: "osqp", pb.IPOPT: "ipopt"}
 
 
-def weights_from_pb(msg: pb.OptimiserWeights):
-    from dataclasses import fields
-
-    from planner.optimise import OptimiserWeights
-
-    given = {f.name: getattr(msg, f.name) for f in fields(OptimiserWeights) if msg.HasField(f.name)}
+def weights_from_pb(msg: pb.OptimiserWeights) -> OptimiserWeights:
+    given = {f.name: getattr(msg, f.name) for f in dataclasses.fields(OptimiserWeights) if msg.HasField(f.name)}
     return OptimiserWeights(**given)
 
 
-def solver_to_pb(report) -> pb.SolverReport:
+def solver_to_pb(report: SolverReport) -> pb.SolverReport:
     return _message(pb.SolverReport, report)
 
 
