@@ -83,11 +83,12 @@ def _plot_reconstruction(rows: list[dict], out: Path) -> None:
     by_model = defaultdict(dict)
     for r in rows:
         by_model[r["model"]][r["latent_dim"]] = r["mse_deg2"]
+    floor = 1e-2  # exact reconstructions (PCA at d = 9 gives ~1e-27) would flatten the rest
     for model, values in by_model.items():
         dims = sorted(values)
-        ax.plot(dims, [values[d] for d in dims], marker="o", label=LABELS[model])
+        ax.plot(dims, [max(values[d], floor) for d in dims], marker="o", label=LABELS[model])
     ax.set_xlabel("latent dimension")
-    ax.set_ylabel("reconstruction MSE (deg²)")
+    ax.set_ylabel("reconstruction MSE (deg², values below 0.01 drawn at 0.01)")
     ax.set_yscale("log")
     ax.set_title("Reconstruction vs latent dimension (paper 000 Fig. 4)")
     ax.legend(fontsize=7)
