@@ -18,7 +18,9 @@ def joint_jumps_deg(positions_deg: npt.ArrayLike) -> np.ndarray:
 def apertures_mm(hand: Hand, positions_deg: npt.ArrayLike, tip_a: str = "thumb", tip_b: str = "index") -> np.ndarray:
     """Fingertip distance D(q_i) from Pinocchio, shape (steps + 1,)."""
     kin = hand.kinematics
-    return np.array([kin.fingertip_distance_mm(q, tip_a, tip_b) for q in np.asarray(positions_deg)])
+    names = kin.fingertip_names
+    tips_m = kin.fingertip_positions_m(np.atleast_2d(np.asarray(positions_deg, dtype=np.float64)))  # (n, tips, 3), one batch
+    return np.linalg.norm(tips_m[:, names.index(tip_a)] - tips_m[:, names.index(tip_b)], axis=-1) * 1e3
 
 
 def aperture_deviation_mm(apertures: npt.ArrayLike) -> float:
