@@ -15,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from planner.data import conditions_of, load_grasp_data, resolve_data_dir, training_subset
+from planner.hands import load_hand
 from planner.planning import load_context, plan_regrasp
 from planner.planning.metrics import apertures_mm
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
@@ -27,17 +28,10 @@ def _context(hand: str, models_dir: str):
 
 
 @lru_cache(maxsize=4)
-def _training_data(hand: str, data_dir: str | None):
-    ctx_hand = _context_hand(hand)
-    train = training_subset(ctx_hand, load_grasp_data(ctx_hand, resolve_data_dir(hand, data_dir)))
-    return train.positions_deg, conditions_of(ctx_hand, train.configuration_ids)
-
-
-@lru_cache(maxsize=4)
-def _context_hand(hand: str):
-    from planner.hands import load_hand
-
-    return load_hand(hand)
+def _training_data(hand_name: str, data_dir: str | None):
+    hand = load_hand(hand_name)
+    train = training_subset(hand, load_grasp_data(hand, resolve_data_dir(hand_name, data_dir)))
+    return train.positions_deg, conditions_of(hand, train.configuration_ids)
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ LABELS = {
 }
 
 
-def variants(ctx, with_optimised: bool) -> list[Variant]:
+def variants(ctx) -> list[Variant]:
     out = [Variant("JOINT_LINEAR", "cvae", PlannerKind.JOINT_LINEAR, 0.0)]
     for name, synergy in ctx.synergies.items():
         out.append(Variant(f"{name} LINEAR", name, PlannerKind.LINEAR, 0.0))
@@ -59,21 +59,8 @@ def variants(ctx, with_optimised: bool) -> list[Variant]:
             # the paper's offset, and half of it (below label 0 the CVAE's grip opens again)
             out.append(Variant(f"{name} LINEAR size -0.5", name, PlannerKind.LINEAR, -0.5))
             out.append(Variant(f"{name} LINEAR size -0.25", name, PlannerKind.LINEAR, -0.25))
-        if with_optimised:
-            out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
+        out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
     return out
-
-
-def optimised_available(ctx) -> bool:
-    from planner.errors import NotSupported
-    from planner.planning import plan_regrasp
-    from planner.types import ConfigurationRef, LibraryGrasp, RegraspRequest
-
-    try:
-        plan_regrasp(RegraspRequest(ctx.hand.name, LibraryGrasp("tripod"), LibraryGrasp("palmar_pinch"), ConfigurationRef(2), PlannerKind.OPTIMISED), ctx)
-    except NotSupported:
-        return False
-    return True
 
 
 def _plot_reconstruction(rows: list[dict], out: Path) -> None:
@@ -182,10 +169,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # Fig. 8: regrasp success in MuJoCo per model x planner.
     pairs = paper_pairs(ctx.hand, data, per_configuration, PAIR_SEED)
-    with_optimised = optimised_available(ctx)
     tasks = [
         RegraspTask(args.hand, models_dir, v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), args.runs)
-        for v in variants(ctx, with_optimised)
+        for v in variants(ctx)
         for k, p in enumerate(pairs)
     ]
     results = map_tasks(run_regrasp_task, tasks, args.workers, args.ray, "regrasps in MuJoCo")
@@ -216,7 +202,6 @@ def main(argv: list[str] | None = None) -> int:
         "regrasp": success,
         "pairs": len(pairs),
         "runs": args.runs,
-        "optimised": with_optimised,
         "seconds": round(time.perf_counter() - started, 1),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -289,8 +274,7 @@ def render_markdown(summary: dict, ctx) -> str:
         "",
         f"{summary['pairs']} paper-protocol pairs (random pairs of recorded grasps per training configuration, seed {PAIR_SEED}), "
         f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction perturbed). Held run = thumb and another "
-        "finger on the object at every waypoint and no drift past 35 mm (robots/icub/README.md, Simulation)."
-        + ("" if summary["optimised"] else " OPTIMISED was not available in this build."),
+        "finger on the object at every waypoint and no drift past 35 mm (robots/icub/README.md, Simulation).",
         "",
         "| variant | held runs | trajectories held in every run | median grip margin (N) | median max jump (deg) | median aperture dev. (mm) |",
         "|---|---|---|---|---|---|",

@@ -26,7 +26,7 @@ import numpy as np
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
 from planner.bench.pairs import PAIR_SEED, paper_pairs
 from planner.hands import Hand
-from planner.planning import load_context, plan_regrasp
+from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
 from planner.validate import Validator
 
@@ -96,8 +96,8 @@ def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int)
     print("  failures: " + ", ".join(f"{k} x{n}" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1])))
 
 
-def bench_pairs(data: GraspData, validator: Validator, per_configuration: int, runs: int) -> None:
-    ctx = load_context(validator.hand.name)
+def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs: int) -> None:
+    validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, PAIR_SEED)
     variants = (("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0), ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5), ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0))
     print(f"paper-protocol pairs: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {PAIR_SEED})")
@@ -136,11 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     ctx = load_context(args.hand)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
-    validator = Validator(hand, workers=2)
+    validator = ctx.validator  # 2 rollout threads, as built by load_context
     bench_timing(hand, data, 5 if args.quick else 20)
     bench_concurrency(hand, data)
     bench_static(hand, data, validator, 10 if args.quick else 1)
-    bench_pairs(data, validator, 1 if args.quick else 5, 3)
+    bench_pairs(ctx, data, 1 if args.quick else 5, 3)
     return 0
 
 
