@@ -20,6 +20,29 @@ from planner.types import Motor, ObjectConfig
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_ROBOTS_DIR = REPO_ROOT / "robots"
 DEFAULT_MODELS_DIR = REPO_ROOT / "models"
+MOTOR_ROLES = ("flexion", "abduction", "opposition")
+# The pre-shape (planner/validate/protocol.py) opens this role and keeps every other as commanded.
+OPENED_IN_PRESHAPE = "flexion"
+TIP_SUFFIX = "_tip"  # a fingertip frame names its finger by the part before it, as in planner.kinematics
+
+
+@dataclass(frozen=True)
+class FingerRoles:
+    """What each finger does (hand.toml [fingers]); every name is a fingertip name."""
+
+    names: tuple[str, ...]  # every finger, in [fingertips] frames order
+    tip_sites: tuple[str, ...]  # the fingertip site (frame) of each finger, same order
+    thumb: str
+    opposing_default: tuple[str, ...]  # opposed by the thumb unless a grasp type says otherwise
+    collision_pairs: tuple[tuple[str, str], ...]  # the optimiser's finger-finger pairs
+
+    @property
+    def others(self) -> tuple[str, ...]:
+        """Every finger but the thumb, in fingertip order."""
+        return tuple(n for n in self.names if n != self.thumb)
+
+    def tip_site(self, finger: str) -> str:
+        return self.tip_sites[self.names.index(finger)]
 
 
 @dataclass(frozen=True)
@@ -36,6 +59,7 @@ class Hand:
     size_label_range: tuple[float, float]
     default_size_offset: float
     hand_toml: dict
+    fingers: FingerRoles
 
     @property
     def n_motors(self) -> int:
@@ -44,6 +68,11 @@ class Hand:
     @property
     def motor_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.motors)
+
+    @property
+    def preshape_kept_motors(self) -> tuple[int, ...]:
+        """Motors (indices, motor order) the validator's pre-shape keeps as commanded."""
+        return tuple(k for k, m in enumerate(self.motors) if m.role != OPENED_IN_PRESHAPE)
 
     @property
     def lower_deg(self) -> np.ndarray:
@@ -70,9 +99,8 @@ class Hand:
         )
 
     def limit_excess_deg(self, positions_deg: npt.ArrayLike) -> np.ndarray:
-        """How far each motor is past its limit (0 inside), same shape as the input."""
-        q = np.asarray(positions_deg, dtype=np.float64)
-        return np.maximum(0.0, np.maximum(self.lower_deg - q, q - self.upper_deg))
+        """How far each motor is past this hand's limits (0 inside), same shape as the input."""
+        return limit_excess_deg(positions_deg, self.lower_deg, self.upper_deg)
 
     def grasp_type_id(self, name: str, field: str) -> int:
         for type_id, type_name in self.grasp_types.items():
@@ -93,8 +121,64 @@ class Hand:
             ) from None
 
 
+def limit_excess_deg(positions_deg: npt.ArrayLike, lower_deg: npt.ArrayLike, upper_deg: npt.ArrayLike) -> np.ndarray:
+    """How far each motor angle is below ``lower_deg`` or above ``upper_deg`` (0 inside), degrees,
+    same shape as ``positions_deg`` (the bounds broadcast along its last axis, the motors). The one
+    definition, for the plan metrics and request checks (Hand.limit_excess_deg) and the optimiser's
+    widened bounds alike."""
+    q = np.asarray(positions_deg, dtype=np.float64)
+    return np.maximum(0.0, np.maximum(np.asarray(lower_deg) - q, q - np.asarray(upper_deg)))
+
+
 def available_hands(robots_dir: Path = DEFAULT_ROBOTS_DIR) -> tuple[str, ...]:
     return tuple(sorted(p.parent.name for p in robots_dir.glob("*/hand.toml")))
+
+
+def motors_from_toml(hand_toml: dict) -> tuple[Motor, ...]:
+    """hand.toml [[motors]]; ValueError naming the key of a missing or unknown role."""
+    motors = []
+    for k, m in enumerate(hand_toml["motors"]):
+        role = m.get("role")
+        if role not in MOTOR_ROLES:
+            raise ValueError(
+                f"hand.toml motors[{k}].role ({m.get('name', '?')}): "
+                f"{'missing' if role is None else f'unknown role {role!r}'}; valid: {', '.join(MOTOR_ROLES)}"
+            )
+        motors.append(Motor(m["name"], float(m["min_deg"]), float(m["max_deg"]), role))
+    return tuple(motors)
+
+
+def fingers_from_toml(hand_toml: dict) -> FingerRoles:
+    """hand.toml [fingers] against [fingertips]; ValueError naming the key of a missing or unknown finger."""
+    tip_sites = tuple(str(f) for f in hand_toml["fingertips"]["frames"])
+    names = tuple(f.removesuffix(TIP_SUFFIX) for f in tip_sites)
+    table = hand_toml.get("fingers")
+    if not isinstance(table, dict):
+        raise ValueError("hand.toml [fingers]: missing (thumb, opposing_default, collision_pairs)")
+
+    def finger(value: object, key: str) -> str:
+        if value not in names:
+            raise ValueError(f"hand.toml fingers.{key}: unknown finger {value!r}; valid: {', '.join(names)}")
+        return str(value)
+
+    def entry(key: str) -> object:
+        if key not in table:
+            raise ValueError(f"hand.toml fingers.{key}: missing")
+        return table[key]
+
+    thumb = finger(entry("thumb"), "thumb")
+    opposing_list = entry("opposing_default")
+    if not isinstance(opposing_list, list) or not opposing_list:
+        raise ValueError(f"hand.toml fingers.opposing_default: need a non-empty list of fingers, got {opposing_list!r}")
+    opposing = tuple(finger(f, f"opposing_default[{i}]") for i, f in enumerate(opposing_list))
+    if thumb in opposing:
+        raise ValueError(f"hand.toml fingers.opposing_default: the thumb {thumb!r} cannot oppose itself")
+    pairs = []
+    for i, pair in enumerate(entry("collision_pairs")):
+        if not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]:
+            raise ValueError(f"hand.toml fingers.collision_pairs[{i}]: need two different fingers, got {pair!r}")
+        pairs.append((finger(pair[0], f"collision_pairs[{i}][0]"), finger(pair[1], f"collision_pairs[{i}][1]")))
+    return FingerRoles(names, tip_sites, thumb, opposing, tuple(pairs))
 
 
 def load_hand(name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR) -> Hand:
@@ -107,9 +191,7 @@ def load_hand(name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR) -> Hand:
         hand_toml = tomllib.load(f)
     with open(folder / "objects.toml", "rb") as f:
         objects_toml = tomllib.load(f)
-    motors = tuple(
-        Motor(m["name"], float(m["min_deg"]), float(m["max_deg"])) for m in hand_toml["motors"]
-    )
+    motors = motors_from_toml(hand_toml)
     configurations = {
         int(c["id"]): ObjectConfig(
             id=int(c["id"]),
@@ -139,4 +221,5 @@ def load_hand(name: str, robots_dir: Path = DEFAULT_ROBOTS_DIR) -> Hand:
         size_label_range=(float(cond["size_label_min"]), float(cond["size_label_max"])),
         default_size_offset=float(cond["default_size_offset"]),
         hand_toml=hand_toml,
+        fingers=fingers_from_toml(hand_toml),
     )

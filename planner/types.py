@@ -37,6 +37,7 @@ class Motor:
     name: str
     min_deg: float
     max_deg: float
+    role: str  # "flexion", "abduction" or "opposition" (hand.toml [[motors]] role)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import math
+import re
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -13,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from planner.hands import fingers_from_toml, load_hand, motors_from_toml
 from planner.kinematics import Coupling
 
 from tests.conftest import ICUB_DIR, REPO_ROOT, TOLERANCE_M
@@ -58,6 +62,55 @@ def test_limit_tolerance_just_covers_the_recorded_data(icub_toml: dict, recorded
     lower, upper = limits_deg
     excess_deg = np.maximum(lower - recorded_grasps_deg, recorded_grasps_deg - upper).max()
     assert excess_deg < icub_toml["limit_tolerance_deg"] <= excess_deg + 1.0
+
+
+def test_hand_toml_names_the_finger_and_motor_roles():
+    hand = load_hand("icub")
+    assert hand.fingers.names == ("thumb", "index", "middle", "ring", "little")
+    assert hand.fingers.thumb == "thumb" and hand.fingers.opposing_default == ("index",)
+    assert hand.fingers.collision_pairs == tuple(("thumb", f) for f in ("index", "middle", "ring", "little"))
+    assert hand.fingers.tip_site("index") == "index_tip"
+    assert [m.role for m in hand.motors] == ["abduction", "opposition"] + ["flexion"] * 7
+    # the validator's pre-shape keeps hand_finger (abduction) and thumb_oppose as commanded
+    assert hand.preshape_kept_motors == (0, 1)
+
+
+def _with(icub_toml: dict, edit) -> dict:
+    changed = copy.deepcopy(icub_toml)
+    edit(changed)
+    return changed
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda t: t["motors"][3].update(role="curl"), "motors[3].role"),
+        (lambda t: t["motors"][0].pop("role"), "motors[0].role"),
+        (lambda t: t["fingers"].update(thumb="pollex"), "fingers.thumb"),
+        (lambda t: t["fingers"].update(opposing_default=["index", "toe"]), "fingers.opposing_default[1]"),
+        (lambda t: t["fingers"].update(opposing_default=["thumb"]), "fingers.opposing_default"),
+        (lambda t: t["fingers"].update(opposing_default=[]), "fingers.opposing_default"),
+        (lambda t: t["fingers"]["collision_pairs"].__setitem__(2, ["thumb", "thumb"]), "fingers.collision_pairs[2]"),
+        (lambda t: t["fingers"]["collision_pairs"].__setitem__(1, ["thumb", "toe"]), "fingers.collision_pairs[1][1]"),
+        (lambda t: t["fingers"].pop("collision_pairs"), "fingers.collision_pairs"),
+        (lambda t: t.pop("fingers"), "[fingers]"),
+    ],
+)
+def test_a_bad_role_entry_is_a_value_error_naming_its_key(icub_toml: dict, edit, key: str):
+    bad = _with(icub_toml, edit)
+    with pytest.raises(ValueError, match=re.escape(f"hand.toml {key}")):
+        motors_from_toml(bad)
+        fingers_from_toml(bad)
+
+
+def test_load_hand_rejects_an_unknown_motor_role(tmp_path: Path):
+    folder = tmp_path / "icub"
+    folder.mkdir()
+    shutil.copy(ICUB_DIR / "objects.toml", folder / "objects.toml")
+    text = (ICUB_DIR / "hand.toml").read_text()
+    (folder / "hand.toml").write_text(text.replace('role = "opposition"', 'role = "rotation"', 1))
+    with pytest.raises(ValueError, match=r"motors\[1\]\.role \(thumb_oppose\): unknown role 'rotation'; valid: flexion"):
+        load_hand("icub", tmp_path)
 
 
 def test_hand_xml_has_the_19_hinges_named_in_hand_toml(mj_model: mujoco.MjModel, coupling: Coupling):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -52,12 +54,26 @@ def test_every_data_set_object_builds_a_scene_that_steps_without_warnings(hand, 
     materials = load_materials(hand.folder / "materials.toml")
     coupling = validator._coupling
     for obj in hand.configurations.values():
-        scene = build_scene(str(hand.folder / "scene.xml"), obj, material_of(obj, materials), coupling)
+        scene = build_scene(str(hand.folder / "scene.xml"), obj, material_of(obj, materials), coupling, hand.fingers)
         data = mujoco.MjData(scene.model)
         data.qpos[scene.object_qpos : scene.object_qpos + 3] = [0.05, 0.0, 0.2]  # clear of the hand
         for _ in range(100):
             mujoco.mj_step(scene.model, data)
         _assert_no_warnings(data)
+
+
+def test_scene_names_each_collision_geom_by_the_finger_whose_tip_it_carries(hand, validator):
+    scene = validator.scene(hand.configurations[MEDIUM_BALL])
+    model = scene.model
+    for g, part in enumerate(scene.geom_part):
+        body = model.body(model.geom_bodyid[g]).name
+        if g == scene.object_geom:
+            assert part == "object"
+        elif not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            assert part == ""  # visual
+        else:  # hand.xml names its bodies <finger>_link<k> and "palm" (README.md, step 3)
+            assert part == ("palm" if body == "palm" else body.split("_")[0]), body
+    assert set(scene.geom_part) == {"", "object", "palm", *hand.fingers.names}
 
 
 def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
@@ -67,7 +83,36 @@ def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
     for run in report.run_reports:
         assert all("thumb" in w.fingers_in_contact for w in run.waypoints)
         assert all(w.normal_force_n > 0 for w in run.waypoints)
-        assert len(run.margin_by_direction_n) == len(validator.settings.margin_directions)
+    settings = validator.settings
+    # the ramp adds 10 N / (0.5 s / 2 ms) = 0.04 N a step: a margin is a force the ramp reached
+    ramp_step_n = settings.margin_max_force_n * settings.timestep_s / settings.margin_ramp_s
+    assert ramp_step_n == pytest.approx(0.04)
+    out_of_hand, into_palm = settings.margin_directions.index((0.0, 0.0, 1.0)), settings.margin_directions.index((0.0, 0.0, -1.0))
+    for run in report.run_reports:
+        margins = np.array(run.margin_by_direction_n)
+        assert margins.shape == (len(settings.margin_directions),)
+        assert np.all((margins >= ramp_step_n) & (margins <= settings.margin_max_force_n)), margins
+        np.testing.assert_allclose(margins / ramp_step_n, np.round(margins / ramp_step_n), atol=1e-6)
+        assert run.grip_margin_n == margins.min()
+        # gravity pulls along +z, out of the hand: it helps a pull that way and resists a push
+        # into the palm, so the held ball gives way to a smaller force out of the hand
+        assert margins[out_of_hand] < margins[into_palm], margins
+    assert report.grip_margin_n == pytest.approx(np.median([run.grip_margin_n for run in report.run_reports]))
+
+
+def test_margins_are_reported_in_the_order_of_the_directions(validator, hand, tripod_on_ball_deg):
+    # a validator asked for two of the six directions, in the other order, reports the same
+    # forces for them as the six-direction one (the same seeded run, each direction its own ramp)
+    six = validator.settings.margin_directions
+    two = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))
+    both = Validator(hand, dataclasses.replace(validator.settings, margin_directions=two), workers=2)
+    full = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1, seed=3).run_reports[0]
+    pair = both.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1, seed=3).run_reports[0]
+    expected = [full.margin_by_direction_n[six.index(d)] for d in two]
+    assert expected[0] != expected[1]  # the order is visible
+    ramp_step_n = validator.settings.margin_max_force_n * validator.settings.timestep_s / validator.settings.margin_ramp_s
+    np.testing.assert_allclose(pair.margin_by_direction_n, expected, atol=ramp_step_n)
+    assert pair.grip_margin_n == min(pair.margin_by_direction_n)
 
 
 def test_an_opening_hand_drops_the_object(validator, hand, tripod_on_ball_deg):
@@ -87,7 +132,7 @@ def test_a_trajectory_that_opens_midway_fails_at_that_waypoint(validator, hand, 
 
 
 def test_a_posture_too_open_for_the_object_fails_at_the_first_waypoint(validator, hand, tripod_on_ball_deg):
-    too_open = open_posture_deg(hand.lower_deg, tripod_on_ball_deg)  # flexions open
+    too_open = open_posture_deg(hand.lower_deg, tripod_on_ball_deg, hand.preshape_kept_motors)  # flexions open
     report = validator.validate(hand.configurations[MEDIUM_BALL], [too_open] * 2, runs=1)
     assert not report.success and report.first_failing_step == 0
 

@@ -11,11 +11,15 @@ aperture deviation from 0.50x to 0.32x the straight line's at the same max-jump 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner.errors import InvalidRequest
+
+if TYPE_CHECKING:
+    from planner.hands import Hand
 
 METHODS = ("osqp", "ipopt")
 
@@ -32,7 +36,7 @@ class OptimiserWeights:
     prior:      per latent unit² of sum over interior waypoints of ||z_i||² (the N(0, I) prior's
                 negative log density up to a factor 2): keeps waypoints where the CVAE saw data.
     collision:  per mm² of sum of squared penetrations deeper than the endpoints' own (finger-
-                object and finger-finger; see planner/optimise/collision.py for why "deeper").
+                object and finger-finger; see collision_thresholds_mm in planner/optimise/problem.py for why "deeper").
     """
 
     joint_jump: float = 1.0
@@ -52,15 +56,20 @@ class OptimiserWeights:
         return self
 
 
-# Grasp types whose thumb opposes more than the index. Empty by default: the issue's default is
-# thumb-index for every type, which is also what the plan metrics measure.
+# Grasp types whose thumb opposes other fingers than the hand's opposing_default (hand.toml
+# [fingers]). Empty by default: the issue's default is the hand's default for every type, which
+# is also what the plan metrics measure.
 DEFAULT_OPPOSING: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
 
 @dataclass(frozen=True)
 class OptimiserSettings:
     """How the problem is solved. Lengths in the latent space are in latent units (the CVAE's
-    N(0, I) coordinates); the trust region is a box (infinity norm) on each SQP step."""
+    N(0, I) coordinates); the trust region is a box (infinity norm) on each SQP step.
+
+    thumb, default_opposing and finger_pairs are the hand's (hand.toml [fingers]): left empty
+    they are filled by for_hand, which optimise_path calls; set, they override the hand's.
+    """
 
     method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": CasADi nlpsol reference
     max_iterations: int = 25  # SQP iterations (QPs solved, accepted or rejected steps)
@@ -74,20 +83,29 @@ class OptimiserSettings:
     ipopt_max_iterations: int = 300  # method "ipopt" only
     # (grasp type, opposing fingers) pairs; types not named oppose the thumb with default_opposing.
     opposing: tuple[tuple[str, tuple[str, ...]], ...] = DEFAULT_OPPOSING
-    default_opposing: tuple[str, ...] = ("index",)
-    # Finger pairs of the finger-finger collision term (and the reported minimum). The thumb is
-    # the finger that crosses the others during a regrasp; neighbouring fingers move together.
-    finger_pairs: tuple[tuple[str, str], ...] = (
-        ("thumb", "index"),
-        ("thumb", "middle"),
-        ("thumb", "ring"),
-        ("thumb", "little"),
-    )
+    thumb: str = ""  # "": the hand's fingers.thumb
+    default_opposing: tuple[str, ...] = ()  # (): the hand's fingers.opposing_default
+    # Finger pairs of the finger-finger collision term (and the reported minimum); (): the
+    # hand's fingers.collision_pairs.
+    finger_pairs: tuple[tuple[str, str], ...] = ()
+
+    def for_hand(self, hand: "Hand") -> "OptimiserSettings":
+        """These settings with the finger roles left empty taken from ``hand``."""
+        roles = hand.fingers
+        return replace(
+            self,
+            thumb=self.thumb or roles.thumb,
+            default_opposing=tuple(self.default_opposing) or roles.opposing_default,
+            finger_pairs=tuple(self.finger_pairs) or roles.collision_pairs,
+        )
 
     def opposing_for(self, grasp_type: str | None) -> tuple[str, ...]:
         for name, fingers in self.opposing:
             if name == grasp_type:
                 return tuple(fingers)
+        if not self.default_opposing:
+            # Empty would silently drop the aperture term and the object's grasp frame.
+            raise ValueError("default_opposing is empty: fill the hand's with OptimiserSettings.for_hand(hand)")
         return tuple(self.default_opposing)
 
     def validated(self, field_prefix: str = "settings") -> "OptimiserSettings":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 
@@ -15,12 +17,15 @@ def joint_jumps_deg(positions_deg: npt.ArrayLike) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(positions_deg), axis=0), axis=1)
 
 
-def apertures_mm(hand: Hand, positions_deg: npt.ArrayLike, tip_a: str = "thumb", tip_b: str = "index") -> np.ndarray:
-    """Fingertip distance D(q_i) from Pinocchio, shape (steps + 1,)."""
+def apertures_mm(hand: Hand, positions_deg: npt.ArrayLike, opposing: Sequence[str] | None = None) -> np.ndarray:
+    """Fingertip distance D(q_i) from Pinocchio, shape (steps + 1,): the thumb tip to the mean tip
+    of ``opposing`` (None: the hand's fingers.opposing_default; one finger: its tip)."""
     kin = hand.kinematics
     names = kin.fingertip_names
+    opposing = hand.fingers.opposing_default if opposing is None else tuple(opposing)
     tips_m = kin.fingertip_positions_m(np.atleast_2d(np.asarray(positions_deg, dtype=np.float64)))  # (n, tips, 3), one batch
-    return np.linalg.norm(tips_m[:, names.index(tip_a)] - tips_m[:, names.index(tip_b)], axis=-1) * 1e3
+    other_m = tips_m[:, [names.index(n) for n in opposing]].mean(axis=1)
+    return np.linalg.norm(other_m - tips_m[:, names.index(hand.fingers.thumb)], axis=-1) * 1e3
 
 
 def aperture_deviation_mm(apertures: npt.ArrayLike) -> float:

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from planner.validate.protocol import STATE_SPEC
-from planner.validate.scene import FINGERS, SceneModel
+from planner.validate.scene import PALM, SceneModel
 
 
 @dataclass(frozen=True)
@@ -45,5 +45,5 @@ def object_contacts(
         touching.add(scene.geom_part[other])
         n_contacts += 1
         normal_n += float(force[0])  # contact frame: x is the normal
-    order = (*FINGERS, "palm")
+    order = (*scene.fingers.names, PALM)
     return ObjectContacts(tuple(p for p in order if p in touching), n_contacts, normal_n)

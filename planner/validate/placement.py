@@ -23,7 +23,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from planner.validate.scene import FINGERS, PALM, SceneModel
+from planner.validate.scene import PALM, SceneModel
 
 OPPOSING_TOLERANCE_MM = 10.0
 CLOSING_SAMPLES = 41  # along the closing path; 2.5 % of the travel apart
@@ -61,9 +61,9 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
 def _thumb_and_closest(scene: SceneModel, data: mujoco.MjData) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The thumb tip and, per other finger, its last two links' point closest to it (metres)."""
     model = scene.model
-    thumb = data.site_xpos[model.site("thumb_tip").id].copy()
+    thumb = data.site_xpos[model.site(scene.fingers.tip_site(scene.fingers.thumb)).id].copy()
     closest = {}
-    for finger in FINGERS[1:]:
+    for finger in scene.fingers.others:
         geoms = [g for g, part in enumerate(scene.geom_part) if part == finger]
         points = [_closest_on_segment(thumb, *_capsule_ends(model, data, g)) for g in geoms[-2:]]
         closest[finger] = min(points, key=lambda p: float(np.linalg.norm(p - thumb)))
@@ -75,7 +75,7 @@ def opposing_fingers(scene: SceneModel, data: mujoco.MjData) -> tuple[str, ...]:
     thumb, closest = _thumb_and_closest(scene, data)
     distance_mm = {f: float(np.linalg.norm(p - thumb)) * 1e3 for f, p in closest.items()}
     nearest = min(distance_mm.values())
-    return tuple(f for f in FINGERS[1:] if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+    return tuple(f for f in scene.fingers.others if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
 
 
 def _thumb_and_opposer(scene: SceneModel, data: mujoco.MjData, opposing: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +88,7 @@ def span_posture_qpos(
     opposing: tuple[str, ...], width_m: float,
 ) -> np.ndarray:
     """The last posture on the straight closing path whose thumb-opposer pad gap spans width_m."""
-    pad_m = 2.0 * float(scene.model.geom_size[scene.geom_part.index("thumb"), 0])
+    pad_m = 2.0 * float(scene.model.geom_size[scene.geom_part.index(scene.fingers.thumb), 0])
     chosen = open_qpos_rad
     for fraction in np.linspace(0.0, 1.0, CLOSING_SAMPLES):
         qpos = open_qpos_rad + fraction * (hand_qpos_rad - open_qpos_rad)
@@ -130,7 +130,7 @@ def place_object(scene: SceneModel, hand_qpos_rad: np.ndarray, open_qpos_rad: np
     rotation = _frame(x)
     quat = _quat(rotation)
     centre = 0.5 * (thumb + other)
-    bystanders = {PALM, *(f for f in FINGERS[1:] if f not in opposing)}
+    bystanders = {PALM, *(f for f in scene.fingers.others if f not in opposing)}
     best, best_cost = centre, np.inf
     angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
     for shift_mm in SHIFTS_MM:

@@ -8,6 +8,7 @@ weld's active flag, so the whole protocol (freeze, release, waypoints) needs no 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -65,19 +66,17 @@ def _steps(duration_s: float, timestep_s: float) -> int:
     return max(1, round(duration_s / timestep_s))
 
 
-PRESHAPE_KEPT_MOTORS = (0, 1)  # hand_finger (abduction) and thumb_oppose, in motor order
-
-
-def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray) -> np.ndarray:
+def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray, kept_motors: Sequence[int]) -> np.ndarray:
     """Where closing starts: the pre-shape of the first waypoint.
 
-    Its abduction and thumb opposition as commanded, every flexion motor at its lower limit
-    (open). Closing from the fully open hand instead swings the thumb's opposition across the
-    object's side: for many recorded pinches the thumb-index gap then never exceeds the object
-    (64 mm ball: 53-55 mm all the way), so the object could not be put between them at all.
+    kept_motors (Hand.preshape_kept_motors: every motor whose hand.toml role is not flexion) as
+    commanded, every other motor at its lower limit (open). Closing from the fully open hand
+    instead swings the thumb's opposition across the object's side: for many recorded iCub
+    pinches the thumb-index gap then never exceeds the object (64 mm ball: 53-55 mm all the
+    way), so the object could not be put between them at all.
     """
     preshape = np.asarray(lower_deg, dtype=np.float64).copy()
-    kept = list(PRESHAPE_KEPT_MOTORS)
+    kept = list(kept_motors)
     preshape[kept] = np.asarray(first_deg, dtype=np.float64)[kept]
     return preshape
 

@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from planner.errors import InvalidRequest
+from planner.hands import FingerRoles
 from planner.kinematics import Coupling
 from planner.types import ObjectConfig
 from planner.validate.settings import Material
@@ -20,8 +21,7 @@ from planner.validate.settings import Material
 OBJECT_BODY = "object"
 FREEZE_WELD = "freeze"
 DEFAULT_MATERIAL = "wood"  # a client's custom object may leave the material empty
-FINGERS = ("thumb", "index", "middle", "ring", "little")
-PALM = "palm"
+PALM = "palm"  # the part label of the body the fingers branch from, whatever its name
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +40,7 @@ class SceneModel:
     ctrl_high_rad: np.ndarray
     geom_part: tuple[str, ...]  # per geom: finger name, "palm", "object" or "" (visual/other)
     material: Material
+    fingers: FingerRoles  # the hand's (hand.toml [fingers]); geom_part names these fingers
 
 
 def object_geom_pose(obj: ObjectConfig) -> tuple[int, np.ndarray, np.ndarray]:
@@ -77,14 +78,35 @@ def material_of(obj: ObjectConfig, materials: dict[str, Material]) -> Material:
     return materials[name]
 
 
-def _part_of_body(name: str) -> str:
-    for finger in FINGERS:
-        if name.startswith(f"{finger}_"):
-            return finger
-    return PALM if name == PALM else ""
+def _body_parts(model: mujoco.MjModel, fingers: FingerRoles) -> list[str]:
+    """Per body: the finger whose tip site lies on or below it, "palm" for the body the fingers'
+    chains branch from, else "". Pinocchio's rule (planner/kinematics/model.py names a chain by
+    its fingertip), so the validator and the planner agree without relying on body names."""
+    chains = {}
+    for finger in fingers.names:
+        body, chain = model.site(fingers.tip_site(finger)).bodyid[0], []
+        while body != 0:
+            chain.append(int(body))
+            body = model.body_parentid[body]
+        chains[finger] = chain[::-1]  # from the top-level body down to the tip's
+    # The chains share the bodies from the top down to the palm, the last shared one (any above
+    # it, say a forearm, stay unlabelled).
+    depth = 0
+    while all(len(c) > depth + 1 for c in chains.values()) and len({c[depth] for c in chains.values()}) == 1:
+        depth += 1
+    palm = next(iter(chains.values()))[depth - 1] if depth else -1
+    parts = [""] * model.nbody
+    for finger, chain in chains.items():
+        for body in chain[depth:]:
+            parts[body] = finger
+    if palm >= 0:
+        parts[palm] = PALM
+    return parts
 
 
-def build_scene(scene_xml: str, obj: ObjectConfig, material: Material, coupling: Coupling) -> SceneModel:
+def build_scene(
+    scene_xml: str, obj: ObjectConfig, material: Material, coupling: Coupling, fingers: FingerRoles
+) -> SceneModel:
     spec = mujoco.MjSpec.from_file(scene_xml)
     geom_type, size, quat = object_geom_pose(obj)
     body = spec.worldbody.add_body(name=OBJECT_BODY)
@@ -115,12 +137,13 @@ def build_scene(scene_xml: str, obj: ObjectConfig, material: Material, coupling:
     joint = model.joint(OBJECT_BODY)
     hand_qpos = np.array([model.joint(n).qposadr[0] for n in coupling.joint_names])
     hand_ctrl = np.array([model.actuator(n).id for n in coupling.joint_names])
+    body_parts = _body_parts(model, fingers)
     parts = []
     for g in range(model.ngeom):
         if g == model.geom(OBJECT_BODY).id:
             parts.append(OBJECT_BODY)
         elif model.geom_contype[g] or model.geom_conaffinity[g]:
-            parts.append(_part_of_body(model.body(model.geom_bodyid[g]).name))
+            parts.append(body_parts[model.geom_bodyid[g]])
         else:
             parts.append("")
     return SceneModel(
@@ -136,6 +159,7 @@ def build_scene(scene_xml: str, obj: ObjectConfig, material: Material, coupling:
         ctrl_high_rad=model.actuator_ctrlrange[hand_ctrl, 1].copy(),
         geom_part=tuple(parts),
         material=material,
+        fingers=fingers,
     )
 
 
