@@ -120,10 +120,30 @@ def test_batch_jacobians_stack_single_ones(kinematics: HandKinematics, postures_
     np.testing.assert_allclose(batch[1], kinematics.fingertip_jacobians_m_per_deg(postures_deg[1]))
 
 
-def test_fingertip_distance_is_the_norm_of_the_tip_difference(kinematics: HandKinematics, postures_deg: np.ndarray):
-    tips = kinematics.fingertip_positions_m(postures_deg[0])
-    expected_mm = np.linalg.norm(tips[0] - tips[2]) * 1000
-    assert kinematics.fingertip_distance_mm(postures_deg[0], "thumb", "middle") == pytest.approx(expected_mm)
+FINGERTIP_PAIRS = [("thumb", "index"), ("thumb", "middle"), ("index", "little"), ("ring", "thumb")]
+
+
+def test_fingertip_distance_equals_mujoco_site_distances(
+    kinematics: HandKinematics, postures_deg: np.ndarray, icub_toml: dict, mujoco_fingertips_m
+):
+    # MuJoCo places the same hand.xml's sites with its own kinematics and the coupling applied
+    # from hand.toml in the fixture: agreement is to rounding, not to a model tolerance.
+    order = [frame.removesuffix("_tip") for frame in icub_toml["fingertips"]["frames"]]
+    for motors, tips_m in zip(postures_deg, mujoco_fingertips_m(postures_deg)):
+        for a, b in FINGERTIP_PAIRS:
+            expected_mm = np.sqrt(np.sum((tips_m[order.index(a)] - tips_m[order.index(b)]) ** 2)) * 1000
+            assert kinematics.fingertip_distance_mm(motors, a, b) == pytest.approx(expected_mm, abs=1e-6), (a, b)
+
+
+def test_fingertip_distance_matches_the_ikin_reference(kinematics: HandKinematics, fk_reference: dict):
+    for case in fk_reference["cases"][:10]:
+        tips_m = case["fingertips_m"]
+        for a, b in FINGERTIP_PAIRS:
+            expected_mm = np.sqrt(np.sum((np.array(tips_m[a]) - np.array(tips_m[b])) ** 2)) * 1000
+            # each tip is within the reference's 0.1 mm bar, so their distance within twice that
+            assert kinematics.fingertip_distance_mm(case["motors_deg"], a, b) == pytest.approx(
+                expected_mm, abs=2 * TOLERANCE_M * 1000
+            ), (a, b)
 
 
 @pytest.mark.parametrize(("tip_a", "tip_b"), [("thumb", "index"), ("thumb", "middle"), ("index", "little")])

@@ -12,7 +12,7 @@ from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms
 from planner.optimise.problem import build_problem, build_qp, evaluate, least_squares, squared_jump_gradients
-from planner.optimise.terms import FINGER_OBJECT
+from planner.kinematics import FINGER_OBJECT
 from planner.planning.linear import synergy_line
 from planner.planning.metrics import plan_metrics
 from planner.types import Condition
@@ -53,8 +53,8 @@ def results(requests):
 
 
 def _problem(request: dict, weights: OptimiserWeights = OptimiserWeights()):
-    settings = OptimiserSettings()
     hand, synergy = request["hand"], request["synergy"]
+    settings = OptimiserSettings().for_hand(hand)
     functions = decoder_functions(synergy)
     terms = kinematic_terms(hand, settings, request["obj"])
     problem = build_problem(
@@ -202,12 +202,13 @@ def test_aperture_and_distance_gradients_match_central_differences(ctx, requests
     placement = problem.object_placements[2]
     values = terms.evaluate(q[None], [placement], gradient_below_mm=np.full((1, terms.n_pairs), np.inf))
     # the aperture residual's gradient is HandKinematics' fingertip distance gradient
-    thumb, index = terms.tip_names.index("thumb"), terms.tip_names.index("index")
+    fingers = (ctx.hand.fingers.thumb, ctx.hand.fingers.opposing_default[0])
+    thumb, index = (terms.tip_names.index(f) for f in fingers)
     diff = values.tips_m[0, index] - values.tips_m[0, thumb]
     grad_ap = 1000 * diff / np.linalg.norm(diff) @ (values.tip_jacobians_m_per_deg[0, index] - values.tip_jacobians_m_per_deg[0, thumb])
-    np.testing.assert_allclose(grad_ap, kin.fingertip_distance_gradient_mm_per_deg(q), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(grad_ap, kin.fingertip_distance_gradient_mm_per_deg(q, *fingers), rtol=1e-9, atol=1e-12)
     h = 1e-4
-    fd_ap = np.array([(kin.fingertip_distance_mm(q + h * e) - kin.fingertip_distance_mm(q - h * e)) / (2 * h) for e in np.eye(len(q))])
+    fd_ap = np.array([(kin.fingertip_distance_mm(q + h * e, *fingers) - kin.fingertip_distance_mm(q - h * e, *fingers)) / (2 * h) for e in np.eye(len(q))])
     np.testing.assert_allclose(grad_ap, fd_ap, rtol=1e-5, atol=1e-6)
     # signed distances (finger-finger and finger-object) against central differences
     fd = np.zeros((terms.n_pairs, len(q)))
@@ -224,19 +225,37 @@ def test_aperture_and_distance_gradients_match_central_differences(ctx, requests
     assert checked >= 0.9 * terms.n_pairs
 
 
-def test_finger_object_distances_agree_with_hand_kinematics(ctx, requests):
-    problem, functions, terms = _problem(requests[2])
+def test_finger_ball_distances_equal_the_capsule_sphere_formula(ctx, requests):
+    """Independent of coal: a capsule (segment p0-p1, radius r) is |c - closest(c)| - r - R from a ball."""
+    import coal
+    import pinocchio as pin
+
+    request = next(r for r in requests if r["obj"].shape == "ball")
+    problem, _, terms = _problem(request)
     kin = ctx.hand.kinematics
     q = problem.q_first_deg
     placement = problem.all_object_placements[0]
     values = terms.evaluate(q[None], [placement]).distances_mm[0]
-    from planner.kinematics.placement import object_shape
-
-    shape, _ = object_shape(requests[2]["obj"])
-    expected = kin.distances_to_shape_mm(q, shape, placement)
-    for finger, distance in expected.items():
-        mine = [d for d, (a, b), kind in zip(values, terms.pair_labels, terms.pair_kinds) if a == finger and kind == FINGER_OBJECT]
-        assert min(mine) == pytest.approx(distance, abs=1e-6)
+    radius_m = request["obj"].geometry_mm[0] / 2e3
+    centre = placement.translation
+    data = kin.model.createData()
+    geometry_data = pin.GeometryData(kin.collision_model)
+    pin.updateGeometryPlacements(kin.model, data, kin.collision_model, geometry_data, kin.configuration(q))
+    checked = 0
+    for p, ((finger, _), kind) in enumerate(zip(terms.pair_labels, terms.pair_kinds)):
+        if kind != FINGER_OBJECT:
+            continue
+        g = terms.pairs[p][0]
+        capsule = kin.collision_model.geometryObjects[g].geometry
+        assert isinstance(capsule, coal.Capsule)
+        pose = geometry_data.oMg[g]
+        axis = pose.rotation[:, 2] * capsule.halfLength
+        p0, p1 = pose.translation - axis, pose.translation + axis
+        t = np.clip(np.dot(centre - p0, p1 - p0) / np.dot(p1 - p0, p1 - p0), 0.0, 1.0)
+        expected_mm = (np.linalg.norm(centre - (p0 + t * (p1 - p0))) - capsule.radius - radius_m) * 1e3
+        assert values[p] == pytest.approx(expected_mm, abs=1e-6), finger
+        checked += 1
+    assert checked == sum(1 for part in kin.geometry_parts if part != "palm")
 
 
 def test_osqp_and_ipopt_reach_the_same_cost(requests):

@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     hand, synergy = ctx.hand, ctx.synergies["cvae"]
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     pairs = paper_pairs(hand, data, per_configuration, args.seed)
-    weights, settings = OptimiserWeights(), OptimiserSettings()
+    weights, settings = OptimiserWeights(), OptimiserSettings().for_hand(hand)
     functions = decoder_functions(synergy)
 
     # Warm the caches (CasADi batch Function per batch size, collision models per object) so
@@ -178,15 +178,15 @@ def main(argv: list[str] | None = None) -> int:
 
 def _joint_line_distances(hand, terms, obj, positions, pair, settings) -> tuple[float, float]:
     """Min distances of a plan whose ends are the recorded postures: object from those ends."""
-    from planner.kinematics.placement import grasp_frame, object_shape
-    from planner.optimise.terms import FINGER_FINGER, FINGER_OBJECT, object_placements_blended
+    from planner.kinematics import FINGER_FINGER, FINGER_OBJECT
+    from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
 
     tips = hand.kinematics.fingertip_positions_m(positions[[0, -1]])
     names = hand.kinematics.fingertip_names
     _, in_frame = object_shape(obj)
     frames = [
-        grasp_frame(tips[0], names, settings.opposing_for(pair.initial_type)).placement,
-        grasp_frame(tips[1], names, settings.opposing_for(pair.target_type)).placement,
+        grasp_frame(tips[0], names, settings.opposing_for(pair.initial_type), settings.thumb).placement,
+        grasp_frame(tips[1], names, settings.opposing_for(pair.target_type), settings.thumb).placement,
     ]
     times = np.linspace(0.0, 1.0, positions.shape[0])
     placements = [f * in_frame for f in object_placements_blended(frames[0], frames[1], times)]

@@ -18,14 +18,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from planner.kinematics.query import PALM_PART, QUERIES, DistanceQuery
+from planner.types import frozen_array
+
 TIP_SUFFIX = "_tip"
-PALM_PART = "palm"  # owner of geometry fixed to the palm (the universe joint)
-
-
-def _read_only(values: npt.ArrayLike) -> np.ndarray:
-    array = np.array(values, dtype=np.float64)  # a copy: the caller's array stays theirs
-    array.flags.writeable = False
-    return array
 
 
 # eq=False: the generated __eq__/__hash__ would compare numpy arrays, which has no truth value.
@@ -42,8 +38,8 @@ class Coupling:
     motor_names: tuple[str, ...] = ()  # order of columns; empty when not known
 
     def __post_init__(self) -> None:
-        matrix = _read_only(self.matrix)
-        offset = _read_only(self.offset_deg)
+        matrix = frozen_array(self.matrix)
+        offset = frozen_array(self.offset_deg)
         n_joints = len(self.joint_names)
         if matrix.ndim != 2 or matrix.shape[0] != n_joints:
             raise ValueError(f"matrix: expected shape ({n_joints}, n_motors), got {matrix.shape}")
@@ -151,7 +147,7 @@ class HandKinematics:
 
         self._geom_parts = self._geometry_parts()
         self.parts = tuple(sorted(set(self._geom_parts), key=self._part_order))
-        self._pair_parts = self._register_collision_pairs()
+        self._tips = DistanceQuery(self)  # no pairs: fingertips and their Jacobians only
 
     # --- construction helpers -------------------------------------------------------------
 
@@ -183,7 +179,7 @@ class HandKinematics:
         if uncoupled:
             # A joint no motor drives would sit at 0 silently: the toml and the MJCF disagree.
             raise ValueError(f"joints: the MJCF joints {uncoupled} are missing from the coupling")
-        return _read_only(q_per_motor), _read_only(v_per_motor), _read_only(q_offset)
+        return frozen_array(q_per_motor), frozen_array(v_per_motor), frozen_array(q_offset)
 
     def _geometry_parts(self) -> tuple[str, ...]:
         """Name the part each collision geometry belongs to.
@@ -213,23 +209,15 @@ class HandKinematics:
         order = (PALM_PART, *self.fingertip_names)
         return (order.index(part), part) if part in order else (len(order), part)
 
-    def _register_collision_pairs(self) -> tuple[tuple[str, str], ...]:
-        """Every pair of geometries on different parts, once; the pair's parts sorted by part order."""
-        pair_parts = []
-        geom_model = self._collision_model
-        geom_model.removeAllCollisionPairs()
-        for i, j in itertools.combinations(range(geom_model.ngeoms), 2):
-            part_i, part_j = self._geom_parts[i], self._geom_parts[j]
-            if part_i == part_j:
-                continue
-            geom_model.addCollisionPair(pin.CollisionPair(i, j))
-            pair_parts.append(self._part_key(part_i, part_j))
-        return tuple(pair_parts)
-
     def _part_key(self, part_a: str, part_b: str) -> tuple[str, str]:
         return tuple(sorted((part_a, part_b), key=self._part_order))  # type: ignore[return-value]
 
     # --- read-only views for other modules (the optimiser's symbolic models) ----------------
+
+    @property
+    def geometry_parts(self) -> tuple[str, ...]:
+        """The part ("palm" or a fingertip name) of each collision geometry, in geometry order."""
+        return self._geom_parts
 
     @property
     def model(self) -> pin.Model:
@@ -260,14 +248,9 @@ class HandKinematics:
 
     def fingertip_positions_m(self, motors_deg: npt.ArrayLike) -> np.ndarray:
         """Fingertip positions in the palm frame, metres: (n_tips, 3), or (batch, n_tips, 3) for a batch."""
-        q = self.configuration(motors_deg)
-        data = self._model.createData()
-        out = np.empty((*q.shape[:-1], len(self._tip_ids), 3))
-        for index in np.ndindex(q.shape[:-1]):
-            pin.forwardKinematics(self._model, data, q[index])
-            for k, fid in enumerate(self._tip_ids):
-                out[index + (k,)] = pin.updateFramePlacement(self._model, data, fid).translation
-        return out
+        motors = _motors_array(motors_deg, self.n_motors)
+        tips = self._tips.evaluate(motors, distances=False, tip_jacobians=False).tips_m
+        return tips[0] if motors.ndim == 1 else tips
 
     def fingertip_jacobians_m_per_deg(self, motors_deg: npt.ArrayLike) -> np.ndarray:
         """d tip position / d motor, metres per degree: (n_tips, 3, n_motors), or (batch, n_tips, 3, n_motors).
@@ -276,15 +259,9 @@ class HandKinematics:
         frame origin expressed in the palm (world) frame; the chain rule through the coupling
         turns joint velocities (rad) into motor degrees.
         """
-        q = self.configuration(motors_deg)
-        data = self._model.createData()
-        out = np.empty((*q.shape[:-1], len(self._tip_ids), 3, self.n_motors))
-        for index in np.ndindex(q.shape[:-1]):
-            pin.computeJointJacobians(self._model, data, q[index])
-            for k, fid in enumerate(self._tip_ids):
-                jacobian = pin.getFrameJacobian(self._model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-                out[index + (k,)] = jacobian[:3] @ self._v_per_motor_rad
-        return out
+        motors = _motors_array(motors_deg, self.n_motors)
+        jacobians = self._tips.evaluate(motors, distances=False).tip_jacobians_m_per_deg
+        return jacobians[0] if motors.ndim == 1 else jacobians
 
     def _tip_index(self, tip: str, argument: str) -> int:
         try:
@@ -295,7 +272,7 @@ class HandKinematics:
             ) from None
 
     def fingertip_distance_mm(
-        self, motors_deg: npt.ArrayLike, tip_a: str = "thumb", tip_b: str = "index"
+        self, motors_deg: npt.ArrayLike, tip_a: str, tip_b: str
     ) -> float:
         """Euclidean distance between two fingertip sites (capsule end centres), mm."""
         a, b = self._tip_index(tip_a, "tip_a"), self._tip_index(tip_b, "tip_b")
@@ -303,7 +280,7 @@ class HandKinematics:
         return float(np.linalg.norm(tips[a] - tips[b]) * 1000.0)
 
     def fingertip_distance_gradient_mm_per_deg(
-        self, motors_deg: npt.ArrayLike, tip_a: str = "thumb", tip_b: str = "index"
+        self, motors_deg: npt.ArrayLike, tip_a: str, tip_b: str
     ) -> np.ndarray:
         """d fingertip_distance_mm / d motor, mm per degree, shape (n_motors,).
 
@@ -322,17 +299,18 @@ class HandKinematics:
 
     # --- geometry distances (coal) ------------------------------------------------------------
 
-    def _geometry_data(self, motors_deg: npt.ArrayLike) -> pin.GeometryData:
-        q = self.configuration(_single(motors_deg, self.n_motors))
-        data = self._model.createData()
-        geom_data = pin.GeometryData(self._collision_model)
-        pin.updateGeometryPlacements(self._model, data, self._collision_model, geom_data, q)
-        return geom_data
-
     def _check_parts(self, parts: Iterable[str], argument: str) -> None:
         unknown = [p for p in parts if p not in self.parts]
         if unknown:
             raise ValueError(f"{argument}: unknown parts {unknown}; valid: {', '.join(self.parts)}")
+
+    def distance_query(
+        self, finger_pairs: Sequence[tuple[str, str]] | None = None, obj_shape_key: tuple | None = None, make_shape=None
+    ) -> DistanceQuery:
+        """The shared (cached) batched query for these part pairs (default: every pair of fingers),
+        and an object shape when obj_shape_key names one (make_shape() builds its coal geometry)."""
+        pairs = tuple(itertools.combinations(self.fingertip_names, 2)) if finger_pairs is None else tuple(finger_pairs)
+        return QUERIES.get(self, pairs, obj_shape_key, make_shape)
 
     def geometry_distances_mm(
         self, motors_deg: npt.ArrayLike, pairs: Sequence[tuple[str, str]] | None = None
@@ -353,17 +331,10 @@ class HandKinematics:
             if pair[0] == pair[1]:
                 # Links of one part share joints and overlap by construction.
                 raise ValueError(f"pairs: {pair} names one part twice; distances are between parts")
-        wanted = {self._part_key(a, b): (a, b) for a, b in pairs}
-        geom_data = self._geometry_data(motors_deg)
-        # All registered pairs in one C++ call (about 170 capsule pairs) beats a Python loop
-        # over the wanted ones.
-        pin.computeDistances(self._collision_model, geom_data)
-        result = {pair: np.inf for pair in wanted.values()}
-        for key, answer in zip(self._pair_parts, geom_data.distanceResults):
-            if key in wanted:
-                pair = wanted[key]
-                result[pair] = min(result[pair], answer.min_distance * 1000.0)
-        return {pair: float(d) for pair, d in result.items()}
+        query = self.distance_query(tuple(self._part_key(a, b) for a, b in pairs))
+        values = query.evaluate(_single(motors_deg, self.n_motors), tips=(), tip_jacobians=False)
+        least = query.min_by_label_mm(values.distances_mm)
+        return {(a, b): float(least[self._part_key(a, b)][0]) for a, b in pairs}
 
     def min_geometry_distance_mm(
         self, motors_deg: npt.ArrayLike, pairs: Sequence[tuple[str, str]] | None = None
@@ -383,31 +354,15 @@ class HandKinematics:
         shape is any coal geometry (coal.Sphere(radius_m), coal.Cylinder(radius_m, length_m)
         along its z, coal.Box(x_m, y_m, z_m) full sides); placement_palm is its pose in the palm
         frame (pin.SE3, (4, 4) matrix, or (3,) position in metres). parts defaults to the fingers.
-        Negative = penetration depth.
+        Negative = penetration depth. Builds a one-off query; batched callers with a known
+        object use ``distance_query`` (cached per shape) instead.
         """
         parts = tuple(self.fingertip_names if parts is None else parts)
         self._check_parts(parts, "parts")
-        placement = _placement(placement_palm)
-        shape_tf = coal.Transform3s(placement.rotation, placement.translation)
-        geom_data = self._geometry_data(motors_deg)
-        request = coal.DistanceRequest()
-        request.enable_signed_distance = True  # penetration depth instead of 0 on overlap
-        result = {part: np.inf for part in parts}
-        for g, geom in enumerate(self._collision_model.geometryObjects):
-            part = self._geom_parts[g]
-            if part not in result:
-                continue
-            answer = coal.DistanceResult()
-            distance_m = coal.distance(
-                geom.geometry,
-                coal.Transform3s(geom_data.oMg[g].rotation, geom_data.oMg[g].translation),
-                shape,
-                shape_tf,
-                request,
-                answer,
-            )
-            result[part] = min(result[part], distance_m * 1000.0)
-        return {part: float(d) for part, d in result.items()}
+        query = DistanceQuery(self, (), shape, object_parts=parts)
+        values = query.evaluate(_single(motors_deg, self.n_motors), [_placement(placement_palm)], tips=(), tip_jacobians=False)
+        least = query.min_by_label_mm(values.distances_mm)
+        return {part: float(least[(part, "object")][0]) for part in parts}
 
     def min_distance_to_shape_mm(
         self,

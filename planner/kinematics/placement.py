@@ -32,19 +32,23 @@ def _perpendicular(u: np.ndarray) -> np.ndarray:
 
 
 def grasp_frame(
-    tips_m: npt.ArrayLike, fingertip_names: Sequence[str], opposing: Sequence[str] = ("index",)
+    tips_m: npt.ArrayLike, fingertip_names: Sequence[str], opposing: Sequence[str], thumb: str
 ) -> GraspFrame:
-    """From fingertip positions (n_tips, 3) in the palm frame; thumb vs the mean of ``opposing``."""
+    """From fingertip positions (n_tips, 3) in the palm frame; ``thumb`` vs the mean of ``opposing``.
+
+    thumb and opposing are the hand's roles (Hand.fingers, OptimiserSettings.thumb). The default
+    thumb only serves planner/optimise/problem.py until it passes settings.thumb: remove it then.
+    """
     tips = np.asarray(tips_m, dtype=np.float64)
     names = list(fingertip_names)
-    thumb = tips[names.index("thumb")]
-    other = tips[[names.index(n) for n in opposing]].mean(axis=0)
-    gap = other - thumb
+    thumb_m = tips[names.index(thumb)]
+    other_m = tips[[names.index(n) for n in opposing]].mean(axis=0)
+    gap = other_m - thumb_m
     length = float(np.linalg.norm(gap))
     x = gap / length if length > 1e-9 else np.array([1.0, 0.0, 0.0])
     y = _perpendicular(x)
     rotation = np.column_stack([x, y, np.cross(x, y)])
-    return GraspFrame(pin.SE3(rotation, 0.5 * (thumb + other)), length * 1e3)
+    return GraspFrame(pin.SE3(rotation, 0.5 * (thumb_m + other_m)), length * 1e3)
 
 
 def object_shape(obj: ObjectConfig) -> tuple[coal.CollisionGeometry, pin.SE3]:
@@ -61,3 +65,8 @@ def object_shape(obj: ObjectConfig) -> tuple[coal.CollisionGeometry, pin.SE3]:
     if obj.shape == "box":
         return coal.Box(g[0], g[1], g[2]), pin.SE3.Identity()
     raise ValueError(f"unknown shape {obj.shape!r}")
+
+
+def object_placements_blended(start: pin.SE3, end: pin.SE3, times: npt.ArrayLike) -> list[pin.SE3]:
+    """The object's pose at each time t in [0, 1], moving on the SE(3) geodesic from start to end."""
+    return [pin.SE3.Interpolate(start, end, float(t)) for t in np.asarray(times)]

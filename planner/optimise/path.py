@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import threading
 import time
-import weakref
 from collections.abc import Callable
 
 import numpy as np
@@ -12,51 +10,24 @@ import numpy.typing as npt
 
 from planner.errors import InvalidRequest
 from planner.hands import Hand
-from planner.kinematics import HandKinematics
+from planner.kinematics import DistanceQuery
 from planner.kinematics.placement import object_shape
 from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.problem import Iterate, build_problem, min_distances_mm
 from planner.optimise.reference import solve_ipopt
 from planner.optimise.sqp import solve_sqp
-from planner.optimise.terms import KinematicTerms
 from planner.synergy.exported import ExportedCVAE
 from planner.types import ObjectConfig, frozen_array
 
 
-class _TermsCache:
-    """KinematicTerms per (hand kinematics, finger pairs, object shape): copying the collision
-    model and registering ~80 pairs costs about a millisecond, so it is done once per object."""
-
-    def __init__(self) -> None:
-        self._entries: dict[tuple, KinematicTerms] = {}
-        self._lock = threading.Lock()
-
-    def get(self, kinematics: HandKinematics, finger_pairs: tuple, obj: ObjectConfig | None) -> KinematicTerms:
-        has_shape = obj is not None and bool(obj.geometry_mm)
-        shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis) if has_shape else None
-        key = (id(kinematics), tuple(finger_pairs), shape_key)
-        with self._lock:
-            terms = self._entries.get(key)
-            if terms is None:
-                geometry = object_shape(obj)[0] if has_shape else None
-                terms = KinematicTerms(kinematics, finger_pairs, geometry)
-                if not any(k[0] == key[0] for k in self._entries):
-                    weakref.finalize(kinematics, self._drop, key[0])
-                self._entries[key] = terms
-            return terms
-
-    def _drop(self, kinematics_id: int) -> None:
-        with self._lock:
-            for key in [k for k in self._entries if k[0] == kinematics_id]:
-                del self._entries[key]
-
-
-_TERMS = _TermsCache()
-
-
-def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig | None) -> KinematicTerms:
-    return _TERMS.get(hand.kinematics, settings.finger_pairs, obj)
+def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig | None) -> DistanceQuery:
+    """The hand's shared distance query for the optimiser's finger pairs and the object's shape."""
+    has_shape = obj is not None and bool(obj.geometry_mm)
+    shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis) if has_shape else None
+    return hand.kinematics.distance_query(
+        settings.for_hand(hand).finger_pairs, shape_key, (lambda: object_shape(obj)[0]) if has_shape else None
+    )
 
 
 def _vector(values: npt.ArrayLike, size: int, field: str) -> np.ndarray:
@@ -93,7 +64,7 @@ def optimise_path(
     """
     started = time.perf_counter()
     weights = weights.validated("weights")
-    settings = settings.validated("settings")
+    settings = settings.for_hand(hand).validated("settings")
     if steps < 1:
         raise InvalidRequest("steps", f"must be >= 1, got {steps}")
     initial = _vector(initial_deg, hand.n_motors, "initial")

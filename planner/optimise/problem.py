@@ -30,10 +30,11 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from planner.kinematics.placement import grasp_frame, object_shape
+from planner.hands import limit_excess_deg as hand_limit_excess_deg
+from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery
+from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
 from planner.optimise.config import OptimiserSettings, OptimiserWeights
 from planner.optimise.decoder import DecoderFunctions
-from planner.optimise.terms import FINGER_FINGER, FINGER_OBJECT, KinematicTerms, object_placements_blended
 from planner.types import ObjectConfig
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision")
@@ -96,11 +97,26 @@ class PathProblem:
     def uses_collision(self) -> bool:
         return self.weights.collision > 0
 
-    def times(self) -> np.ndarray:
-        return np.arange(self.steps + 1, dtype=np.float64) / self.steps
-
     def full_latent(self, interior: np.ndarray) -> np.ndarray:
         return np.vstack([self.z_first, np.reshape(interior, (self.n_interior, self.latent_dim)), self.z_last])
+
+
+class Residuals(NamedTuple):
+    """Every least-squares term, weighted, as a function of the interior postures and latents.
+
+    The one definition of the objective's sum-of-squares part: the SQP chains it through the
+    decoder Jacobians (least_squares), IPOPT composes it with the symbolic decoder (reference.py).
+    Variables: vec(Q) the interior postures waypoint-major (m * n_motors), vec(Z) the interior
+    latents waypoint-major (m * latent_dim).
+    """
+
+    values: np.ndarray  # (n_res,) weighted residuals; cost of term t = sum(values[segments[t]]²)
+    by_posture: np.ndarray  # (n_res, m * n_motors): d values / d vec(Q)
+    by_latent: np.ndarray  # (n_res, m * latent_dim): d values / d vec(Z)
+    segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, prior)
+    jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
+    jumps_by_posture: np.ndarray  # (N * n_motors, m * n_motors): d vec(jumps) / d vec(Q), constant
+    distances_mm: np.ndarray  # (m, n_pairs)
 
 
 class Iterate(NamedTuple):
@@ -110,8 +126,7 @@ class Iterate(NamedTuple):
     positions_deg: np.ndarray  # (N + 1, n_motors), ends included
     dq_dz: np.ndarray  # (m, n_motors, latent_dim)
     jumps_deg: np.ndarray  # (N, n_motors)
-    kinematic_residuals: np.ndarray  # (m, n_aperture + n_pairs), weighted
-    kinematic_jacobian: np.ndarray  # (m, n_aperture + n_pairs, n_motors), weighted, d/d q_i
+    residuals: Residuals
     distances_mm: np.ndarray  # (m, n_pairs)
     costs: dict[str, float]
 
@@ -150,7 +165,7 @@ def collision_thresholds_mm(end_distances_mm: np.ndarray, n_interior: int) -> np
 
 
 def build_problem(
-    terms: KinematicTerms,
+    terms: DistanceQuery,
     functions: DecoderFunctions,
     obj: ObjectConfig | None,
     z_first: np.ndarray,
@@ -176,10 +191,10 @@ def build_problem(
     opposing_first = settings.opposing_for(initial_grasp_type)
     opposing_last = settings.opposing_for(target_grasp_type)
     aperture_names = tuple(dict.fromkeys(opposing_first + opposing_last))
-    unknown = [n for n in aperture_names if n not in tip_names or n == "thumb"]
+    unknown = [n for n in aperture_names if n not in tip_names or n == settings.thumb]
     if unknown:
-        raise ValueError(f"opposing fingers {unknown}: valid: {', '.join(t for t in tip_names if t != 'thumb')}")
-    thumb = tip_names.index("thumb")
+        raise ValueError(f"opposing fingers {unknown}: valid: {', '.join(t for t in tip_names if t != settings.thumb)}")
+    thumb = tip_names.index(settings.thumb)
     aperture_tips = tuple(tip_names.index(n) for n in aperture_names)
 
     end_values = terms.evaluate(ends, distances=False, scratch=scratch)
@@ -199,8 +214,8 @@ def build_problem(
     if obj is not None and obj.geometry_mm and terms.object_index >= 0:
         _, in_frame = object_shape(obj)
         frames = [
-            grasp_frame(end_values.tips_m[0], tip_names, opposing_first).placement,
-            grasp_frame(end_values.tips_m[1], tip_names, opposing_last).placement,
+            grasp_frame(end_values.tips_m[0], tip_names, opposing_first, settings.thumb).placement,
+            grasp_frame(end_values.tips_m[1], tip_names, opposing_last, settings.thumb).placement,
         ]
         blended = object_placements_blended(frames[0], frames[1], times)
         placements = tuple(f * in_frame for f in blended)
@@ -241,7 +256,7 @@ def build_problem(
 
 
 def kinematic_residuals(
-    problem: PathProblem, terms: KinematicTerms, positions_deg: np.ndarray, scratch=None
+    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, scratch=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Pinocchio/coal residuals at interior postures (m, n_motors), weighted.
 
@@ -285,55 +300,93 @@ def kinematic_residuals(
     return residuals, jacobian, values.distances_mm
 
 
+def _jumps_by_posture(steps: int, n_motors: int) -> np.ndarray:
+    """d vec(jumps) / d vec(Q): interior waypoint k (waypoint k + 1) ends jump k and starts jump k + 1."""
+    m = steps - 1
+    out = np.zeros((steps, n_motors, m, n_motors))
+    eye = np.eye(n_motors)
+    for k in range(m):
+        out[k, :, k] += eye
+        out[k + 1, :, k] -= eye
+    return out.reshape(steps * n_motors, m * n_motors)
+
+
+def residuals_at(
+    problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray, scratch=None
+) -> Residuals:
+    """All least-squares terms at interior postures Q (m, n_motors) and latents Z (m, latent_dim).
+
+    Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint the kinematic residuals
+    (sqrt(w_ap) (D - D*) per opposing finger, sqrt(w_coll) max(0, d* - d) per pair; see
+    kinematic_residuals), then sqrt(w_prior) (z - centre) / scale (m x latent_dim).
+    """
+    m, d, n_motors, w = problem.n_interior, problem.latent_dim, problem.n_motors, problem.weights
+    interior = np.reshape(np.asarray(interior_deg, dtype=np.float64), (m, n_motors))
+    latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
+    jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
+    jumps_by_posture = _jumps_by_posture(problem.steps, n_motors)
+    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, scratch)
+    n_kin = kin_res.shape[1]
+    kin_by_posture = np.zeros((m, n_kin, m, n_motors))
+    for k in range(m):
+        kin_by_posture[k, :, k] = kin_jac[k]
+    root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
+    scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
+    n_ap = len(problem.aperture_tips)
+    rows_jump, rows_kin, rows_prior = problem.steps * n_motors, m * n_kin, m * d
+    values = np.concatenate([root_j * jumps.ravel(), kin_res.ravel(), root_p * problem.prior_residual(latent).ravel()])
+    by_posture = np.vstack([
+        root_j * jumps_by_posture, kin_by_posture.reshape(rows_kin, m * n_motors), np.zeros((rows_prior, m * n_motors))
+    ])
+    by_latent = np.vstack([np.zeros((rows_jump + rows_kin, m * d)), root_p * np.diag(np.tile(1.0 / scale, m))])
+    # The kinematic rows interleave per waypoint: aperture (n_ap) then penetration (n_pairs).
+    kin_rows = np.arange(rows_kin).reshape(m, n_kin) + rows_jump
+    segments = {
+        "joint_jump": np.arange(rows_jump),
+        "aperture": kin_rows[:, :n_ap].ravel(),
+        "collision": kin_rows[:, n_ap:].ravel(),
+        "prior": np.arange(rows_prior) + rows_jump + rows_kin,
+    }
+    return Residuals(values, by_posture, by_latent, segments, jumps, jumps_by_posture, distances)
+
+
 def evaluate(
-    problem: PathProblem, functions: DecoderFunctions, terms: KinematicTerms, interior: np.ndarray, scratch=None
+    problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray, scratch=None
 ) -> Iterate:
     """Decode Z, run Pinocchio/coal on the interior postures, and price every term."""
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
     decoded = functions.batch(latent, problem.decode_condition)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
-    jumps = np.diff(positions, axis=0)
-    residuals, jacobian, distances = kinematic_residuals(problem, terms, decoded.positions_deg, scratch)
-    n_ap = len(problem.aperture_tips)
-    w = problem.weights
-    squared_jumps = np.sum(jumps**2, axis=1)
-    costs = {
-        "joint_jump": float(w.joint_jump * squared_jumps.sum()),
-        "max_jump": float(w.max_jump * squared_jumps.max()),
-        "aperture": float(np.sum(residuals[:, :n_ap] ** 2)),
-        "prior": float(w.prior * np.sum(problem.prior_residual(latent) ** 2)),
-        "collision": float(np.sum(residuals[:, n_ap:] ** 2)),
-    }
-    costs["total"] = float(sum(costs[t] for t in TERMS))
-    return Iterate(latent, positions, decoded.jacobians_deg_per_latent, jumps, residuals, jacobian, distances, costs)
+    residuals = residuals_at(problem, terms, decoded.positions_deg, latent, scratch)
+    costs = objective_costs(problem, residuals)
+    return Iterate(latent, positions, decoded.jacobians_deg_per_latent, residuals.jumps_deg, residuals, residuals.distances_mm, costs)
+
+
+def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, float]:
+    """Each term's cost (TERMS) and the total: the sums of squares, and w_max times the largest squared jump."""
+    costs = {name: float(np.sum(residuals.values[rows] ** 2)) for name, rows in residuals.segments.items()}
+    costs["max_jump"] = float(problem.weights.max_jump * np.max(np.sum(residuals.jumps_deg**2, axis=1)))
+    costs = {t: costs[t] for t in TERMS}
+    costs["total"] = float(sum(costs.values()))
+    return costs
+
+
+def _block_diagonal(blocks: np.ndarray) -> np.ndarray:
+    """(m, r, c) -> (m r, m c) block-diagonal."""
+    m, r, c = blocks.shape
+    out = np.zeros((m, r, m, c))
+    for k in range(m):
+        out[k, :, k] = blocks[k]
+    return out.reshape(m * r, m * c)
 
 
 def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
-    """Stack the weighted residuals r and their Jacobian J = dr/dZ (the chain rule through dq/dz).
-
-    Order: sqrt(w_jump) jumps (N x n_motors), the kinematic residuals (m x (n_ap + n_pairs)),
-    sqrt(w_prior) (z - centre) / scale (m x latent_dim).
-    """
-    n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
-    w = problem.weights
-    jump_jac = np.zeros((problem.steps, n_motors, n))
-    for k in range(m):  # interior waypoint k + 1 ends jump k and starts jump k + 1
-        cols = slice(k * d, (k + 1) * d)
-        jump_jac[k, :, cols] += it.dq_dz[k]
-        jump_jac[k + 1, :, cols] -= it.dq_dz[k]
-    n_kin = it.kinematic_residuals.shape[1]
-    kin_jac = np.zeros((m, n_kin, n))
-    for k in range(m):
-        kin_jac[k, :, k * d : (k + 1) * d] = it.kinematic_jacobian[k] @ it.dq_dz[k]
-    root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
-    residuals = np.concatenate(
-        [root_j * it.jumps_deg.ravel(), it.kinematic_residuals.ravel(), root_p * problem.prior_residual(it.latent).ravel()]
-    )
-    scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
-    jacobian = np.vstack(
-        [root_j * jump_jac.reshape(-1, n), kin_jac.reshape(-1, n), root_p * np.diag(np.tile(1.0 / scale, m))]
-    )
-    return LeastSquares(residuals, jacobian, jump_jac)
+    """The weighted residuals r and their Jacobian J = dr/dZ: residuals_at chained through dq/dz."""
+    dq_dz = _block_diagonal(it.dq_dz)  # (m n_motors, m latent_dim)
+    res = it.residuals
+    jacobian = res.by_posture @ dq_dz + res.by_latent
+    jump_jacobians = (res.jumps_by_posture @ dq_dz).reshape(problem.steps, problem.n_motors, problem.n_variables)
+    return LeastSquares(res.values, jacobian, jump_jacobians)
 
 
 def squared_jump_gradients(it: Iterate, ls: LeastSquares) -> tuple[np.ndarray, np.ndarray]:
@@ -410,12 +463,11 @@ def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.nda
 
 def limit_excess_deg(problem: PathProblem, positions_deg: np.ndarray) -> float:
     """How far any interior waypoint is past the effective bounds, degrees (0 inside)."""
-    interior = positions_deg[1:-1]
-    return float(np.max(np.maximum(0.0, np.maximum(problem.lower_deg - interior, interior - problem.upper_deg)), initial=0.0))
+    return float(np.max(hand_limit_excess_deg(positions_deg[1:-1], problem.lower_deg, problem.upper_deg), initial=0.0))
 
 
 def min_distances_mm(
-    problem: PathProblem, terms: KinematicTerms, positions_deg: np.ndarray, scratch=None, it: Iterate | None = None
+    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, scratch=None, it: Iterate | None = None
 ) -> tuple[float, float]:
     """(min finger-object, min finger-finger) signed distance along the whole plan, ends included, mm.
 

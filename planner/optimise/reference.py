@@ -1,11 +1,12 @@
 """The same NLP through CasADi's nlpsol("ipopt"): the reference the SQP is benchmarked against.
 
-The decoder, the jumps, the slack, the prior and the motor bounds are symbolic (exact
-derivatives from CasADi); the Pinocchio/coal residuals enter through a casadi.Callback that
-evaluates them numerically and supplies their Jacobian w.r.t. the postures (there is no
-pinocchio.casadi in the PyPI wheel, see terms.py). CasADi composes that Jacobian with the
-symbolic decoder's. Without second derivatives of the callback IPOPT runs with a limited-memory
-(L-BFGS) Hessian.
+The terms are defined once, in planner/optimise/problem.py (residuals_at): both solvers consume
+them. Here one casadi.Callback hands IPOPT those residuals and the joint jumps as functions of
+the interior postures and latents, with their Jacobians (Pinocchio/coal derivatives numerically:
+there is no pinocchio.casadi in the PyPI wheel, see planner/kinematics/query.py), and CasADi
+composes them with its symbolic decoder. The NLP is written on those outputs: ||r||² + w_max s
+with s >= every squared jump, and the motor limits on the decoded postures. A term added to
+residuals_at reaches IPOPT with no edit here.
 """
 
 from __future__ import annotations
@@ -17,16 +18,16 @@ from dataclasses import dataclass
 import casadi
 import numpy as np
 
+from planner.kinematics import DistanceQuery
 from planner.optimise.config import OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions
-from planner.optimise.problem import Iterate, PathProblem, evaluate, kinematic_residuals, limit_excess_deg
-from planner.optimise.terms import KinematicTerms
+from planner.optimise.problem import Iterate, PathProblem, evaluate, limit_excess_deg, residuals_at
 
 
-class _KinematicJacobian(casadi.Callback):
-    """d residuals / d (stacked interior postures): block diagonal, one block per waypoint."""
+class _PathJacobian(casadi.Callback):
+    """d outputs / d x of _PathFunctions, from the same Iterate (dense)."""
 
-    def __init__(self, name: str, owner: "_KinematicResiduals", opts: dict) -> None:
+    def __init__(self, name: str, owner: "_PathFunctions", opts: dict) -> None:
         casadi.Callback.__init__(self)
         self._owner = owner
         self.construct(name, opts)
@@ -51,46 +52,51 @@ class _KinematicJacobian(casadi.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        # Second derivatives of the Pinocchio/coal residuals are taken as zero: a Gauss-Newton
-        # Hessian for those terms (their residuals are small near the optimum), while CasADi
-        # still differentiates the decoder, jumps, prior and constraints exactly. This lets
-        # IPOPT run with an exact-Hessian Newton step instead of L-BFGS, which did not converge
-        # in 300 iterations on the benchmark pairs.
+        # The outputs' second derivatives are taken as zero (see _PathFunctions); CasADi still
+        # differentiates the decoder and the sums of squares exactly, so IPOPT runs with an
+        # exact-Hessian Newton step (L-BFGS did not converge in 300 iterations on the benchmark pairs).
         n_in, n_out = self._owner.n_in, self._owner.n_out
         inputs = [casadi.MX.sym("x", n_in), casadi.MX.sym("nominal", n_out), casadi.MX.sym("jacobian_nominal", n_out, n_in)]
         outputs = [casadi.MX(casadi.Sparsity(n_out * n_in, n_in)), casadi.MX(casadi.Sparsity(n_out * n_in, n_out))]
         return casadi.Function(name, inputs, outputs, inames, onames)
 
 
-class _KinematicResiduals(casadi.Callback):
-    """The weighted aperture and penetration residuals of the interior postures, (m x n_res)."""
+class _PathFunctions(casadi.Callback):
+    """problem.residuals_at for CasADi: x = (vec(Q), vec(Z)) -> (r, vec(jumps)).
 
-    def __init__(self, name: str, problem: PathProblem, terms: KinematicTerms, opts: dict | None = None) -> None:
+    Q the interior postures, Z the interior latents (both waypoint-major); r the weighted
+    least-squares residuals (every term but the max jump), jumps the N joint jumps (deg) whose
+    squares bound the max-jump slack. CasADi composes this with its symbolic decoder Q(Z), so the
+    decoder's curvature is exact; the residuals' own second derivatives are taken as zero (exact
+    for the jumps and the prior, which are linear in Q and Z; Gauss-Newton for the Pinocchio/coal terms).
+    """
+
+    def __init__(self, name: str, problem: PathProblem, terms: DistanceQuery, scratch) -> None:
         casadi.Callback.__init__(self)
-        self._problem = problem
-        self._terms = terms
-        self._scratch = terms.scratch()
-        self.m = problem.n_interior
-        self.n_motors = problem.n_motors
-        self.n_res = len(problem.aperture_tips) + problem.thresholds_mm.shape[1]
-        self.n_in = self.m * self.n_motors
-        self.n_out = self.m * self.n_res
+        self._problem, self._terms, self._scratch = problem, terms, scratch
+        self.n_postures = problem.n_interior * problem.n_motors
+        self.n_in = self.n_postures + problem.n_variables
+        start = residuals_at(problem, terms, problem.line.positions_deg[1:-1], problem.z_line, scratch) if problem.line is not None else None
+        self.n_res = start.values.size if start is not None else 0
+        self.n_jumps = problem.steps * problem.n_motors
+        self.n_out = self.n_res + self.n_jumps
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._jacobian: _KinematicJacobian | None = None
+        self._jacobian: _PathJacobian | None = None
         self.evaluations = 0
-        self.construct(name, opts or {})
+        self.construct(name, {})
 
-    def compute(self, stacked_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(residuals (n_out,), Jacobian (n_out, n_in)), cached for the last point asked about."""
-        key = stacked_deg.tobytes()
+    def compute(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(outputs (n_out,), Jacobian (n_out, n_in)), cached for the last point asked about."""
+        key = x.tobytes()
         if key != self._cache_key:
-            positions = stacked_deg.reshape(self.m, self.n_motors)  # casadi vec() is waypoint-major
-            residuals, jac, _ = kinematic_residuals(self._problem, self._terms, positions, self._scratch)
-            full = np.zeros((self.n_out, self.n_in))
-            for k in range(self.m):
-                full[k * self.n_res : (k + 1) * self.n_res, k * self.n_motors : (k + 1) * self.n_motors] = jac[k]
-            self._cache_key, self._cache = key, (residuals.ravel(), full)
+            res = residuals_at(self._problem, self._terms, x[: self.n_postures], x[self.n_postures :], self._scratch)
+            outputs = np.concatenate([res.values, res.jumps_deg.ravel()])
+            jacobian = np.block([
+                [res.by_posture, res.by_latent],
+                [res.jumps_by_posture, np.zeros((self.n_jumps, self.n_in - self.n_postures))],
+            ])
+            self._cache_key, self._cache = key, (outputs, jacobian)
             self.evaluations += 1
         return self._cache
 
@@ -107,14 +113,14 @@ class _KinematicResiduals(casadi.Callback):
         return casadi.Sparsity.dense(self.n_out, 1)
 
     def eval(self, arg):
-        residuals, _ = self.compute(np.asarray(arg[0]).ravel())
-        return [casadi.DM(residuals)]
+        outputs, _ = self.compute(np.asarray(arg[0]).ravel())
+        return [casadi.DM(outputs)]
 
     def has_jacobian(self) -> bool:
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jacobian = _KinematicJacobian(name, self, opts)  # kept alive: CasADi holds a raw reference
+        self._jacobian = _PathJacobian(name, self, opts)  # kept alive: CasADi holds a raw reference
         return self._jacobian
 
 
@@ -171,30 +177,29 @@ class IpoptResult:
 def solve_ipopt(
     problem: PathProblem,
     functions: DecoderFunctions,
-    terms: KinematicTerms,
+    terms: DistanceQuery,
     settings: OptimiserSettings,
     should_stop: Callable[[], bool] | None = None,
     scratch=None,
 ) -> IpoptResult:
     scratch = terms.scratch() if scratch is None else scratch
     start = problem.line if problem.line is not None else evaluate(problem, functions, terms, problem.z_line, scratch)
-    m, d, n_motors, w = problem.n_interior, problem.latent_dim, problem.n_motors, problem.weights
+    m, n_motors, w = problem.n_interior, problem.n_motors, problem.weights
     if m == 0:
         return IpoptResult(start, start, "Solve_Succeeded", True, 0, False, 0, 0.0)
-    Z = casadi.MX.sym("Z", d, m)
+    # The NLP is the SQP's: f = ||r(Q(Z), Z)||² + w_max s, s >= ||jump_i||², lower <= Q(Z) <= upper,
+    # r and the jumps from problem.residuals_at (one definition of the terms), Q(Z) the decoder.
+    n, d = problem.n_variables, problem.latent_dim
+    path = _PathFunctions("path", problem, terms, scratch)
+    Z = casadi.MX.sym("Z", n)
     s = casadi.MX.sym("s")
-    interior = functions.decode.map(m)(Z, casadi.DM(problem.decode_condition))  # (n_motors, m)
-    positions = casadi.horzcat(casadi.DM(problem.q_first_deg), interior, casadi.DM(problem.q_last_deg))
-    jumps = positions[:, 1:] - positions[:, :-1]
-    squared = casadi.sum1(jumps**2)  # (1, N)
-    residuals = _KinematicResiduals("kinematic_residuals", problem, terms)
-    kinematic = residuals(casadi.vec(interior))
-    centre = np.zeros(d) if problem.prior_centre is None else problem.prior_centre
-    scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
-    prior = (Z - casadi.repmat(casadi.DM(centre), 1, m)) / casadi.repmat(casadi.DM(scale), 1, m)
-    objective = w.joint_jump * casadi.sum2(squared) + w.prior * casadi.sumsqr(prior) + casadi.sumsqr(kinematic)
-    x = casadi.vec(Z)
-    constraints = [casadi.vec(interior)]
+    interior = casadi.vec(functions.decode.map(m)(casadi.reshape(Z, d, m), casadi.DM(problem.decode_condition)))
+    outputs = path(casadi.vertcat(interior, Z))
+    residuals = outputs[: path.n_res]
+    jumps = casadi.reshape(outputs[path.n_res :], n_motors, problem.steps)  # column i = jump i
+    objective = casadi.sumsqr(residuals)
+    x = Z
+    constraints = [interior]
     lbg = [np.tile(problem.lower_deg, m)]
     ubg = [np.tile(problem.upper_deg, m)]
     x0 = problem.z_line.ravel()
@@ -202,7 +207,7 @@ def solve_ipopt(
     if problem.uses_slack:
         x = casadi.vertcat(x, s)
         objective = objective + w.max_jump * s
-        constraints.append(squared.T - s)
+        constraints.append(casadi.sum1(jumps**2).T - s)
         lbg.append(np.full(problem.steps, -np.inf))
         ubg.append(np.zeros(problem.steps))
         x0 = np.concatenate([x0, [g0.max()]])
@@ -227,9 +232,8 @@ def solve_ipopt(
     solution = solver(x0=x0, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg), lbx=lbx)
     solve_ms = (time.perf_counter() - started) * 1e3
     stats = solver.stats()
-    z = np.asarray(solution["x"]).ravel()[: m * d]
-    # casadi vec(Z) of a (d, m) matrix is column-major: z_1 first, as the SQP flattens.
-    best = evaluate(problem, functions, terms, z.reshape(m, d), scratch)
+    z = np.asarray(solution["x"]).ravel()[:n]  # waypoint-major, as the SQP flattens Z
+    best = evaluate(problem, functions, terms, z, scratch)
     feasible = limit_excess_deg(problem, best.positions_deg) <= settings.limit_tolerance_deg
     return IpoptResult(
         best=best,
@@ -238,6 +242,6 @@ def solve_ipopt(
         success=bool(stats["success"]) and feasible,
         iterations=int(stats.get("iter_count", 0)),
         cancelled=bool(stop is not None and stop.stopped),
-        callback_evaluations=residuals.evaluations,
+        callback_evaluations=path.evaluations,
         ipopt_ms=solve_ms,
     )

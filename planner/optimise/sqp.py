@@ -7,7 +7,6 @@ factorisation's symbolic part is reused and the solve is warm-started from the p
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,7 +26,7 @@ from planner.optimise.problem import (
     limit_excess_deg,
     model_cost,
 )
-from planner.optimise.terms import KinematicTerms
+from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
@@ -91,7 +90,7 @@ class SqpResult:
 def solve_sqp(
     problem: PathProblem,
     functions: DecoderFunctions,
-    terms: KinematicTerms,
+    terms: DistanceQuery,
     settings: OptimiserSettings,
     should_stop: Callable[[], bool] | None = None,
     scratch=None,
@@ -166,9 +165,3 @@ def solve_sqp(
                 break
         qp = build_qp(problem, current, ls, radius, multipliers)
     return SqpResult(current, start, status, iteration, accepted, converged, message)
-
-
-def timed(function: Callable[[], object]) -> tuple[object, float]:
-    started = time.perf_counter()
-    value = function()
-    return value, (time.perf_counter() - started) * 1e3

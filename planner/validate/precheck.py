@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.hands import Hand
+from planner.kinematics import FINGER_FINGER, FINGER_OBJECT
 from planner.kinematics.placement import object_shape
 from planner.types import ObjectConfig
 from planner.validate.report import PrecheckReport
@@ -18,16 +19,18 @@ def precheck(hand: Hand, obj: ObjectConfig, positions_deg: np.ndarray, object_po
     frame), kept fixed in the palm along the trajectory: the kinematic question is whether the
     commanded fingers would enter the object where it started, and hit each other.
     """
-    kinematics = hand.kinematics
     shape, in_grasp_frame = object_shape(obj)
     w, x, y, z = object_pose[3:]
     grasp_frame = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(object_pose[:3]))
     placement = grasp_frame * in_grasp_frame
-    object_mm, finger_mm = [], []
-    for posture in positions_deg:
-        object_mm.append(kinematics.min_distance_to_shape_mm(posture, shape, placement))
-        finger_mm.append(kinematics.min_geometry_distance_mm(posture))
-    object_mm, finger_mm = np.array(object_mm), np.array(finger_mm)
+    # Every pair of fingers, and the fingers against the object: one batched query of the
+    # hand's kinematics (the optimiser's), cached per object shape.
+    shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis)
+    query = hand.kinematics.distance_query(None, shape_key, lambda: shape)
+    positions = np.atleast_2d(positions_deg)
+    values = query.evaluate(positions, [placement] * len(positions), tips=(), tip_jacobians=False)
+    object_mm = query.min_by_kind_mm(values.distances_mm, FINGER_OBJECT)
+    finger_mm = query.min_by_kind_mm(values.distances_mm, FINGER_FINGER)
     return PrecheckReport(
         min_finger_object_distance_mm=float(object_mm.min()),
         min_finger_finger_distance_mm=float(finger_mm.min()),
