@@ -9,10 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-import grpc
-
-from planner.service.client import PLANNERS, RegraspClient
-from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+from planner.service.client import PLANNERS, PlanRegraspResponse, RegraspClient, ServiceError, planner_name
 
 
 def _grasp(text: str) -> str | list[float]:
@@ -22,15 +19,27 @@ def _grasp(text: str) -> str | list[float]:
     return text
 
 
-def print_plan(response: pb.PlanRegraspResponse, motor_names: list[str]) -> None:
-    short = [n.replace("_proximal", "_p").replace("_distal", "_d").replace("thumb_oppose", "th_opp") for n in motor_names]
-    print("step " + " ".join(f"{n:>10}" for n in short) + "   latent")
+COLUMN_WIDTH = 10  # characters per motor column of the trajectory table
+
+
+def short_motor_name(name: str, width: int = COLUMN_WIDTH) -> str:
+    """``name`` when it fits ``width``, else its words after the first cut to their first letter
+    (index_proximal -> index_p), so any hand's motor names fit the table's columns."""
+    if len(name) <= width:
+        return name
+    first, *rest = name.split("_")
+    return "_".join([first, *(word[:1] for word in rest)])[:width]
+
+
+def print_plan(response: PlanRegraspResponse, motor_names: list[str]) -> None:
+    short = [short_motor_name(n) for n in motor_names]
+    print("step " + " ".join(f"{n:>{COLUMN_WIDTH}}" for n in short) + "   latent")
     for i, w in enumerate(response.waypoints):
         latent = " ".join(f"{v:+.3f}" for v in w.latent)
-        print(f"{i:>4} " + " ".join(f"{v:>10.2f}" for v in w.positions_deg) + f"   {latent}")
+        print(f"{i:>4} " + " ".join(f"{v:>{COLUMN_WIDTH}.2f}" for v in w.positions_deg) + f"   {latent}")
     m = response.metrics
     print(
-        f"planner {pb.Planner.Name(response.planner)}  model {response.model or '-'}  "
+        f"planner {planner_name(response.planner)}  model {response.model or '-'}  "
         f"size label {response.encode_condition.size_label:+.2f} -> {response.decode_condition.size_label:+.2f}"
     )
     print(
@@ -59,8 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hand", default="icub")
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan a regrasp and print the trajectory")
-    plan.add_argument("--from", dest="initial", required=True, help="grasp type name or 9 comma-separated angles (deg)")
-    plan.add_argument("--to", dest="target", required=True, help="grasp type name or 9 comma-separated angles (deg)")
+    angles = "grasp type name or comma-separated motor angles (deg), one per motor of the hand (see: describe)"
+    plan.add_argument("--from", dest="initial", required=True, help=angles)
+    plan.add_argument("--to", dest="target", required=True, help=angles)
     plan.add_argument("--object", type=int, required=True, help="object configuration id (see: describe)")
     plan.add_argument("--planner", choices=sorted(PLANNERS), default="linear")
     plan.add_argument("--steps", type=int, default=10)
@@ -84,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                 _grasp(args.initial), _grasp(args.target), args.object, hand=args.hand, planner=args.planner,
                 steps=args.steps, size_offset=args.size_offset, model=args.model, validate=args.validate, runs=args.runs,
             )
-        except grpc.RpcError as error:
-            print(f"error: {error.code().name}: {error.details()}", file=sys.stderr)
+        except ServiceError as error:
+            print(f"error: {error.code}: {error.details}", file=sys.stderr)
             return 1
     print_plan(response, [m.name for m in description.motors])
     return 0

@@ -20,10 +20,6 @@ class InvalidRequest(PlanningError):
         return (type(self), (self.field, self.message))
 
 
-class NotSupported(PlanningError):
-    """A valid request for something this build does not do (yet)."""
-
-
 class ModelNotFound(PlanningError):
     """The trained synergy files for a hand are missing: run the training command."""
 

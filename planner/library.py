@@ -2,7 +2,9 @@
 (object configuration, grasp type) that occurs, so clients can name grasps instead of sending joints.
 
 The representative is the group's medoid (the recorded grasp with the least summed distance to
-the others): a posture a person actually commanded, not an average that nobody recorded.
+the others): a posture a person actually commanded, not an average that nobody recorded. It
+depends on the data alone, not on any synergy: planners encode the posture under the request's
+own model and condition.
 """
 
 from __future__ import annotations
@@ -13,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.data import GraspData, conditions_of
+from planner.data import GraspData
 from planner.errors import InvalidRequest
 from planner.hands import Hand
-from planner.synergy.exported import ExportedCVAE
 from planner.types import frozen_array
 
 
@@ -25,9 +26,7 @@ class LibraryEntry:
     configuration_id: int
     grasp_type: str
     positions_deg: np.ndarray  # shape (n_motors,)
-    latent: np.ndarray  # encoder mean under the configuration's condition
     data_row: int  # row of grasps.npy it was taken from
-    n_recorded: int  # grasps of this (configuration, type) in the data
 
 
 @dataclass(frozen=True)
@@ -48,19 +47,16 @@ class GraspLibrary:
             f"recorded there: {', '.join(available) or 'none'}",
         )
 
-    def save(self, path: Path, hand: str, model: str) -> None:
+    def save(self, path: Path, hand: str) -> None:
         payload = {
             "hand": hand,
-            "model": model,
             "representative": "medoid of the recorded grasps of each (configuration, grasp type)",
             "entries": [
                 {
                     "configuration_id": e.configuration_id,
                     "grasp_type": e.grasp_type,
                     "data_row": e.data_row,
-                    "n_recorded": e.n_recorded,
                     "positions_deg": [round(float(v), 6) for v in e.positions_deg],
-                    "latent": [round(float(v), 9) for v in e.latent],
                 }
                 for e in self.entries
             ],
@@ -69,6 +65,8 @@ class GraspLibrary:
 
     @classmethod
     def load(cls, path: Path) -> "GraspLibrary":
+        """Reads the keys it uses; others (such as the "latent" and "n_recorded" that earlier
+        versions wrote) are ignored."""
         payload = json.loads(path.read_text())
         return cls(
             tuple(
@@ -76,16 +74,14 @@ class GraspLibrary:
                     configuration_id=int(e["configuration_id"]),
                     grasp_type=e["grasp_type"],
                     positions_deg=frozen_array(e["positions_deg"]),
-                    latent=frozen_array(e["latent"]),
                     data_row=int(e["data_row"]),
-                    n_recorded=int(e["n_recorded"]),
                 )
                 for e in payload["entries"]
             )
         )
 
 
-def build_library(hand: Hand, data: GraspData, synergy: ExportedCVAE) -> GraspLibrary:
+def build_library(hand: Hand, data: GraspData) -> GraspLibrary:
     entries = []
     for configuration_id in sorted(hand.configurations):
         for type_id, type_name in sorted(hand.grasp_types.items()):
@@ -95,16 +91,12 @@ def build_library(hand: Hand, data: GraspData, synergy: ExportedCVAE) -> GraspLi
             group = data.positions_deg[rows]
             pairwise = np.linalg.norm(group[:, None, :] - group[None, :, :], axis=-1)
             medoid = int(rows[np.argmin(pairwise.sum(axis=1))])
-            posture = data.positions_deg[medoid]
-            condition = conditions_of(hand, np.array([configuration_id]))[0]
             entries.append(
                 LibraryEntry(
                     configuration_id=configuration_id,
                     grasp_type=type_name,
-                    positions_deg=frozen_array(posture),
-                    latent=frozen_array(synergy.encode(posture, condition)),
+                    positions_deg=frozen_array(data.positions_deg[medoid]),
                     data_row=medoid,
-                    n_recorded=int(rows.size),
                 )
             )
     return GraspLibrary(tuple(entries))

@@ -5,8 +5,8 @@
 Trains the CVAE of paper 000 and its comparison models (paper 000 Sect. 5): VAE, AE, PCA and
 back-constrained GPLVMs with linear, MLP and RBF back constraints. For each model NAME writes
 NAME.npz (weights, normalisation) and NAME.json (kind, architecture, config, data hash,
-metrics), and library.json (grasp library, from the CVAE). Deterministic for a seed.
-``--only cvae,pca`` trains a subset (the library is rewritten whenever the CVAE is trained).
+metrics), and library.json (grasp library: recorded postures, from the data alone). Deterministic
+for a seed. ``--only cvae,pca`` trains a subset (the library is rewritten every time).
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from planner.data import conditions_of, load_grasp_data, resolve_data_dir, train
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, load_hand
 from planner.library import build_library
 from planner.synergy.evaluate import latent_box, reconstruction_mse_deg2, smoothness
+from planner.synergy.exported import SYNERGY_NAMES
 from planner.synergy.train_cvae import CvaeConfig, train_cvae
 
 SMOOTHNESS_GRIDS = (5, 15, 25)
-MODEL_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf")
 GPLVM_MAX_ITERS = 300
 
 
@@ -49,7 +49,7 @@ def train_model(
     if name.startswith("gplvm_"):
         config = GplvmConfig(mapping=name.removeprefix("gplvm_"), latent_dim=latent_dim, max_iters=gplvm_iters, seed=seed)
         return train_gplvm(positions_deg, conditions.shape[1], config)[0]
-    raise ValueError(f"unknown model {name!r}; valid: {', '.join(MODEL_NAMES)}")
+    raise ValueError(f"unknown model {name!r}; valid: {', '.join(SYNERGY_NAMES)}")
 
 
 def space_metrics(synergy, positions_deg: np.ndarray, conditions: np.ndarray) -> dict:
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=CvaeConfig.epochs, help="for the (C)VAE and AE")
-    parser.add_argument("--only", default=",".join(MODEL_NAMES), help="comma-separated subset of: " + ", ".join(MODEL_NAMES))
+    parser.add_argument("--only", default=",".join(SYNERGY_NAMES), help="comma-separated subset of: " + ", ".join(SYNERGY_NAMES))
     args = parser.parse_args(argv)
 
     hand = load_hand(args.hand, args.robots)
@@ -87,7 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     conditions = conditions_of(hand, train.configuration_ids)
 
     out = args.models / hand.name
-    summary = {"written": str(out)}
+    out.mkdir(parents=True, exist_ok=True)
+    library = build_library(hand, data)
+    library.save(out / "library.json", hand.name)
+    summary = {"written": str(out), "library_entries": len(library.entries)}
     for name in args.only.split(","):
         started = time.perf_counter()
         synergy = train_model(name, train.positions_deg, conditions, args.seed, args.epochs)
@@ -95,10 +98,6 @@ def main(argv: list[str] | None = None) -> int:
         synergy.info["data"] = {"sha256": data.sha256, "n_grasps": len(data), "n_training": len(train)}
         synergy.info["metrics"] = space_metrics(synergy, train.positions_deg, conditions)
         synergy.save(out)
-        if name == "cvae":
-            library = build_library(hand, data, synergy)
-            library.save(out / "library.json", hand.name, synergy.name)
-            summary["library_entries"] = len(library.entries)
         # Wall time goes to stdout only, so the committed files are identical for a seed.
         summary[name] = {"train_seconds": round(train_s, 2), **synergy.info["metrics"]}
         print(json.dumps({name: summary[name]}), flush=True)

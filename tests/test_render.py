@@ -14,7 +14,7 @@ from planner.hands import REPO_ROOT
 
 def test_render_writes_frames_that_show_the_scene(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "planner.validate.render", "--object", "2", "--from", "tripod", "--to", "palmar_pinch",
+        [sys.executable, "-m", "planner.render", "--object", "2", "--from", "tripod", "--to", "palmar_pinch",
          "--steps", "2", "--fps", "4", "--size", "160x120", "--gif", "--out", str(tmp_path)],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=300, env={**os.environ, "MUJOCO_GL": "egl"},
     )

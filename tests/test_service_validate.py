@@ -103,3 +103,20 @@ def test_validation_deadline_is_deadline_exceeded_and_the_server_recovers(stub):
         stub.PlanRegrasp(plan_request(steps=400, runs=8), timeout=0.3)
     assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
     assert len(stub.PlanRegrasp(plan_request(runs=1), timeout=60).waypoints) == 11
+
+
+def test_each_run_reports_its_grip_margin_along_all_six_directions(stub, ctx):
+    settings = ctx.validation_settings
+    grasp = ctx.library.lookup(2, "tripod", "x").positions_deg
+    report = stub.ValidateTrajectory(validate_request([grasp, grasp, grasp], runs=2), timeout=60)
+    assert report.held_runs >= 1  # else there is no margin to check
+    for run in report.run_reports:
+        margins = np.array(run.margin_by_direction_n)
+        if not run.held:
+            assert margins.size == 0 and run.grip_margin_n == 0.0
+            continue
+        assert margins.shape == (len(settings.margin_directions),) == (6,)
+        assert np.all(np.isfinite(margins)) and np.all(margins >= 0.0)
+        assert np.all(margins <= settings.margin_max_force_n)  # a grasp that never slips scores the ramp's top
+        # the run's grip margin is its weakest direction
+        assert run.grip_margin_n == margins.min()

@@ -10,57 +10,45 @@ errors by status. Each client has its own channel, as separate robots or noteboo
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections import Counter, defaultdict
 
-import grpc
 import numpy as np
 
 from planner.hands import REPO_ROOT
-from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
-from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.service.client import HandDescription, RegraspClient, ServiceError
+from planner.service.ports import free_port
 
 KINDS = {
-    "linear": dict(planner=pb.LINEAR, validate=False),
-    "joint_linear": dict(planner=pb.JOINT_LINEAR, validate=False),
-    "linear_validate": dict(planner=pb.LINEAR, validate=True),
-    "optimised": dict(planner=pb.OPTIMISED, validate=False),
-    "optimised_validate": dict(planner=pb.OPTIMISED, validate=True),
+    "linear": dict(planner="linear", validate=False),
+    "joint_linear": dict(planner="joint_linear", validate=False),
+    "linear_validate": dict(planner="linear", validate=True),
+    "optimised": dict(planner="optimised", validate=False),
+    "optimised_validate": dict(planner="optimised", validate=True),
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _requests(description: pb.HandDescription) -> list[pb.PlanRegraspRequest]:
-    """Pairs of library grasps on the training configurations, in a fixed order."""
+def _pairs(description: HandDescription) -> list[tuple[int, str, str]]:
+    """(configuration id, initial, target) library grasps on the training configurations, in a fixed order."""
     pairs = []
     for o in description.objects:
         if o.in_training and len(o.library_grasps) >= 2:
             grasps = list(o.library_grasps)
             for a, b in zip(grasps, grasps[1:] + grasps[:1]):
                 pairs.append((o.id, a, b))
-    return [
-        pb.PlanRegraspRequest(
-            hand=description.hand, initial=pb.GraspSpec(library_grasp=a), target=pb.GraspSpec(library_grasp=b),
-            object=pb.ObjectSpec(configuration_id=c), steps=10,
-        )
-        for c, a, b in pairs
-    ]
+    return pairs
 
 
-def run_load(address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float) -> dict:
-    with grpc.insecure_channel(address) as ch:
-        grpc.channel_ready_future(ch).result(timeout=60)
-        description = pb_grpc.RegraspPlannerStub(ch).DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
-    base = _requests(description)
+def run_load(
+    address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str
+) -> dict:
+    with RegraspClient(address) as probe:
+        probe.wait_ready(60)
+        description = probe.describe(hand, timeout_s=10)
+    base = _pairs(description)
     schedule = [k for k, w in mix.items() for _ in range(w)]
     latencies: dict[str, list[float]] = defaultdict(list)
     statuses: Counter = Counter()
@@ -69,8 +57,7 @@ def run_load(address: str, clients: int, seconds: float, mix: dict[str, int], ma
     end = time.monotonic() + seconds
 
     def client(index: int) -> None:
-        with grpc.insecure_channel(address) as ch:
-            stub = pb_grpc.RegraspPlannerStub(ch)
+        with RegraspClient(address, timeout_s=timeout_s) as stub:
             k = index
             while time.monotonic() < end:
                 with lock:
@@ -78,17 +65,14 @@ def run_load(address: str, clients: int, seconds: float, mix: dict[str, int], ma
                         return
                     sent[0] += 1
                 kind = schedule[k % len(schedule)]
-                request = pb.PlanRegraspRequest()
-                request.CopyFrom(base[k % len(base)])
-                for field, value in KINDS[kind].items():
-                    setattr(request, field, value)
+                configuration, initial, target = base[k % len(base)]
                 k += clients
                 started = time.perf_counter()
                 try:
-                    stub.PlanRegrasp(request, timeout=timeout_s)
+                    stub.plan(initial, target, configuration, hand=description.hand, steps=10, **KINDS[kind])
                     code = "OK"
-                except grpc.RpcError as error:
-                    code = error.code().name
+                except ServiceError as error:
+                    code = error.code
                 elapsed_ms = (time.perf_counter() - started) * 1e3
                 with lock:
                     statuses[(kind, code)] += 1
@@ -118,6 +102,7 @@ def _print(label: str, result: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--address", default=None, help="an already running server (else start one per --workers)")
+    parser.add_argument("--hand", default="icub")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--seconds", type=float, default=10.0)
@@ -132,19 +117,19 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
     if args.address:
-        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s))
+        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand))
         return 0
     throughput = {}
     for workers in args.workers:
-        port = _free_port()
+        port = free_port()
         proc = subprocess.Popen(
-            [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--host", "127.0.0.1", "--port", str(port),
+            [sys.executable, str(REPO_ROOT / "server.py"), "--hand", args.hand, "--host", "127.0.0.1", "--port", str(port),
              "--workers", str(workers), "--max-in-flight", str(max(16, 2 * args.clients)), "--fast-lane", str(args.fast_lane),
              "--sim-threads", str(args.sim_threads)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         try:
-            result = run_load(f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s)
+            result = run_load(f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand)
         finally:
             proc.terminate()
             proc.wait(timeout=30)

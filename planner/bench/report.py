@@ -31,7 +31,8 @@ from planner.bench.pairs import PAIR_SEED, paper_pairs
 from planner.data import load_grasp_data, resolve_data_dir
 from planner.hands import DEFAULT_MODELS_DIR
 from planner.planning import load_context
-from planner.train import GPLVM_MAX_ITERS, MODEL_NAMES
+from planner.synergy.exported import SYNERGY_NAMES
+from planner.train import GPLVM_MAX_ITERS
 from planner.synergy.train_cvae import CvaeConfig
 from planner.types import PlannerKind
 
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # Fig. 4: reconstruction against latent dimension. The slow trainings (GPLVM MLP, then
     # the networks) go first so the pool ends on short tasks.
-    sweep = [SweepTask(args.hand, args.data, m, d, epochs, gplvm_iters) for m in MODEL_NAMES for d in dims]
+    sweep = [SweepTask(args.hand, args.data, m, d, epochs, gplvm_iters) for m in SYNERGY_NAMES for d in dims]
     sweep.sort(key=lambda t: (t.model != "gplvm_mlp", t.model not in ("cvae", "vae", "ae"), -t.latent_dim))
     sweep_rows = map_tasks(run_sweep_task, sweep, args.workers, args.ray, "reconstruction sweep")
     _plot_reconstruction(sweep_rows, args.out)
@@ -230,7 +231,7 @@ def render_markdown(summary: dict, ctx) -> str:
     table = defaultdict(dict)
     for r in summary["reconstruction"]:
         table[r["model"]][r["latent_dim"]] = r["mse_deg2"]
-    for model in MODEL_NAMES:
+    for model in SYNERGY_NAMES:
         if model in table:
             lines.append(f"| {LABELS[model]} | " + " | ".join(f"{table[model].get(d, float('nan')):.1f}" for d in dims) + " |")
     lines += [
@@ -245,7 +246,7 @@ def render_markdown(summary: dict, ctx) -> str:
         "| model | recon. MSE (deg²) | N = 5 | N = 15 | N = 25 | paper N = 5 | paper N = 15 | paper N = 25 |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for model in MODEL_NAMES:
+    for model in SYNERGY_NAMES:
         s = summary["smoothness"].get(model)
         if not s:
             continue

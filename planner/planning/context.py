@@ -2,27 +2,47 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from planner.errors import ModelNotFound
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
 from planner.library import GraspLibrary
-from planner.synergy.exported import Synergy, load_synergy
-from planner.errors import ModelNotFound
-from planner.validate import Validator
+from planner.synergy.exported import SYNERGY_NAMES, Synergy, load_synergy
+from planner.validate.settings import ValidationSettings
+
+if TYPE_CHECKING:
+    from planner.validate import Validator
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HandContext:
     hand: Hand
     synergies: dict[str, Synergy]  # by model name ("cvae", "pca", ...), the CVAE first
     library: GraspLibrary
     models_dir: Path
-    validator: Validator
+    validation_settings: ValidationSettings = ValidationSettings()
+    validator_threads: int = 2  # mujoco.rollout threads per validation (see load_context)
+    _validator: Validator | None = field(default=None, init=False, repr=False)
+    _validator_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
+    @property
+    def validator(self) -> Validator:
+        """The MuJoCo validator, built (every object's scene compiled) on the first validation.
 
-# The order DescribeHand lists them in; "cvae" is required, the others are served when trained.
-SYNERGY_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf")
+        A process that never validates, such as the server's fast lane, never imports MuJoCo;
+        the lock makes concurrent first validations build one validator, not one each.
+        """
+        if self._validator is None:
+            with self._validator_lock:
+                if self._validator is None:
+                    from planner.validate import Validator
+
+                    validator = Validator(self.hand, self.validation_settings, workers=self.validator_threads)
+                    object.__setattr__(self, "_validator", validator)  # a cache, set once under the lock
+        return self._validator
 
 
 def load_context(
@@ -44,5 +64,4 @@ def load_context(
         raise ModelNotFound(f"no grasp library {library_path}; run: python -m planner.train --hand {hand.name}")
     # Parse the kinematic model now, not inside the first request.
     _ = hand.kinematics
-    validator = Validator(hand, workers=validator_threads)  # compiles every object's scene once
-    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir, validator)
+    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir, validator_threads=validator_threads)

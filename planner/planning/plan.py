@@ -20,7 +20,7 @@ def plan_regrasp(
 ) -> RegraspPlan:
     """Plan ``request`` on the hand of ``ctx``.
 
-    Raises InvalidRequest, NotSupported, or DeadlineExceeded/Cancelled when ``stop`` fires.
+    Raises InvalidRequest, or DeadlineExceeded/Cancelled when ``stop`` fires.
     ``sim_threads``: rollout threads for the validation (None: the validator's default).
     """
     started = time.perf_counter()

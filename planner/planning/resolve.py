@@ -12,6 +12,7 @@ import numpy as np
 
 from planner.errors import InvalidRequest
 from planner.optimise import OptimiserWeights
+from planner.optimise.config import METHODS
 from planner.planning.context import HandContext
 from planner.types import (
     Condition,
@@ -30,7 +31,6 @@ from planner.types import (
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
 DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
-SOLVERS = ("osqp", "ipopt")
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ def check_posture(values: object, field: str, ctx: HandContext) -> np.ndarray:
 
 
 def check_runs(runs: int, ctx: HandContext) -> int:
-    limit = ctx.validator.settings.max_runs
+    limit = ctx.validation_settings.max_runs
     if runs < 0 or runs > limit:
         raise InvalidRequest("runs", f"{runs} is outside [0, {limit}] (0 means {DEFAULT_RUNS})")
     return runs or DEFAULT_RUNS
@@ -164,8 +164,8 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     weights = None
     if request.planner == PlannerKind.OPTIMISED:
         weights = (request.weights or OptimiserWeights()).validated("weights")
-        if request.solver not in SOLVERS:
-            raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(SOLVERS)}")
+        if request.solver not in METHODS:
+            raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(METHODS)}")
     runs = check_runs(request.runs, ctx)
     return ResolvedRequest(
         planner=request.planner,

@@ -1,4 +1,8 @@
-"""A small Python client for the RegraspPlanner service."""
+"""A small Python client for the RegraspPlanner service.
+
+The one module a program that talks to a server needs (planner.cli, planner.bench.load): it
+hides gRPC, raising ServiceError for a failed call, and names the message types it returns.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +10,30 @@ from collections.abc import Sequence
 
 import grpc
 
+from planner.service.enums import PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 
-PLANNERS = {"linear": pb.LINEAR, "optimised": pb.OPTIMISED, "joint_linear": pb.JOINT_LINEAR}
+# The messages the client returns, for callers' annotations.
+HandDescription = pb.HandDescription
+PlanRegraspResponse = pb.PlanRegraspResponse
+
+# By planner name as PlannerKind spells it ("linear", "optimised", "joint_linear").
+PLANNERS = {kind.value: value for kind, value in PLANNER_TO_PB.items()}
+
+
+class ServiceError(Exception):
+    """A call the server answered with a status other than OK (or that never reached it)."""
+
+    def __init__(self, code: str, details: str) -> None:
+        super().__init__(f"{code}: {details}")
+        self.code = code  # the gRPC status name, e.g. "INVALID_ARGUMENT"
+        self.details = details
+
+
+def planner_name(value: int) -> str:
+    """The proto name of a Planner enum value, e.g. "LINEAR"."""
+    return pb.Planner.Name(value)
 
 
 def grasp_spec(grasp: str | Sequence[float]) -> pb.GraspSpec:
@@ -34,8 +58,21 @@ class RegraspClient:
     def close(self) -> None:
         self._channel.close()
 
-    def describe(self, hand: str = "icub") -> pb.HandDescription:
-        return self._stub.DescribeHand(pb.DescribeHandRequest(hand=hand), timeout=self._timeout_s)
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until the channel connects; ServiceError("UNAVAILABLE", ...) after timeout_s seconds."""
+        try:
+            grpc.channel_ready_future(self._channel).result(timeout=timeout_s)
+        except grpc.FutureTimeoutError:
+            raise ServiceError("UNAVAILABLE", f"no server answered within {timeout_s} s") from None
+
+    def _call(self, method, request, timeout_s: float | None):
+        try:
+            return method(request, timeout=self._timeout_s if timeout_s is None else timeout_s)
+        except grpc.RpcError as error:
+            raise ServiceError(error.code().name, error.details() or "") from None
+
+    def describe(self, hand: str = "icub", timeout_s: float | None = None) -> pb.HandDescription:
+        return self._call(self._stub.DescribeHand, pb.DescribeHandRequest(hand=hand), timeout_s)
 
     def plan(
         self,
@@ -50,7 +87,9 @@ class RegraspClient:
         model: str = "",
         runs: int = 0,
         seed: int = 0,
+        timeout_s: float | None = None,
     ) -> pb.PlanRegraspResponse:
+        """``timeout_s``: this call's deadline (None: the client's). Raises ServiceError."""
         request = pb.PlanRegraspRequest(
             hand=hand,
             initial=grasp_spec(initial),
@@ -65,4 +104,4 @@ class RegraspClient:
         )
         if size_offset is not None:
             request.size_offset = size_offset
-        return self._stub.PlanRegrasp(request, timeout=self._timeout_s)
+        return self._call(self._stub.PlanRegrasp, request, timeout_s)

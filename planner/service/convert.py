@@ -7,6 +7,7 @@ import dataclasses
 from planner.optimise import OptimiserWeights, SolverReport
 from planner.planning.context import HandContext
 from planner.planning.resolve import MAX_STEPS
+from planner.service.enums import PLANNER_FROM_PB, PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.errors import InvalidRequest
 from planner.types import (
@@ -24,17 +25,6 @@ from planner.types import (
 )
 from planner.validate.report import RunReport, ValidationReport
 
-PLANNER_FROM_PB = {
-    pb.PLANNER_UNSPECIFIED: PlannerKind.LINEAR,
-    pb.LINEAR: PlannerKind.LINEAR,
-    pb.OPTIMISED: PlannerKind.OPTIMISED,
-    pb.JOINT_LINEAR: PlannerKind.JOINT_LINEAR,
-}
-PLANNER_TO_PB = {
-    PlannerKind.LINEAR: pb.LINEAR,
-    PlannerKind.OPTIMISED: pb.OPTIMISED,
-    PlannerKind.JOINT_LINEAR: pb.JOINT_LINEAR,
-}
 SHAPE_TO_PB = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
 SHAPE_FROM_PB = {v: k for k, v in SHAPE_TO_PB.items()}
 
@@ -109,10 +99,18 @@ def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateReque
 
 
 def _message(cls, value, **overrides):
-    """A message from a frozen dataclass whose field names it shares (the others are left out)."""
+    """A message from a frozen dataclass whose field names it shares; ``overrides`` give the
+    fields that need converting (nested messages). A dataclass field the message lacks raises
+    rather than vanish on the wire: add it to the .proto (or convert it in ``overrides``)."""
     names = set(cls.DESCRIPTOR.fields_by_name)
-    fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value) if f.name in names}
-    return cls(**{**fields, **overrides})
+    fields = {f.name for f in dataclasses.fields(value)}
+    unmapped = sorted(fields - names - set(overrides))
+    if unmapped:
+        raise TypeError(
+            f"{type(value).__name__} field(s) {', '.join(unmapped)} have no field in message "
+            f"{cls.DESCRIPTOR.full_name}; add them to protos/regrasp/v1/regrasp.proto"
+        )
+    return cls(**{**{name: getattr(value, name) for name in fields if name not in overrides}, **overrides})
 
 
 def _run_to_pb(run: RunReport) -> pb.RunReport:
@@ -185,5 +183,5 @@ def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) 
         size_label_min=hand.size_label_range[0],
         size_label_max=hand.size_label_range[1],
         max_steps=MAX_STEPS,
-        max_runs=ctx.validator.settings.max_runs,
+        max_runs=ctx.validation_settings.max_runs,
     )

@@ -48,21 +48,22 @@ _worker_ctx: HandContext | None = None
 _worker_flags = None
 
 
-def _init_worker(config: PoolConfig, flags) -> None:
+def _init_worker(config: PoolConfig, flags, fast_lane: bool) -> None:
     global _worker_ctx, _worker_flags
     _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
     _worker_flags = flags
-    _warm_up_planners(_worker_ctx)
+    _warm_up_planners(_worker_ctx, fast_lane)
 
 
-def _warm_up_planners(ctx: HandContext) -> None:
+def _warm_up_planners(ctx: HandContext, fast_lane: bool = False) -> None:
     """One OPTIMISED plan with a one-run validation, so the CasADi functions of the optimiser and
-    the simulator's buffers are built at start-up rather than in the first client's request."""
+    the simulator (its scenes compiled) are built at start-up rather than in the first client's
+    request. The fast lane only ever runs cheap plans: one LINEAR plan, and no MuJoCo at all."""
     configuration = next(c for c in ctx.hand.training_configuration_ids if len(ctx.library.grasp_types_for(c)) >= 2)
     first, second = ctx.library.grasp_types_for(configuration)[:2]
     request = RegraspRequest(
         ctx.hand.name, LibraryGrasp(first), LibraryGrasp(second), ConfigurationRef(configuration),
-        PlannerKind.OPTIMISED, validate=True, runs=1,
+        PlannerKind.LINEAR if fast_lane else PlannerKind.OPTIMISED, validate=not fast_lane, runs=1,
     )
     plan_regrasp(request, ctx)
 
@@ -126,9 +127,9 @@ class PlanningPool:
         self._fast: ProcessPoolExecutor | None = None
         self._local_ctx = ctx
         if config.workers > 0:
-            self._executor = self._start(mp, config.workers)
+            self._executor = self._start(mp, config.workers, fast_lane=False)
             if config.fast_lane_workers > 0:
-                self._fast = self._start(mp, config.fast_lane_workers)
+                self._fast = self._start(mp, config.fast_lane_workers, fast_lane=True)
             self.worker_pids = tuple(
                 sorted(self._pids(self._executor, config.workers) | self._pids(self._fast, config.fast_lane_workers))
             )
@@ -137,8 +138,10 @@ class PlanningPool:
                 self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
             self.worker_pids = (os.getpid(),)
 
-    def _start(self, mp, workers: int) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(workers, mp_context=mp, initializer=_init_worker, initargs=(self.config, self._flags))
+    def _start(self, mp, workers: int, fast_lane: bool) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            workers, mp_context=mp, initializer=_init_worker, initargs=(self.config, self._flags, fast_lane)
+        )
 
     @staticmethod
     def _pids(executor: ProcessPoolExecutor | None, workers: int) -> set[int]:

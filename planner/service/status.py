@@ -9,14 +9,12 @@ from planner.errors import (
     DeadlineExceeded,
     InvalidRequest,
     ModelNotFound,
-    NotSupported,
     Overloaded,
     PlanningError,
 )
 
 STATUS_OF: tuple[tuple[type[Exception], grpc.StatusCode], ...] = (
     (InvalidRequest, grpc.StatusCode.INVALID_ARGUMENT),
-    (NotSupported, grpc.StatusCode.UNIMPLEMENTED),
     (ModelNotFound, grpc.StatusCode.FAILED_PRECONDITION),
     (DeadlineExceeded, grpc.StatusCode.DEADLINE_EXCEEDED),
     (Cancelled, grpc.StatusCode.CANCELLED),

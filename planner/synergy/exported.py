@@ -24,6 +24,10 @@ import numpy.typing as npt
 from planner.errors import ModelNotFound
 from planner.synergy.mlp import Mlp
 
+# Every synergy ``python -m planner.train`` trains, in the order DescribeHand lists them: the
+# CVAE of paper 000 (required) and its comparison models (served when trained).
+SYNERGY_NAMES = ("cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf")
+
 
 class Synergy(Protocol):
     name: str

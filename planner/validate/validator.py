@@ -37,7 +37,7 @@ from planner.validate.protocol import (
     schedule,
 )
 from planner.validate.report import RunReport, ValidationReport, WaypointContact
-from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, opposition_width_m, perturbed_model
+from planner.validate.scene import PALM, SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, opposition_width_m, perturbed_model
 from planner.validate.settings import ValidationSettings, load_materials
 
 DEFAULT_WORKERS = 2  # this machine's cores; see README.md "Simulation" for the measurement
@@ -50,10 +50,11 @@ class Perturbation:
     friction_factor: float
 
 
-def _rotation_angle_deg(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Angle between unit quaternions (w x y z), degrees; q may be (..., 4)."""
-    dot = np.clip(np.abs(q @ q_ref), 0.0, 1.0)
-    return np.degrees(2.0 * np.arccos(dot))
+def _rotation_angle_deg(q_ref: np.ndarray, q: np.ndarray) -> float:
+    """Angle of the rotation from unit quaternion q_ref to q (w x y z), degrees, in [0, 180]."""
+    rotation_vector = np.empty(3)
+    mujoco.mju_subQuat(rotation_vector, q, q_ref)
+    return float(np.degrees(np.linalg.norm(rotation_vector)))
 
 
 def perturbation(nominal_pose: np.ndarray, settings: ValidationSettings, seed: int, run: int) -> Perturbation:
@@ -63,7 +64,8 @@ def perturbation(nominal_pose: np.ndarray, settings: ValidationSettings, seed: i
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = np.radians(rng.normal(0.0, settings.rotation_sigma_deg))
-    turn = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+    turn = np.empty(4)
+    mujoco.mju_axisAngle2Quat(turn, axis, angle)
     quat = np.empty(4)
     mujoco.mju_mulQuat(quat, turn, nominal_pose[3:])
     mass = 1.0 + rng.uniform(-settings.mass_rel, settings.mass_rel)
@@ -112,7 +114,7 @@ class Validator:
             cached = self._scenes.get(key)
         if cached is not None:
             return cached
-        built = build_scene(self._scene_xml, obj, material_of(obj, self._materials), self._coupling)
+        built = build_scene(self._scene_xml, obj, material_of(obj, self._materials), self._coupling, self.hand.fingers)
         built.model.opt.timestep = self.settings.timestep_s
         with self._lock:
             return self._scenes.setdefault(key, built)
@@ -181,7 +183,7 @@ class Validator:
         scene = self.scene(obj)
         lay = layout(scene.model)
         first_qpos = joint_ctrl_rad(scene, self._coupling, positions[0])
-        open_deg = open_posture_deg(self.hand.lower_deg, positions[0])
+        open_deg = open_posture_deg(self.hand.lower_deg, positions[0], self.hand.preshape_kept_motors)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
         nominal_pose = place_object(scene, first_qpos, open_qpos, opposition_width_m(obj))
         plan = schedule(scene, self._coupling, positions, open_deg, settings, lay)
@@ -244,7 +246,7 @@ class Validator:
                 )
             )
             if failing < 0:
-                reason = _failure(contacts.parts, float(drift_mm.max()), settings.drift_bound_mm)
+                reason = _failure(contacts.parts, float(drift_mm.max()), settings.drift_bound_mm, scene.fingers.thumb)
                 if reason:
                     failing = k
         mass = float(model.body_mass[scene.object_body])
@@ -295,12 +297,12 @@ class Validator:
         return out
 
 
-def _failure(parts: tuple[str, ...], max_drift_mm: float, bound_mm: float) -> str:
-    """Why a waypoint fails the success rule, or "" when it passes."""
+def _failure(parts: tuple[str, ...], max_drift_mm: float, bound_mm: float, thumb: str) -> str:
+    """Why a waypoint fails the success rule, or "" when it passes; ``thumb``: the hand's thumb."""
     if max_drift_mm > bound_mm:
         return f"object left the hand: drifted {max_drift_mm:.1f} mm from its settled pose (bound {bound_mm:g} mm)"
-    others = [p for p in parts if p not in ("thumb", "palm")]
-    if "thumb" not in parts:
+    others = [p for p in parts if p not in (thumb, PALM)]
+    if thumb not in parts:
         return f"the thumb does not touch the object (touching: {', '.join(parts) or 'nothing'})"
     if not others:
         return "only the thumb touches the object"

@@ -119,7 +119,7 @@ class OptimiserWeights(_message.Message):
     def __init__(self, joint_jump: _Optional[float] = ..., max_jump: _Optional[float] = ..., aperture: _Optional[float] = ..., prior: _Optional[float] = ..., collision: _Optional[float] = ...) -> None: ...
 
 class SolverReport(_message.Message):
-    __slots__ = ("method", "status", "iterations", "converged", "fell_back_to_linear", "cost_before", "cost_after", "solve_ms", "min_finger_object_distance_mm", "min_finger_finger_distance_mm", "message")
+    __slots__ = ("method", "status", "iterations", "converged", "fell_back_to_linear", "cost_before", "cost_after", "solve_ms", "min_finger_object_distance_mm", "min_finger_finger_distance_mm", "message", "accepted_steps")
     class CostBeforeEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -145,6 +145,7 @@ class SolverReport(_message.Message):
     MIN_FINGER_OBJECT_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
     MIN_FINGER_FINGER_DISTANCE_MM_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_STEPS_FIELD_NUMBER: _ClassVar[int]
     method: str
     status: str
     iterations: int
@@ -156,7 +157,8 @@ class SolverReport(_message.Message):
     min_finger_object_distance_mm: float
     min_finger_finger_distance_mm: float
     message: str
-    def __init__(self, method: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., converged: _Optional[bool] = ..., fell_back_to_linear: _Optional[bool] = ..., cost_before: _Optional[_Mapping[str, float]] = ..., cost_after: _Optional[_Mapping[str, float]] = ..., solve_ms: _Optional[float] = ..., min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., message: _Optional[str] = ...) -> None: ...
+    accepted_steps: int
+    def __init__(self, method: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., converged: _Optional[bool] = ..., fell_back_to_linear: _Optional[bool] = ..., cost_before: _Optional[_Mapping[str, float]] = ..., cost_after: _Optional[_Mapping[str, float]] = ..., solve_ms: _Optional[float] = ..., min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., message: _Optional[str] = ..., accepted_steps: _Optional[int] = ...) -> None: ...
 
 class Waypoint(_message.Message):
     __slots__ = ("positions_deg", "latent")
@@ -231,7 +233,7 @@ class WaypointContact(_message.Message):
     def __init__(self, step: _Optional[int] = ..., fingers_in_contact: _Optional[_Iterable[str]] = ..., n_contacts: _Optional[int] = ..., normal_force_n: _Optional[float] = ..., displacement_mm: _Optional[float] = ..., rotation_deg: _Optional[float] = ..., max_displacement_mm: _Optional[float] = ...) -> None: ...
 
 class RunReport(_message.Message):
-    __slots__ = ("held", "first_failing_step", "failure_reason", "waypoints", "grip_margin_n", "mass_kg", "friction")
+    __slots__ = ("held", "first_failing_step", "failure_reason", "waypoints", "grip_margin_n", "mass_kg", "friction", "margin_by_direction_n")
     HELD_FIELD_NUMBER: _ClassVar[int]
     FIRST_FAILING_STEP_FIELD_NUMBER: _ClassVar[int]
     FAILURE_REASON_FIELD_NUMBER: _ClassVar[int]
@@ -239,6 +241,7 @@ class RunReport(_message.Message):
     GRIP_MARGIN_N_FIELD_NUMBER: _ClassVar[int]
     MASS_KG_FIELD_NUMBER: _ClassVar[int]
     FRICTION_FIELD_NUMBER: _ClassVar[int]
+    MARGIN_BY_DIRECTION_N_FIELD_NUMBER: _ClassVar[int]
     held: bool
     first_failing_step: int
     failure_reason: str
@@ -246,7 +249,8 @@ class RunReport(_message.Message):
     grip_margin_n: float
     mass_kg: float
     friction: float
-    def __init__(self, held: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., grip_margin_n: _Optional[float] = ..., mass_kg: _Optional[float] = ..., friction: _Optional[float] = ...) -> None: ...
+    margin_by_direction_n: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, held: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., grip_margin_n: _Optional[float] = ..., mass_kg: _Optional[float] = ..., friction: _Optional[float] = ..., margin_by_direction_n: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class PrecheckReport(_message.Message):
     __slots__ = ("min_finger_object_distance_mm", "min_finger_finger_distance_mm", "penetrating_steps", "colliding_steps")

@@ -1,25 +1,25 @@
 """Render a validated regrasp to PNG frames and optionally a GIF (Pillow, the "render" extra), headless.
 
-    MUJOCO_GL=egl python -m planner.validate.render --object 2 --from tripod --to palmar_pinch --out DIR
+    python -m planner.render --object 2 --from tripod --to palmar_pinch --out DIR [--gif]
 
 Plans the regrasp in-process (library grasps of the configuration), validates it, and renders
-run 0 of the validation with MuJoCo's offscreen renderer. MUJOCO_GL defaults to egl here (Mesa's
-libEGL works without a display); osmesa needs libosmesa6.
+run 0 of the validation with MuJoCo's offscreen renderer (planner.validate.frames). MUJOCO_GL
+defaults to egl here (Mesa's libEGL works without a display); osmesa needs libosmesa6.
+
+It lives above both planning and validation because it calls both: inside planner/validate/ it
+made planning -> validate -> planning a cycle.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from planner.planning import load_context, plan_regrasp
 from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
-from planner.validate.protocol import STATE_SPEC
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -28,35 +28,12 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
     Image.fromarray(rgb).save(path)
 
 
-def camera() -> mujoco.MjvCamera:
-    # Gravity is +z (palm down): look up at the palmar side from below and in front.
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = [0.04, -0.01, 0.03]
-    cam.distance = 0.28
-    cam.azimuth = 200.0
-    cam.elevation = -160.0
-    return cam
-
-
-def render_frames(model: mujoco.MjModel, states: np.ndarray, every: int, width: int, height: int) -> list[np.ndarray]:
-    data = mujoco.MjData(model)
-    cam = camera()
-    frames = []
-    with mujoco.Renderer(model, height, width) as renderer:
-        for k in range(0, states.shape[0], every):
-            mujoco.mj_setState(model, data, states[k], STATE_SPEC)
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, cam)
-            frames.append(renderer.render().copy())
-    return frames
-
-
 def main(argv: list[str] | None = None) -> int:
-    if not os.environ.get("MUJOCO_GL"):
-        # MuJoCo picks its GL backend when first imported (already done by the package), so
-        # start again with Mesa's EGL, which renders without a display.
-        os.execve(sys.executable, [sys.executable, "-m", "planner.validate.render", *(sys.argv[1:] if argv is None else argv)],
-                  {**os.environ, "MUJOCO_GL": "egl"})
+    # MuJoCo picks its GL backend when it is first imported. Nothing above imports it (planning
+    # does not), so Mesa's EGL, which renders without a display, can still be chosen here.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from planner.validate.frames import render_frames
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hand", default="icub")
     parser.add_argument("--object", type=int, required=True, help="configuration id")
@@ -83,9 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed)
     width, height = (int(v) for v in args.size.split("x"))
     every = max(1, round(1.0 / (args.fps * validator.settings.timestep_s)))
-    model = sim.models[0]
-    model.vis.global_.offwidth, model.vis.global_.offheight = max(width, 640), max(height, 480)
-    frames = render_frames(model, sim.states[0], every, width, height)
+    frames = render_frames(sim.models[0], sim.states[0], every, width, height)
     args.out.mkdir(parents=True, exist_ok=True)
     for k, frame in enumerate(frames):
         write_png(args.out / f"frame_{k:04d}.png", frame)
