@@ -74,15 +74,31 @@ def test_joint_linear_is_exact_at_both_ends_and_straight(ctx):
     assert plan.metrics.initial_error_deg == 0.0
 
 
-def test_metrics_recompute_from_the_waypoints(ctx):
+def test_metrics_recompute_from_the_waypoints(ctx, icub_toml, mujoco_aperture_deviation_mm):
     plan = plan_regrasp(request(), ctx)
-    jumps = joint_jumps_deg(plan.positions_deg)
-    assert plan.metrics.max_joint_jump_deg == pytest.approx(jumps.max())
-    assert plan.metrics.mean_joint_jump_deg == pytest.approx(jumps.mean())
-    d = apertures_mm(ctx.hand, plan.positions_deg)
-    t = np.linspace(0, 1, len(d))
-    assert plan.metrics.aperture_deviation_mm == pytest.approx(np.max(np.abs(d - ((1 - t) * d[0] + t * d[-1]))))
-    assert aperture_deviation_mm(d) == plan.metrics.aperture_deviation_mm
+    q = plan.positions_deg
+    steps = [np.sqrt(np.sum((q[i + 1] - q[i]) ** 2)) for i in range(len(q) - 1)]
+    assert plan.metrics.max_joint_jump_deg == pytest.approx(max(steps), rel=1e-9)
+    assert plan.metrics.mean_joint_jump_deg == pytest.approx(sum(steps) / len(steps), rel=1e-9)
+    initial = ctx.library.lookup(2, "tripod", "x").positions_deg
+    target = ctx.library.lookup(2, "palmar_pinch", "x").positions_deg
+    assert plan.metrics.initial_error_deg == pytest.approx(np.sqrt(np.sum((q[0] - initial) ** 2)), rel=1e-9)
+    assert plan.metrics.target_error_deg == pytest.approx(np.sqrt(np.sum((q[-1] - target) ** 2)), rel=1e-9)
+    lower = np.array([m["min_deg"] for m in icub_toml["motors"]])
+    upper = np.array([m["max_deg"] for m in icub_toml["motors"]])
+    excess = np.clip(lower - q, 0, None) + np.clip(q - upper, 0, None)  # at most one side is positive
+    assert plan.metrics.max_limit_excess_deg == pytest.approx(excess.max(), abs=1e-9)
+    # the thumb-index aperture from MuJoCo's fingertip sites, blended with np.interp
+    assert plan.metrics.aperture_deviation_mm == pytest.approx(mujoco_aperture_deviation_mm(q), rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize(("apertures", "expected_mm"), [
+    ([10.0, 20.0, 10.0], 10.0),  # the blend stays at 10 mm; the middle opens 10 mm past it
+    ([0.0, 1.0, 2.0, 6.0], 2.0),  # blend 0, 2, 4, 6: the third lags it by 2 mm
+    ([30.0, 25.0, 20.0, 15.0], 0.0),  # already the straight blend
+])
+def test_aperture_deviation_of_hand_worked_apertures(apertures, expected_mm):
+    assert aperture_deviation_mm(apertures) == pytest.approx(expected_mm, abs=1e-12)
 
 
 def test_same_request_gives_the_same_plan(ctx):

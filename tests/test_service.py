@@ -16,6 +16,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from planner.hands import REPO_ROOT
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+from planner.service.ports import free_port
 
 TRIPOD = pb.GraspSpec(library_grasp="tripod")
 PINCH = pb.GraspSpec(library_grasp="palmar_pinch")
@@ -83,6 +84,17 @@ def test_custom_object_with_joint_postures(stub, ctx):
     response = stub.PlanRegrasp(req, timeout=10)
     assert len(response.waypoints) == 11
     assert response.encode_condition.shape == pb.BALL
+    assert response.encode_condition.size_label == pytest.approx(0.2, abs=1e-12)
+    assert response.decode_condition.size_label == pytest.approx(0.2 - 0.5, abs=1e-12)  # default offset -0.5
+    # the labels reached the CVAE: the ends are the custom ball's encodings, decoded at the
+    # offset label (condition vectors built here: [size label, one-hot ball/cylinder/box])
+    cvae = ctx.synergies["cvae"]
+    z_a, z_b = cvae.encode(a, np.array([0.2, 1.0, 0.0, 0.0])), cvae.encode(b, np.array([0.2, 1.0, 0.0, 0.0]))
+    latent = np.array([w.latent for w in response.waypoints])
+    np.testing.assert_allclose(latent[[0, -1]], np.vstack([z_a, z_b]).reshape(2, -1), atol=1e-9)
+    np.testing.assert_allclose(
+        [w.positions_deg for w in response.waypoints], cvae.decode(latent, np.array([-0.3, 1.0, 0.0, 0.0])), atol=1e-9
+    )
 
 
 def test_describe_hand_lists_what_a_client_needs(stub):
@@ -182,11 +194,7 @@ def test_reflection_lists_the_service(channel):
 
 def test_server_script_serves_and_exits_cleanly_on_sigterm(tmp_path):
     """server.py as a user runs it: a real process, a real port, SIGTERM -> exit 0."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--port", str(port), "--host", "127.0.0.1"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -204,7 +212,20 @@ def test_server_script_serves_and_exits_cleanly_on_sigterm(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, output
-    assert "PlanRegrasp hand=icub planner=PLANNER_UNSPECIFIED" in output or "PlanRegrasp hand=icub" in output
+    # one key=value line per request: exactly the one plan above, as sent (planner and steps
+    # left unset), answered OK
+    requests = [
+        dict(field.split("=", 1) for field in line.split(" regrasp.service ", 1)[1].split())
+        for line in output.splitlines()
+        if " regrasp.service " in line and "rpc=PlanRegrasp" in line
+    ]
+    assert len(requests) == 1, output
+    logged = requests[0]
+    assert {k: logged[k] for k in ("hand", "planner", "model", "steps", "validate", "status")} == {
+        "hand": "icub", "planner": "PLANNER_UNSPECIFIED", "model": "cvae", "steps": "0", "validate": "False", "status": "OK",
+    }, output
+    assert float(logged["ms"]) > 0
+    assert any(line.endswith("regrasp.server stopped") for line in output.splitlines()), output  # drained, not killed
 
 
 def test_cli_prints_a_trajectory_table(server_address):

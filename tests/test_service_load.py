@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
+import logging
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,6 +20,7 @@ from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, REPO_ROOT
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 from planner.service.pool import PlanningPool, PoolConfig
+from planner.service.ports import free_port
 from planner.service.server import create_server
 
 SERVICE = "regrasp.v1.RegraspPlanner"
@@ -89,10 +90,48 @@ def test_client_cancellation_frees_the_slot(small_server):
         assert len(stub.PlanRegrasp(slow_request(), timeout=30).waypoints) == 1001
 
 
-def test_tiny_deadline_is_deadline_exceeded(stub):
-    with pytest.raises(grpc.RpcError) as info:
-        stub.PlanRegrasp(slow_request(), timeout=0.005)
-    assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+def heavy_request() -> pb.PlanRegraspRequest:
+    # OPTIMISED over 300 steps with 16 simulated runs: tens of seconds of work in one worker
+    return pb.PlanRegraspRequest(
+        hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
+        object=pb.ObjectSpec(configuration_id=2), planner=pb.OPTIMISED, steps=300, validate=True, runs=16,
+    )
+
+
+def test_a_deadline_passing_in_the_server_stops_the_work_and_the_server_recovers(small_server, caplog):
+    caplog.set_level(logging.INFO, logger="regrasp.service")
+    address = f"127.0.0.1:{small_server.port}"
+    with grpc.insecure_channel(address) as ch:
+        grpc.channel_ready_future(ch).result(timeout=10)
+        stub = pb_grpc.RegraspPlannerStub(ch)
+        # 300 ms: ample to reach a local server, a small part of the request's work there
+        with pytest.raises(grpc.RpcError) as info:
+            stub.PlanRegrasp(heavy_request(), timeout=0.3)
+        assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+
+        def logged() -> list[str]:
+            return [
+                r.getMessage() for r in caplog.records
+                if r.name == "regrasp.service" and "rpc=PlanRegrasp" in r.getMessage() and "steps=300" in r.getMessage()
+            ]
+
+        # The servicer logs a request when its handler returns: the line shows the server took
+        # the request and ended it. Had it ignored the deadline it would log status=OK once the
+        # whole plan was done.
+        give_up = time.monotonic() + 120
+        while not logged() and time.monotonic() < give_up:
+            time.sleep(0.05)
+        assert len(logged()) == 1, logged()
+        status = dict(field.split("=", 1) for field in logged()[0].split())["status"]
+        # The deadline's own code, though gRPC also runs the call's cancel callback when it passes.
+        assert status == "DEADLINE_EXCEEDED", logged()
+        assert small_server.pool.in_flight == 0  # the slot came back
+        assert health_status(ch) == health_pb2.HealthCheckResponse.SERVING
+        answer = stub.PlanRegrasp(pb.PlanRegraspRequest(
+            hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
+            object=pb.ObjectSpec(configuration_id=2), planner=pb.OPTIMISED, validate=True, runs=1,
+        ), timeout=60)
+        assert len(answer.waypoints) == 11 and answer.validation.runs == 1
 
 
 def test_oversized_message_is_refused(stub):
@@ -103,14 +142,8 @@ def test_oversized_message_is_refused(stub):
     assert info.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_sigterm_drains_in_flight_requests_then_exits_zero():
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--host", "127.0.0.1", "--port", str(port),
          "--workers", "1", "--log-json", "--grace-s", "20"],

@@ -8,7 +8,7 @@ import grpc
 import numpy as np
 import pytest
 
-from planner.planning.metrics import aperture_deviation_mm, apertures_mm, joint_jumps_deg
+from planner.planning.metrics import joint_jumps_deg
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 
 # A small fixed set of (configuration, initial type, target type) regrasps on training objects.
@@ -37,13 +37,13 @@ def request(config: int, a: str, b: str, planner=pb.OPTIMISED, **fields) -> pb.P
 
 @pytest.fixture(scope="module")
 def plans(stub, ctx):
-    out = {}
-    for pair in PAIRS:
-        if not all(t in ctx.library.grasp_types_for(pair[0]) for t in pair[1:]):
-            continue
-        out[pair] = {p: stub.PlanRegrasp(request(*pair, planner=p), timeout=60) for p in (pb.LINEAR, pb.OPTIMISED, pb.JOINT_LINEAR)}
-    assert len(out) >= 5
-    return out
+    # every pair is a recorded regrasp: a library change that drops one fails here, not silently
+    for config, a, b in PAIRS:
+        assert {a, b} <= set(ctx.library.grasp_types_for(config)), (config, a, b)
+    return {
+        pair: {p: stub.PlanRegrasp(request(*pair, planner=p), timeout=60) for p in (pb.LINEAR, pb.OPTIMISED, pb.JOINT_LINEAR)}
+        for pair in PAIRS
+    }
 
 
 def positions(response) -> np.ndarray:
@@ -67,13 +67,16 @@ def test_optimised_objective_never_exceeds_the_straight_lines(plans):
         assert set(report.cost_after) >= {"joint_jump", "max_jump", "aperture", "prior", "collision", "total"}
 
 
-def test_reported_metrics_agree_with_the_returned_waypoints(plans, ctx):
+def test_reported_metrics_agree_with_the_returned_waypoints(plans, mujoco_aperture_deviation_mm):
+    assert len(plans) == len(PAIRS)
     for results in plans.values():
         opt = results[pb.OPTIMISED]
         q = positions(opt)
-        assert opt.metrics.max_joint_jump_deg == pytest.approx(joint_jumps_deg(q).max())
-        assert opt.metrics.mean_joint_jump_deg == pytest.approx(joint_jumps_deg(q).mean())
-        assert opt.metrics.aperture_deviation_mm == pytest.approx(aperture_deviation_mm(apertures_mm(ctx.hand, q)))
+        steps = [np.sqrt(np.sum((q[i + 1] - q[i]) ** 2)) for i in range(len(q) - 1)]
+        assert opt.metrics.max_joint_jump_deg == pytest.approx(max(steps), rel=1e-9)
+        assert opt.metrics.mean_joint_jump_deg == pytest.approx(sum(steps) / len(steps), rel=1e-9)
+        # the aperture from MuJoCo's fingertip sites, not planner.kinematics
+        assert opt.metrics.aperture_deviation_mm == pytest.approx(mujoco_aperture_deviation_mm(q), rel=1e-6, abs=1e-6)
 
 
 def test_planner_comparison_orders_the_metrics(plans):

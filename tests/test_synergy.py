@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+import tomllib
+
 import casadi
 import numpy as np
 import pytest
@@ -11,6 +15,8 @@ from planner.hands import load_hand
 from planner.synergy.exported import load_synergy
 from planner.synergy.evaluate import latent_box, reconstruction_mse_deg2, smoothness
 from planner.synergy.train_cvae import CvaeConfig, torch_decode, train_cvae
+
+from tests.conftest import ICUB_DIR
 
 
 @pytest.fixture(scope="module")
@@ -68,17 +74,83 @@ def test_casadi_decoder_jacobian_matches_finite_differences(ctx):
     np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-6)
 
 
-def test_shipped_model_names_the_data_it_saw_and_its_metrics_recompute(ctx, training):
-    hand, train, conditions = training
-    synergy = load_synergy(ctx.models_dir, "icub")
-    assert synergy.info["data"]["n_training"] == 330
-    assert len(synergy.info["data"]["sha256"]) == 64
+SHIPPED = ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"]
+
+
+@pytest.fixture(scope="module")
+def recorded_training(data_dir) -> tuple[np.ndarray, np.ndarray]:
+    """The training grasps (n, 9) and their condition vectors (n, 4), read from the data files
+    and objects.toml here, without planner.data: the metrics are checked against these."""
+    with open(ICUB_DIR / "objects.toml", "rb") as f:
+        objects = tomllib.load(f)
+    shapes = objects["conditioning"]["shapes"]
+    configurations = {c["id"]: c for c in objects["configurations"]}
+    positions = np.load(data_dir / "grasps.npy")
+    ids = np.load(data_dir / "labels.npy")[:, 0].astype(int)
+    keep = np.array([configurations[i]["in_training"] for i in ids])
+    conditions = np.array(
+        [[configurations[i]["size_label"]] + [float(configurations[i]["shape"] == s) for s in shapes] for i in ids[keep]]
+    )
+    return positions[keep], conditions
+
+
+def _smoothness_by_neighbours(synergy, grid_n: int, box: np.ndarray, conditions: np.ndarray) -> np.ndarray:
+    """Every horizontal and vertical neighbour distance of the grid_n x grid_n grid over box, deg,
+    walked point by point (paper 000 Sect. 4)."""
+    step = (box[:, 1] - box[:, 0]) / (grid_n - 1)
+    grid = np.array([[box[0, 0] + i * step[0], box[1, 0] + j * step[1]] for i in range(grid_n) for j in range(grid_n)])
+    distances = []
+    for condition in conditions:
+        q = synergy.decode(grid, condition)
+        at = lambda i, j: q[i * grid_n + j]  # noqa: E731
+        for i in range(grid_n):
+            for j in range(grid_n):
+                if i + 1 < grid_n:
+                    distances.append(np.sqrt(np.sum((at(i + 1, j) - at(i, j)) ** 2)))
+                if j + 1 < grid_n:
+                    distances.append(np.sqrt(np.sum((at(i, j + 1) - at(i, j)) ** 2)))
+    return np.array(distances)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_model_names_the_data_it_saw(ctx, data_dir, recorded_training, name):
+    record = load_synergy(ctx.models_dir, "icub", name).info["data"]
+    digest = hashlib.sha256((data_dir / "grasps.npy").read_bytes() + (data_dir / "labels.npy").read_bytes()).hexdigest()
+    assert record["sha256"] == digest
+    assert record["n_grasps"] == len(np.load(data_dir / "grasps.npy")) == 536
+    assert record["n_training"] == len(recorded_training[0]) == 330
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_metrics_equal_a_recomputation_from_the_data(ctx, recorded_training, name):
+    positions, conditions = recorded_training
+    synergy = ctx.synergies[name]
     metrics = synergy.info["metrics"]
-    mse = reconstruction_mse_deg2(synergy, train.positions_deg, conditions)
-    assert mse == pytest.approx(metrics["reconstruction_mse_deg2"], rel=1e-9)
-    box = latent_box(synergy, train.positions_deg, conditions)
-    s15 = smoothness(synergy, 15, box, conditions)
-    assert s15.mean_deg == pytest.approx(metrics["smoothness_deg"]["15"]["mean"], rel=1e-9)
+    z = synergy.encode(positions, conditions)
+    error = synergy.decode(z, conditions) - positions
+    assert metrics["reconstruction_mse_deg2"] == pytest.approx(np.mean(error**2), rel=1e-6)
+    assert metrics["reconstruction_rmse_deg"] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-6)
+    # one standard deviation of the encodings about their mean, per axis
+    box = np.array(metrics["latent_box"])
+    np.testing.assert_allclose(box[:, 0], z.mean(axis=0) - z.std(axis=0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(box[:, 1], z.mean(axis=0) + z.std(axis=0), rtol=1e-6, atol=1e-9)
+    # a conditional model over each distinct training condition; the others decode one grid
+    distinct = np.array(sorted({tuple(c) for c in conditions})) if synergy.conditional else conditions[:1]
+    for grid_n in (5, 15, 25):
+        distances = _smoothness_by_neighbours(synergy, grid_n, box, distinct)
+        assert len(distances) == 2 * grid_n * (grid_n - 1) * len(distinct)
+        shipped = metrics["smoothness_deg"][str(grid_n)]
+        assert shipped["mean"] == pytest.approx(distances.mean(), rel=1e-6), grid_n
+        assert shipped["std"] == pytest.approx(distances.std(), rel=1e-6), grid_n
+
+
+def test_shipped_pca_error_is_the_variance_its_two_components_leave_out(ctx, recorded_training):
+    # PCA's mean squared reconstruction error is the sum of the discarded covariance
+    # eigenvalues (population covariance) spread over the 9 motors
+    positions, _ = recorded_training
+    eigenvalues = np.linalg.eigvalsh(np.cov(positions, rowvar=False, bias=True))  # ascending
+    expected = eigenvalues[:-2].sum() / positions.shape[1]
+    assert ctx.synergies["pca"].info["metrics"]["reconstruction_mse_deg2"] == pytest.approx(expected, rel=1e-6)
 
 
 def test_cvae_reconstructs_better_than_the_mean_posture(ctx, training):
@@ -97,7 +169,7 @@ def test_smoothness_shrinks_as_the_grid_refines(ctx, training):
 
 
 def test_training_command_reproduces_the_shipped_files(tmp_path, ctx):
-    """The committed models/icub/ is exactly what `python -m planner.train` writes for seed 0."""
+    """The committed models/icub/ is what `python -m planner.train` writes for seed 0 (within REPRODUCIBLE_RTOL)."""
     import subprocess
     import sys
 
@@ -107,8 +179,47 @@ def test_training_command_reproduces_the_shipped_files(tmp_path, ctx):
         [sys.executable, "-m", "planner.train", "--hand", "icub", "--only", "cvae", "--models", str(tmp_path)],
         check=True, cwd=REPO_ROOT, capture_output=True, timeout=300,
     )
-    for name in ("cvae.npz", "cvae.json", "library.json"):
-        assert (tmp_path / "icub" / name).read_bytes() == (ctx.models_dir / "icub" / name).read_bytes(), name
+    retrained, shipped = tmp_path / "icub", ctx.models_dir / "icub"
+    with np.load(retrained / "cvae.npz") as new, np.load(shipped / "cvae.npz") as old:
+        assert sorted(new.files) == sorted(old.files)
+        for key in old.files:
+            _assert_close(new[key], old[key], f"cvae.npz:{key}")
+    for name in ("cvae.json", "library.json"):
+        _assert_close_tree(json.loads((retrained / name).read_text()), json.loads((shipped / name).read_text()), name)
+
+
+# Training is deterministic on one machine (byte-identical files for a seed), but float rounding
+# differs between CPUs (about 1e-14 in the weights, measured): across machines the files agree
+# within 1e-9 relative to each array's scale.
+REPRODUCIBLE_RTOL = 1e-9
+
+
+def _assert_close(new, old, where: str) -> None:
+    new, old = np.asarray(new), np.asarray(old)
+    assert new.shape == old.shape and new.dtype.kind == old.dtype.kind, where
+    if old.dtype.kind not in "fc":
+        np.testing.assert_array_equal(new, old, err_msg=where)
+        return
+    scale = float(np.max(np.abs(old), initial=0.0))
+    np.testing.assert_allclose(new, old, rtol=REPRODUCIBLE_RTOL, atol=REPRODUCIBLE_RTOL * scale, err_msg=where)
+
+
+def _assert_close_tree(new, old, where: str) -> None:
+    """Equal structure and strings; numbers within REPRODUCIBLE_RTOL."""
+    if isinstance(old, dict):
+        assert isinstance(new, dict) and new.keys() == old.keys(), where
+        for key in old:
+            _assert_close_tree(new[key], old[key], f"{where}.{key}")
+    elif isinstance(old, list) and old and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in old):
+        _assert_close(new, old, where)
+    elif isinstance(old, list):
+        assert isinstance(new, list) and len(new) == len(old), where
+        for k, (a, b) in enumerate(zip(new, old)):
+            _assert_close_tree(a, b, f"{where}[{k}]")
+    elif isinstance(old, float):
+        assert new == pytest.approx(old, rel=REPRODUCIBLE_RTOL, abs=1e-12), where
+    else:
+        assert new == old, where
 
 
 @pytest.mark.parametrize("name", ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"])

@@ -23,10 +23,12 @@ class StopSignal:
         return self.deadline_monotonic_s is not None and time.monotonic() >= self.deadline_monotonic_s
 
     def raise_if_stopped(self, where: str) -> None:
-        if self.is_cancelled is not None and self.is_cancelled():
-            raise Cancelled(f"cancelled by the client during {where}")
+        # The deadline first: gRPC also runs the call's cancel callbacks when the deadline
+        # passes, so a cancelled flag after the deadline is the deadline's doing.
         if self.deadline_monotonic_s is not None and time.monotonic() >= self.deadline_monotonic_s:
             raise DeadlineExceeded(f"deadline passed during {where}")
+        if self.is_cancelled is not None and self.is_cancelled():
+            raise Cancelled(f"cancelled by the client during {where}")
 
 
 NEVER = StopSignal()
