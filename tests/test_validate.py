@@ -16,6 +16,7 @@ from planner.validate.protocol import open_posture_deg
 from planner.validate.scene import build_scene, material_of
 from planner.validate.settings import load_materials
 
+BIG_BALL = 1
 MEDIUM_BALL = 2
 TRIPOD = 1
 
@@ -79,6 +80,7 @@ def test_scene_names_each_collision_geom_by_the_finger_whose_tip_it_carries(hand
 def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
     report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=3, seed=0)
     assert report.success and report.held_runs == 3 and report.first_failing_step == -1
+    assert report.failed_rule == "" and report.failure_time_s == -1.0
     assert report.grip_margin_n > 1.0
     for run in report.run_reports:
         assert all("thumb" in w.fingers_in_contact for w in run.waypoints)
@@ -118,8 +120,10 @@ def test_margins_are_reported_in_the_order_of_the_directions(validator, hand, tr
 def test_an_opening_hand_drops_the_object(validator, hand, tripod_on_ball_deg):
     report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg, hand.lower_deg], runs=1)
     assert not report.success and report.held_runs == 0
-    assert report.first_failing_step == 1
-    assert "left the hand" in report.failure_reason
+    # waypoint 1 (the open hand) is sent at 0.3 s; the grip goes within a few contact samples
+    assert report.first_failing_step == 1 and report.failed_rule == "contact"
+    assert validator.settings.step_s <= report.failure_time_s <= validator.settings.step_s + 0.2
+    assert "grip lost" in report.failure_reason
     assert report.grip_margin_n == 0.0
 
 
@@ -127,14 +131,69 @@ def test_a_trajectory_that_opens_midway_fails_at_that_waypoint(validator, hand, 
     waypoints = [tripod_on_ball_deg] * 5 + [hand.lower_deg] + [tripod_on_ball_deg] * 5
     report = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=1)
     assert report.first_failing_step == 5
+    assert report.failure_time_s >= 5 * validator.settings.step_s
     run = report.run_reports[0]
     assert all("thumb" in w.fingers_in_contact for w in run.waypoints[:5])
+    assert [w.time_s for w in run.waypoints[:6]] == pytest.approx([k * validator.settings.step_s for k in range(6)])
 
 
-def test_a_posture_too_open_for_the_object_fails_at_the_first_waypoint(validator, hand, tripod_on_ball_deg):
+def test_a_lifted_thumb_fails_the_contact_rule(validator, hand, tripod_on_ball_deg):
+    # the thumb's opposition and flexion motors to their lower limits: the fingers stay closed,
+    # the thumb leaves the ball
+    lifted = tripod_on_ball_deg.copy()
+    thumb_motors = [k for k, m in enumerate(hand.motors) if m.name.startswith("thumb")]
+    lifted[thumb_motors] = hand.lower_deg[thumb_motors]
+    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 3 + [lifted] * 3, runs=3)
+    assert report.held_runs == 0
+    for run in report.run_reports:
+        # the grip goes, or the ball slides out of it first
+        assert run.failed_rule in ("contact", "displacement") and run.first_failing_step == 3, run.failure_reason
+        assert all("thumb" in w.fingers_in_contact for w in run.waypoints[:3])
+        assert all("thumb" not in w.fingers_in_contact for w in run.waypoints[4:])
+
+
+def test_a_start_jump_the_grip_cannot_follow_fails_at_the_first_waypoint(validator, hand, tripod_on_ball_deg):
+    # the hand holds the tripod; the plan's first waypoint is the open hand, sent at time 0
+    report = validator.validate(
+        hand.configurations[MEDIUM_BALL], [hand.lower_deg, tripod_on_ball_deg], runs=3, current_deg=tripod_on_ball_deg
+    )
+    assert report.held_runs == 0 and report.first_failing_step == 0
+    assert 0.0 < report.failure_time_s < validator.settings.step_s
+
+
+def test_the_fully_opened_hand_drops_the_big_ball_it_once_wedged(validator, hand, data_dir):
+    # the lenient rule reported this tripod held 3/3 while the ball slid slowly out of the open hand
+    data = load_grasp_data(hand, data_dir)
+    tripod = np.array(data.positions_deg[np.flatnonzero((data.configuration_ids == BIG_BALL) & (data.grasp_type_ids == TRIPOD))[0]])
+    report = validator.validate(hand.configurations[BIG_BALL], [hand.lower_deg], runs=3, current_deg=tripod)
+    assert report.held_runs == 0
+
+
+def test_a_grip_still_sliding_at_the_end_fails_the_at_rest_rule(hand, tripod_on_ball_deg):
+    # Every grip creeps a little under gravity; a bound below the held ball's creep catches it
+    # at the end of the hold, and the documented bound lets it pass.
+    strict = Validator(hand, dataclasses.replace(Validator(hand).settings, rest_speed_mm_s=1e-4), workers=2)
+    report = strict.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=1)
+    run = report.run_reports[0]
+    assert run.failed_rule == "at_rest" and "still sliding" in run.failure_reason
+    settings = strict.settings
+    assert run.failure_time_s == pytest.approx(settings.hold_s, abs=2 * settings.timestep_s)
+
+
+def test_a_grasp_too_weak_for_the_required_disturbance_fails(hand, tripod_on_ball_deg):
+    # the ball (about 20-60 g) held by a tripod resists several newtons; ask for 100 x its weight
+    heavy = Validator(hand, dataclasses.replace(Validator(hand).settings, disturbance_weight_factor=100.0), workers=2)
+    report = heavy.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=1)
+    run = report.run_reports[0]
+    assert run.failed_rule == "disturbance" and not run.held
+    assert run.required_margin_n == pytest.approx(100.0 * run.mass_kg * 9.81)
+    assert min(run.margin_by_direction_n) < run.required_margin_n
+
+
+def test_a_posture_too_open_for_the_object_fails_before_the_plan_starts(validator, hand, tripod_on_ball_deg):
     too_open = open_posture_deg(hand.lower_deg, tripod_on_ball_deg, hand.preshape_kept_motors)  # flexions open
     report = validator.validate(hand.configurations[MEDIUM_BALL], [too_open] * 2, runs=1)
-    assert not report.success and report.first_failing_step == 0
+    assert not report.success and report.first_failing_step == 0 and report.failed_rule == "settle"
 
 
 def test_validation_is_deterministic_for_a_seed(validator, hand, tripod_on_ball_deg):

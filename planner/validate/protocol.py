@@ -52,14 +52,29 @@ def layout(model: mujoco.MjModel) -> Layout:
 
 @dataclass(frozen=True)
 class Schedule:
-    """Controls of one run, shape (nstep, ncontrol), and where each waypoint's window ends."""
+    """Controls of one run, shape (nstep, ncontrol), and the steps that mark its phases.
+
+    State row j of a rollout is the state after step j, at time (j + 1) * dt from the start of
+    the run; "execution" starts at exec_start, time 0 of the plan (the waypoints' times).
+    """
 
     control: np.ndarray
-    window_start: np.ndarray  # (n_waypoints,) first step index of each window
-    window_end: np.ndarray  # (n_waypoints,) last step index of each window (inclusive)
     release_step: int  # first step with the object free
     damped_end: int  # first step after the damped settle (the model switches to the undamped one)
+    exec_start: int  # first step of the execution: the plan's time 0
+    waypoint_steps: np.ndarray  # (n_waypoints,) the step at which each waypoint's time falls
+    waypoint_times_s: np.ndarray  # (n_waypoints,) the waypoints' times from the start of execution
+    hold_start: int  # first step of the final hold (the last waypoint reached)
     final_ctrl: np.ndarray  # (nu,) actuator targets of the last waypoint
+    timestep_s: float
+
+    @property
+    def nstep(self) -> int:
+        return self.control.shape[0]
+
+    def time_s(self, step: int | np.ndarray) -> float | np.ndarray:
+        """Seconds from the start of execution at the end of ``step`` (negative before it)."""
+        return (np.asarray(step) + 1 - self.exec_start) * self.timestep_s
 
 
 def _steps(duration_s: float, timestep_s: float) -> int:
@@ -67,7 +82,7 @@ def _steps(duration_s: float, timestep_s: float) -> int:
 
 
 def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray, kept_motors: Sequence[int]) -> np.ndarray:
-    """Where closing starts: the pre-shape of the first waypoint.
+    """Where closing starts: the pre-shape of the grasp held.
 
     kept_motors (Hand.preshape_kept_motors: every motor whose hand.toml role is not flexion) as
     commanded, every other motor at its lower limit (open). Closing from the fully open hand
@@ -81,41 +96,50 @@ def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray, kept_motors: 
     return preshape
 
 
+def commanded_motors_deg(current_deg: np.ndarray, positions_deg: np.ndarray, times_s: np.ndarray, at_s: np.ndarray) -> np.ndarray:
+    """The motor command at each time of ``at_s``: waypoint k from its time on (each waypoint is
+    sent to the position servos at its time_from_start, as a robot streaming the plan does),
+    the held posture before the first waypoint's time."""
+    k = np.searchsorted(times_s, at_s, side="right") - 1
+    knots = np.vstack([current_deg, positions_deg])
+    return knots[k + 1]
+
+
 def schedule(
     scene: SceneModel,
     coupling: Coupling,
+    current_deg: np.ndarray,
     positions_deg: np.ndarray,
+    times_s: np.ndarray,
     open_deg: np.ndarray,
     settings: ValidationSettings,
     lay: Layout,
 ) -> Schedule:
-    """Close (frozen) -> release and settle -> one window per further waypoint -> hold."""
+    """Close onto the frozen object at the held posture -> release and settle -> send each waypoint
+    at its time -> hold the last for hold_s."""
     dt = settings.timestep_s
     n_close = _steps(settings.close_s, dt)
     n_freeze = _steps(settings.freeze_hold_s, dt)
     n_damped = _steps(settings.damped_settle_s, dt)
     n_settle = n_damped + _steps(settings.settle_s, dt)
-    n_step = _steps(settings.step_s, dt)
-    n_hold = _steps(settings.hold_s, dt)
-    n_waypoints = positions_deg.shape[0]
-    # Motor-space interpolation from open to the first waypoint (the coupling is affine, so this
+    release = n_close + n_freeze
+    exec_start = release + n_settle
+    hold_start = exec_start + round(float(times_s[-1]) / dt)
+    n_exec = hold_start - exec_start + _steps(settings.hold_s, dt)
+    # Motor-space interpolation from open to the held posture (the coupling is affine, so this
     # is also a straight line in joint space).
     fractions = np.arange(1, n_close + 1)[:, None] / n_close
-    closing_deg = open_deg + fractions * (positions_deg[0] - open_deg)
-    per_step_deg = [closing_deg, np.repeat(positions_deg[:1], n_freeze + n_settle, axis=0)]
-    for k in range(1, n_waypoints):
-        per_step_deg.append(np.repeat(positions_deg[k : k + 1], n_step, axis=0))
-    per_step_deg.append(np.repeat(positions_deg[-1:], n_hold, axis=0))
-    motors_deg = np.concatenate(per_step_deg)
-    nstep = motors_deg.shape[0]
-    control = np.zeros((nstep, lay.ncontrol))
+    closing_deg = open_deg + fractions * (current_deg - open_deg)
+    held_deg = np.repeat(current_deg[None], n_freeze + n_settle, axis=0)
+    # Execution step j starts at time j dt (tiny slack: a waypoint due at j dt is sent at step j).
+    executed_deg = commanded_motors_deg(current_deg, positions_deg, times_s, np.arange(n_exec) * dt + 1e-9)
+    motors_deg = np.concatenate([closing_deg, held_deg, executed_deg])
+    control = np.zeros((motors_deg.shape[0], lay.ncontrol))
     control[:, lay.ctrl + scene.hand_ctrl] = joint_ctrl_rad(scene, coupling, motors_deg)
-    release = n_close + n_freeze
     control[:release, lay.eq_active + scene.freeze_eq] = 1.0
-    starts = [release] + [release + n_settle + (k - 1) * n_step for k in range(1, n_waypoints)]
-    ends = [s - 1 for s in starts[1:]] + [nstep - 1]
+    waypoint_steps = exec_start - 1 + np.round(times_s / dt).astype(int)
     final_ctrl = control[-1, lay.ctrl : lay.ctrl + scene.model.nu].copy()
-    return Schedule(control, np.array(starts), np.array(ends), release, release + n_damped, final_ctrl)
+    return Schedule(control, release, release + n_damped, exec_start, waypoint_steps, np.asarray(times_s, dtype=np.float64).copy(), hold_start, final_ctrl, dt)
 
 
 def initial_state(scene: SceneModel, model: mujoco.MjModel, hand_qpos_rad: np.ndarray, object_pose: np.ndarray) -> np.ndarray:

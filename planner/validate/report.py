@@ -9,13 +9,14 @@ from dataclasses import dataclass
 class WaypointContact:
     """The object at the end of one waypoint's window (see ValidationSettings for the windows)."""
 
-    step: int  # waypoint index, 0 = the first (initial) grasp
+    step: int  # waypoint index, 0 = the first waypoint
     fingers_in_contact: tuple[str, ...]  # finger names (and "palm") touching the object
     n_contacts: int  # MuJoCo contact points between the object and the hand
     normal_force_n: float  # sum of the contact normal forces on the object, N
     displacement_mm: float  # object origin relative to the palm, vs its settled pose, mm
     rotation_deg: float  # object orientation relative to the palm, vs its settled pose, deg
-    max_displacement_mm: float = 0.0  # largest displacement during the window, mm
+    max_displacement_mm: float = 0.0  # largest displacement since the settled start up to this waypoint, mm
+    time_s: float = 0.0  # the waypoint's time from the start of execution, s
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,11 @@ class RunReport:
     margin_by_direction_n: tuple[float, ...] = ()  # in ValidationSettings.margin_directions order
     mass_kg: float = 0.0  # the perturbed object mass of this run
     friction: float = 0.0  # the perturbed sliding friction of this run
+    # The held rule that failed first (settings.RULES), "" when held, and when (seconds from the
+    # start of execution; 0.0 for "settle", the grasp held before it; -1.0 when none).
+    failed_rule: str = ""
+    failure_time_s: float = -1.0
+    required_margin_n: float = 0.0  # the disturbance the final grasp must resist in every direction, N
 
 
 @dataclass(frozen=True)
@@ -53,8 +59,10 @@ class ValidationReport:
     held_runs: int
     success: bool  # every run held
     first_failing_step: int  # earliest failing waypoint over the runs, -1 when none
-    failure_reason: str  # of the run that fails earliest; "" on success
+    failure_reason: str  # of the run that fails earliest; "" on success (a sentence with the numbers)
     grip_margin_n: float  # median over runs of each run's grip margin (a dropped run counts 0), N
     run_reports: tuple[RunReport, ...]
     precheck: PrecheckReport
     sim_ms: float  # wall time of the whole validation, ms
+    failed_rule: str = ""  # of the run that fails earliest; "" on success
+    failure_time_s: float = -1.0  # of the run that fails earliest, s from the start of execution; -1.0 on success

@@ -22,6 +22,8 @@ OBJECT_BODY = "object"
 FREEZE_WELD = "freeze"
 DEFAULT_MATERIAL = "wood"  # a client's custom object may leave the material empty
 PALM = "palm"  # the part label of the body the fingers branch from, whatever its name
+# MuJoCo's contact sensor: data bits (found, force) and reduce mode (maxforce: the strongest contact).
+CONTACT_FOUND, CONTACT_FORCE, CONTACT_MAXFORCE = 1, 2, 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +43,9 @@ class SceneModel:
     geom_part: tuple[str, ...]  # per geom: finger name, "palm", "object" or "" (visual/other)
     material: Material
     fingers: FingerRoles  # the hand's (hand.toml [fingers]); geom_part names these fingers
+    # sensordata address of each finger's contact sensor (fingers.names order): [found, normal
+    # force, two tangential], the strongest contact of the finger's links with the object
+    contact_sensor_adr: np.ndarray
 
 
 def object_geom_pose(obj: ObjectConfig) -> tuple[int, np.ndarray, np.ndarray]:
@@ -78,22 +83,29 @@ def material_of(obj: ObjectConfig, materials: dict[str, Material]) -> Material:
     return materials[name]
 
 
-def _body_parts(model: mujoco.MjModel, fingers: FingerRoles) -> list[str]:
-    """Per body: the finger whose tip site lies on or below it, "palm" for the body the fingers'
-    chains branch from, else "". Pinocchio's rule (planner/kinematics/model.py names a chain by
-    its fingertip), so the validator and the planner agree without relying on body names."""
+def _finger_chains(model: mujoco.MjModel, fingers: FingerRoles) -> tuple[dict[str, list[int]], int]:
+    """Per finger its bodies from the top-level body down to its tip's, and how many of those
+    (from the top) all fingers share."""
     chains = {}
     for finger in fingers.names:
         body, chain = model.site(fingers.tip_site(finger)).bodyid[0], []
         while body != 0:
             chain.append(int(body))
             body = model.body_parentid[body]
-        chains[finger] = chain[::-1]  # from the top-level body down to the tip's
-    # The chains share the bodies from the top down to the palm, the last shared one (any above
-    # it, say a forearm, stay unlabelled).
+        chains[finger] = chain[::-1]
     depth = 0
     while all(len(c) > depth + 1 for c in chains.values()) and len({c[depth] for c in chains.values()}) == 1:
         depth += 1
+    return chains, depth
+
+
+def _body_parts(model: mujoco.MjModel, fingers: FingerRoles) -> list[str]:
+    """Per body: the finger whose tip site lies on or below it, "palm" for the body the fingers'
+    chains branch from, else "". Pinocchio's rule (planner/kinematics/model.py names a chain by
+    its fingertip), so the validator and the planner agree without relying on body names."""
+    chains, depth = _finger_chains(model, fingers)
+    # The chains share the bodies from the top down to the palm, the last shared one (any above
+    # it, say a forearm, stay unlabelled).
     palm = next(iter(chains.values()))[depth - 1] if depth else -1
     parts = [""] * model.nbody
     for finger, chain in chains.items():
@@ -132,6 +144,14 @@ def build_scene(
     weld = spec.add_equality(name=FREEZE_WELD, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY)
     weld.name1 = OBJECT_BODY
     weld.solref = [0.004, 1.0]
+    # One contact sensor per finger (its chain's subtree against the object): rollout returns
+    # sensordata every step, so the held rule reads every finger's force with no Python per step.
+    chains, depth = _finger_chains(spec.compile(), fingers)
+    for finger in fingers.names:
+        sensor = spec.add_sensor(name=f"contact_{finger}", type=mujoco.mjtSensor.mjSENS_CONTACT)
+        sensor.objtype, sensor.objname = mujoco.mjtObj.mjOBJ_XBODY, spec.bodies[chains[finger][depth]].name
+        sensor.reftype, sensor.refname = mujoco.mjtObj.mjOBJ_GEOM, OBJECT_BODY
+        sensor.intprm[:3] = [CONTACT_FOUND | CONTACT_FORCE, CONTACT_MAXFORCE, 1]
     model = spec.compile()
     object_body = model.body(OBJECT_BODY).id
     joint = model.joint(OBJECT_BODY)
@@ -160,17 +180,25 @@ def build_scene(
         geom_part=tuple(parts),
         material=material,
         fingers=fingers,
+        contact_sensor_adr=np.array([model.sensor(f"contact_{f}").adr[0] for f in fingers.names]),
     )
 
 
-def perturbed_model(scene: SceneModel, mass_factor: float, friction_factor: float, pose: np.ndarray) -> mujoco.MjModel:
-    """A private copy of the scene's model with the object's mass and friction scaled and the
-    freeze weld holding it at ``pose`` (7: position m, quaternion w x y z, in the palm frame)."""
+def perturbed_model(
+    scene: SceneModel, mass_factor: float, friction_factor: float, pose: np.ndarray, gain_factors: np.ndarray | None = None
+) -> mujoco.MjModel:
+    """A private copy of the scene's model with the object's mass and friction scaled, each
+    actuator's position gain scaled by ``gain_factors`` (nu,), and the freeze weld holding the
+    object at ``pose`` (7: position m, quaternion w x y z, in the palm frame)."""
     model = copy.copy(scene.model)
     b, g = scene.object_body, scene.object_geom
     model.body_mass[b] *= mass_factor
     model.body_inertia[b] *= mass_factor
     model.geom_friction[g, 0] *= friction_factor
+    if gain_factors is not None:
+        # A position actuator's force is kp (ctrl - q): gainprm[0] = kp, biasprm[1] = -kp.
+        model.actuator_gainprm[:, 0] *= gain_factors
+        model.actuator_biasprm[:, 1] *= gain_factors
     # Weld data: anchor (3), relative pose of body2 (the world) in body1 (the object): pos (3),
     # quat (4), torque scale. The world seen from the object at `pose` is the inverse pose.
     position, quat = pose[:3], pose[3:]

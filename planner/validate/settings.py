@@ -14,18 +14,24 @@ SIX_DIRECTIONS = ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0
 MAX_RUNS = 16  # more gives little over the seeded perturbations and costs linear time
 
 
+GRAVITY_M_S2 = 9.81
+# The held rule's parts, as a failure names them (ValidationSettings documents each threshold).
+RULES = ("settle", "contact", "displacement", "at_rest", "disturbance", "diverged")
+
+
 @dataclass(frozen=True)
 class ValidationSettings:
-    """Protocol timings, success rule and perturbations (README.md, "Simulation").
+    """Protocol timings, the held rule and the perturbations (README.md, "Simulation").
 
-    Phases of one run: the hand closes from a pre-shape (the first waypoint's abduction and
+    Phases of one run: the hand closes from a pre-shape (the held posture's abduction and
     opposition, every flexion motor open) onto the object frozen in place (close_s, then
-    freeze_hold_s more at the first waypoint); the object
-    is released and settles (settle_s, the first waypoint's window); each further waypoint is
-    commanded for step_s; the last is then held for hold_s more (its window is step_s + hold_s).
+    freeze_hold_s more at the held posture, the request's `current` or initial); the object is
+    released and settles in that grasp (damped_settle_s, then settle_s). Then the plan executes:
+    time 0 is the end of the settle, waypoint k is sent to the position servos at its time
+    (time_from_start_s; k * step_s by default), and the last is held for hold_s after its time.
     """
 
-    timestep_s: float = 0.002  # as hand.xml; the prototype saw the same verdicts at 0.5-1 ms
+    timestep_s: float = 0.002  # as hand.xml; verdicts at 1 ms agree (python -m planner.bench.validate)
     close_s: float = 0.4
     freeze_hold_s: float = 0.1
     # Released from the freeze, the object first settles with viscous damping on its free joint
@@ -38,12 +44,30 @@ class ValidationSettings:
     settle_damping_n_s_per_m: float = 10.0
     settle_damping_nm_s_per_rad: float = 0.01
     settle_s: float = 0.3
-    step_s: float = 0.3  # per waypoint, as the prototype's trajectories
-    hold_s: float = 0.5
-    # Success: the object never drifts further than this from its settled pose relative to the
-    # palm. Regrasps move objects 12-20 mm legitimately (simulation_notes.md), so 10 mm is too
-    # strict; 35 mm is about half the palm's width: past it the object is no longer in the hand.
-    drift_bound_mm: float = 35.0
+    step_s: float = 0.3  # default time between consecutive waypoints (the plan's timing)
+    # The final hold: long enough that a slowly sliding grip shows (a wedge sliding 11 mm in
+    # 0.5 s slid 25 mm by 5 s), and it must end at rest.
+    hold_s: float = 1.5
+    # --- the held rule, checked over the whole execution, never reset ---
+    # Contact: sampled every contact_sample_s; the thumb and at least one other finger must each
+    # press with at least min_contact_force_n (the strongest contact's normal force). A finger
+    # resting on the object without pressing is no grip: 0.2 N is about 2% of the median squeeze.
+    contact_sample_s: float = 0.02
+    min_contact_force_n: float = 0.2
+    # Displacement relative to the palm from the settled start (time 0): a regrasp may move the
+    # object a little, not out of the grasp. 10 mm, or 15% of the opposition width if larger.
+    displacement_bound_mm: float = 10.0
+    displacement_bound_width_fraction: float = 0.15
+    # At rest: over the hold's last rest_window_s the object moves at most rest_speed_mm_s on average.
+    rest_window_s: float = 0.5
+    rest_speed_mm_s: float = 2.0
+    # During the settle (before time 0) the object only has to stay in the hand (it slides to
+    # where the fingers balance); past this it has left the grasp held now.
+    settle_bound_mm: float = 35.0
+    # Disturbance: the final grasp must resist disturbance_weight_factor times the object's weight
+    # along each of the six palm directions (gravity plus an arm accelerating the object at 1 g in
+    # any direction). The grip margin ramp measures the force each direction resists.
+    disturbance_weight_factor: float = 2.0
     # Grip margin: a force on the object's centre ramped from 0 to margin_max_force_n over
     # margin_ramp_s along each direction; the margin is the force when the object has slipped
     # margin_slip_mm from where the ramp began. A grasp that never slips scores the maximum.
@@ -51,15 +75,26 @@ class ValidationSettings:
     margin_max_force_n: float = 10.0
     margin_ramp_s: float = 0.5
     margin_directions: tuple[tuple[float, float, float], ...] = SIX_DIRECTIONS
-    # Seeded perturbations per run: initial position (normal, per axis), initial rotation
-    # (normal angle about a random axis), mass and friction (uniform relative factors).
-    position_sigma_mm: float = 1.0
-    rotation_sigma_deg: float = 3.0
-    mass_rel: float = 0.2
-    friction_rel: float = 0.2
+    # Seeded perturbations, independent per run (uniform within the bounds): the object's start
+    # position per axis and its rotation about a random axis (a real hand never holds an object
+    # exactly where the model says), its mass and friction (no masses are published; friction
+    # tables span about +-30%), and each actuator's position gain (servo calibration).
+    position_bound_mm: float = 3.0
+    rotation_bound_deg: float = 5.0
+    mass_rel: float = 0.3
+    friction_rel: float = 0.3
+    actuator_gain_rel: float = 0.1
+    # A client's custom object must fit what the simulated hand can hold: below 5 mm a capsule
+    # finger (radius 6.5 mm) cannot pinch it and its mass and inertia approach MuJoCo's minimum;
+    # above 250 mm (about twice the open hand's span) no grasp of this hand encloses it.
+    min_object_dimension_mm: float = 5.0
+    max_object_dimension_mm: float = 250.0
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
     max_runs: int = MAX_RUNS
+
+    def displacement_limit_mm(self, opposition_width_mm: float) -> float:
+        return max(self.displacement_bound_mm, self.displacement_bound_width_fraction * opposition_width_mm)
 
 
 @dataclass(frozen=True)

@@ -8,10 +8,10 @@ of them per call) with the GIL released.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
+import dataclasses
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -37,8 +37,8 @@ from planner.validate.protocol import (
     schedule,
 )
 from planner.validate.report import RunReport, ValidationReport, WaypointContact
-from planner.validate.scene import PALM, SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, opposition_width_m, perturbed_model
-from planner.validate.settings import ValidationSettings, load_materials
+from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, opposition_width_m, perturbed_model
+from planner.validate.settings import GRAVITY_M_S2, RULES, ValidationSettings, load_materials
 
 DEFAULT_WORKERS = 2  # this machine's cores; see README.md "Simulation" for the measurement
 
@@ -48,6 +48,7 @@ class Perturbation:
     pose: np.ndarray  # (7,) object start pose, palm frame
     mass_factor: float
     friction_factor: float
+    gain_factors: np.ndarray  # (nu,) per actuator position gain
 
 
 def _rotation_angle_deg(q_ref: np.ndarray, q: np.ndarray) -> float:
@@ -57,33 +58,37 @@ def _rotation_angle_deg(q_ref: np.ndarray, q: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(rotation_vector)))
 
 
-def perturbation(nominal_pose: np.ndarray, settings: ValidationSettings, seed: int, run: int) -> Perturbation:
-    """Run ``run``'s seeded perturbation: the same (seed, run) always gives the same one."""
+def perturbation(nominal_pose: np.ndarray, settings: ValidationSettings, seed: int, run: int, n_actuators: int) -> Perturbation:
+    """Run ``run``'s seeded perturbation, uniform within the settings' bounds and independent of
+    the other runs': the same (seed, run) always gives the same one."""
     rng = np.random.default_rng([seed, run])
-    position = nominal_pose[:3] + rng.normal(0.0, settings.position_sigma_mm * 1e-3, 3)
+    position = nominal_pose[:3] + rng.uniform(-1.0, 1.0, 3) * settings.position_bound_mm * 1e-3
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
-    angle = np.radians(rng.normal(0.0, settings.rotation_sigma_deg))
+    angle = np.radians(rng.uniform(-1.0, 1.0) * settings.rotation_bound_deg)
     turn = np.empty(4)
     mujoco.mju_axisAngle2Quat(turn, axis, angle)
     quat = np.empty(4)
     mujoco.mju_mulQuat(quat, turn, nominal_pose[3:])
     mass = 1.0 + rng.uniform(-settings.mass_rel, settings.mass_rel)
     friction = 1.0 + rng.uniform(-settings.friction_rel, settings.friction_rel)
-    return Perturbation(np.concatenate([position, quat]), float(mass), float(friction))
+    gains = 1.0 + rng.uniform(-settings.actuator_gain_rel, settings.actuator_gain_rel, n_actuators)
+    return Perturbation(np.concatenate([position, quat]), float(mass), float(friction), gains)
 
 
 @dataclass(frozen=True, eq=False)
 class Simulation:
-    """The raw result of simulate(): every run's states, shape (runs, nstep, nstate)."""
+    """The raw result of simulate(): every run's states (runs, nstep, nstate) and sensors."""
 
     scene: SceneModel
     layout: Layout
     schedule: Schedule
     models: list
     states: np.ndarray
+    sensors: np.ndarray  # (runs, nstep, nsensordata)
     perturbations: list
     nominal_pose: np.ndarray
+    opposition_width_mm: float
 
 
 # 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine.
@@ -128,12 +133,18 @@ class Validator:
         grasp_type: str | None = None,
         stop: Callable[[str], None] | None = None,
         threads: int | None = None,
+        times_s: npt.ArrayLike | None = None,
+        current_deg: npt.ArrayLike | None = None,
     ) -> ValidationReport:
         """Simulate ``runs`` perturbed executions of the waypoints (n_waypoints, n_motors), degrees.
 
+        current_deg: the posture the hand holds the object in before the plan starts (None: the
+        first waypoint); the hand closes onto the object there and settles, then executes.
+        times_s: each waypoint's time from the start of execution (None: k * settings.step_s);
+        finite, times_s[0] >= 0, strictly increasing.
         grasp_type is accepted for the caller's records; the placement rule is geometric
         (planner/validate/placement.py) and does not need it. ``stop(where)`` is called between
-        the phases (a rollout runs in C++ and is not interrupted) and raises to abandon the run.
+        the phases and rollout chunks, and raises to abandon the run.
         ``threads``: rollout threads for this call (None: the validator's ``workers``).
         """
         stop = stop or (lambda where: None)
@@ -147,19 +158,34 @@ class Validator:
             raise InvalidRequest("waypoints", f"need (n >= 1, {self.hand.n_motors}) motor angles, got {positions.shape}")
         if not obj.geometry_mm:
             raise InvalidRequest("object", f"object {obj.name!r} has no geometry_mm to simulate")
+        current = self._current(positions, current_deg)
+        times = self._times(positions.shape[0], times_s)
         stop("validation set-up")
-        sim = self.simulate(obj, positions, range(runs), seed, stop, threads)
-        scene, lay, plan, models, states, perturbations = (
-            sim.scene, sim.layout, sim.schedule, sim.models, sim.states, sim.perturbations
-        )
-        nominal_pose = sim.nominal_pose
-        reports = [
-            self._analyse_run(scene, lay, plan, models[r], states[r], perturbations[r]) for r in range(runs)
-        ]
-        reports = self._with_margins(scene, lay, plan, models, states, reports, threads)
+        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current)
+        reports = [self._analyse_run(sim, r) for r in range(runs)]
+        reports = self._with_margins(sim, reports, threads)
         stop("grip margin")
-        check = precheck(self.hand, obj, positions, nominal_pose, settings.precheck_penetration_mm)
+        executed = np.vstack([current, positions])  # the pre-check covers the start transition too
+        check = precheck(self.hand, obj, executed, sim.nominal_pose, settings.precheck_penetration_mm)
         return _summarise(reports, check, (time.perf_counter() - started) * 1e3)
+
+    def _current(self, positions: np.ndarray, current_deg: npt.ArrayLike | None) -> np.ndarray:
+        if current_deg is None:
+            return positions[0].copy()
+        current = np.asarray(current_deg, dtype=np.float64)
+        if current.shape != (self.hand.n_motors,) or not np.all(np.isfinite(current)):
+            raise InvalidRequest("current", f"need {self.hand.n_motors} finite motor angles, got shape {current.shape}")
+        return current
+
+    def _times(self, n_waypoints: int, times_s: npt.ArrayLike | None) -> np.ndarray:
+        if times_s is None:
+            return np.arange(n_waypoints, dtype=np.float64) * self.settings.step_s
+        times = np.asarray(times_s, dtype=np.float64)
+        if times.shape != (n_waypoints,) or not np.all(np.isfinite(times)):
+            raise InvalidRequest("times_s", f"need {n_waypoints} finite times, got shape {times.shape}")
+        if times[0] < 0 or np.any(np.diff(times) <= 0):
+            raise InvalidRequest("times_s", "must start at >= 0 s and increase strictly")
+        return times
 
     # --- simulation ---------------------------------------------------------------------------
 
@@ -171,99 +197,142 @@ class Validator:
         seed: int,
         stop: Callable[[str], None] | None = None,
         threads: int | None = None,
+        times_s: np.ndarray | None = None,
+        current_deg: np.ndarray | None = None,
     ) -> "Simulation":
         """Roll out the protocol for the given run indices; also used by the renderer.
 
-        The tracking part runs in chunks of ROLLOUT_CHUNK_STEPS so that ``stop`` (a deadline or
-        a cancellation) is honoured within one chunk's wall time, even on long trajectories.
+        The execution runs in chunks of ROLLOUT_CHUNK_STEPS so that ``stop`` (a deadline or a
+        cancellation) is honoured within one chunk's wall time, even on long trajectories.
         """
         stop = stop or (lambda where: None)
         settings = self.settings
         positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
+        current = self._current(positions, current_deg)
+        times = self._times(positions.shape[0], times_s)
         scene = self.scene(obj)
         lay = layout(scene.model)
-        first_qpos = joint_ctrl_rad(scene, self._coupling, positions[0])
-        open_deg = open_posture_deg(self.hand.lower_deg, positions[0], self.hand.preshape_kept_motors)
+        held_qpos = joint_ctrl_rad(scene, self._coupling, current)
+        open_deg = open_posture_deg(self.hand.lower_deg, current, self.hand.preshape_kept_motors)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
-        nominal_pose = place_object(scene, first_qpos, open_qpos, opposition_width_m(obj))
-        plan = schedule(scene, self._coupling, positions, open_deg, settings, lay)
-        perturbations = [perturbation(nominal_pose, settings, seed, r) for r in runs]
-        models = [perturbed_model(scene, p.mass_factor, p.friction_factor, p.pose) for p in perturbations]
+        width_m = opposition_width_m(obj)
+        symmetric = obj.shape == "ball" or (obj.shape == "cylinder" and obj.opposition_along_axis)
+        nominal_pose = place_object(scene, held_qpos, open_qpos, width_m, symmetric)
+        plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
+        nu = scene.model.nu
+        perturbations = [perturbation(nominal_pose, settings, seed, r, nu) for r in runs]
+        models = [perturbed_model(scene, p.mass_factor, p.friction_factor, p.pose, p.gain_factors) for p in perturbations]
         states0 = np.stack([initial_state(scene, m, open_qpos, p.pose) for m, p in zip(models, perturbations)])
         damped = [
             damped_model(scene, m, settings.settle_damping_n_s_per_m, settings.settle_damping_nm_s_per_rad) for m in models
         ]
         # Two segments: up to the end of the damped settle with the damped models, then on.
-        head = self._rollout(damped, states0, plan.control[None, : plan.damped_end], threads)
-        parts = [head]
-        for begin in range(plan.damped_end, plan.control.shape[0], ROLLOUT_CHUNK_STEPS):
+        parts = [self._rollout(damped, states0, plan.control[None, : plan.damped_end], threads)]
+        for begin in range(plan.damped_end, plan.nstep, ROLLOUT_CHUNK_STEPS):
             stop("simulation")
-            end = min(begin + ROLLOUT_CHUNK_STEPS, plan.control.shape[0])
-            parts.append(self._rollout(models, parts[-1][:, -1], plan.control[None, begin:end], threads))
-        states = np.concatenate(parts, axis=1)
-        return Simulation(scene, lay, plan, models, states, perturbations, nominal_pose)
+            end = min(begin + ROLLOUT_CHUNK_STEPS, plan.nstep)
+            parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
+        states = np.concatenate([p[0] for p in parts], axis=1)
+        sensors = np.concatenate([p[1] for p in parts], axis=1)
+        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3)
 
     def _rollout(
         self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(states (runs, nstep, nstate), sensordata (runs, nstep, nsensordata))."""
         nthread = max(1, min(threads or self.workers, len(models)))
         datas = [mujoco.MjData(models[0]) for _ in range(nthread)]
-        state, _ = mujoco.rollout.rollout(models, datas, states0, control, control_spec=CONTROL_SPEC)
-        return state
+        return mujoco.rollout.rollout(models, datas, states0, control, control_spec=CONTROL_SPEC)
 
-    def _analyse_run(
-        self, scene: SceneModel, lay: Layout, plan: Schedule, model: mujoco.MjModel, states: np.ndarray, p: Perturbation
-    ) -> RunReport:
+    def _analyse_run(self, sim: Simulation, r: int) -> RunReport:
+        """The held rule on one run (ValidationSettings documents every threshold)."""
+        scene, lay, plan, model = sim.scene, sim.layout, sim.schedule, sim.models[r]
+        states, sensors = sim.states[r], sim.sensors[r]
         settings = self.settings
-        object_qpos = states[:, lay.qpos + scene.object_qpos : lay.qpos + scene.object_qpos + 7]
+        fingers = scene.fingers
+        object_xyz = states[:, lay.qpos + scene.object_qpos : lay.qpos + scene.object_qpos + 3]
+        object_quat = states[:, lay.qpos + scene.object_qpos + 3 : lay.qpos + scene.object_qpos + 7]
         # MuJoCo resets a diverging simulation (and warns): time then jumps back. Seen only after
         # an object was dropped and tumbles away; a failure before that point keeps its reason.
         reset = np.flatnonzero((np.diff(states[:, 0]) <= 0.0) | ~np.all(np.isfinite(states[1:]), axis=1))
-        diverged_step = int(reset[0]) if reset.size else states.shape[0]
+        diverged_step = int(reset[0]) + 1 if reset.size else plan.nstep
+        found = sensors[:, scene.contact_sensor_adr] > 0
+        normal_n = np.where(found, sensors[:, scene.contact_sensor_adr + 1], 0.0)  # (nstep, n_fingers)
+        thumb = fingers.names.index(fingers.thumb)
+        others = [k for k in range(len(fingers.names)) if k != thumb]
+        thumb_n, other_n = normal_n[:, thumb], normal_n[:, others].max(axis=1)
+        grip = (thumb_n >= settings.min_contact_force_n) & (other_n >= settings.min_contact_force_n)
+        start = plan.exec_start - 1  # the state at time 0: the settled grasp held now
+        settled = object_xyz[start]
+        limit_mm = settings.displacement_limit_mm(sim.opposition_width_mm)
+        displacement_mm = np.linalg.norm(object_xyz - settled, axis=1) * 1e3
+
+        failures: list[tuple[int, str, str]] = []  # (step, rule, reason)
+        if diverged_step < plan.nstep:
+            failures.append((diverged_step, "diverged", "simulation diverged (MuJoCo reset the state)"))
+        released = object_xyz[plan.release_step : start + 1]
+        released_mm = np.linalg.norm(released - released[0], axis=1) * 1e3
+        if released_mm.max() > settings.settle_bound_mm:
+            failures.append((start, "settle", (
+                f"the grasp held before the plan lets the object go: it moved {released_mm.max():.1f} mm "
+                f"while settling (bound {settings.settle_bound_mm:g} mm)"
+            )))
+        elif not grip[start]:
+            failures.append((start, "settle", "the grasp held before the plan does not grip: " + _grip_text(thumb_n[start], other_n[start], settings)))
+        every = max(1, round(settings.contact_sample_s / plan.timestep_s))
+        samples = np.arange(start, min(plan.nstep, diverged_step), every)
+        lost = samples[~grip[samples]]
+        if lost.size:
+            k = int(lost[0])
+            failures.append((k, "contact", "grip lost: " + _grip_text(thumb_n[k], other_n[k], settings)))
+        moved = np.flatnonzero(displacement_mm[start:diverged_step] > limit_mm)
+        if moved.size:
+            k = start + int(moved[0])
+            failures.append((k, "displacement", f"the object moved {displacement_mm[k]:.1f} mm from its settled pose (bound {limit_mm:.1f} mm)"))
+        rest_steps = max(1, round(settings.rest_window_s / plan.timestep_s))
+        if diverged_step >= plan.nstep:
+            speed = float(np.linalg.norm(object_xyz[-1] - object_xyz[-1 - rest_steps]) * 1e3 / settings.rest_window_s)
+            if speed > settings.rest_speed_mm_s:
+                failures.append((plan.nstep - 1, "at_rest", (
+                    f"still sliding at the end of the hold: {speed:.1f} mm/s over its last {settings.rest_window_s:g} s "
+                    f"(bound {settings.rest_speed_mm_s:g} mm/s)"
+                )))
+        order = {rule: i for i, rule in enumerate(RULES)}
+        first = min(failures, key=lambda f: (f[0], order[f[1]])) if failures else None
+
         data = mujoco.MjData(model)
-        settled = object_qpos[plan.window_end[0]]
-        waypoints, failing, reason = [], -1, ""
-        for k, (start, end) in enumerate(zip(plan.window_start, plan.window_end)):
-            if end >= diverged_step:
-                if failing < 0:
-                    failing, reason = k, "simulation diverged (MuJoCo reset the state)"
+        waypoints = []
+        for k, (step, t) in enumerate(zip(plan.waypoint_steps, plan.waypoint_times_s)):
+            if step >= diverged_step:
                 break
-            # Drift in the first window is measured from the released pose: the object may fall
-            # before it ever settles.
-            reference = object_qpos[plan.release_step] if k == 0 else settled
-            drift_mm = np.linalg.norm(object_qpos[start : end + 1, :3] - reference[:3], axis=1) * 1e3
-            ctrl = plan.control[end, lay.ctrl : lay.ctrl + model.nu]
-            contacts = object_contacts(scene, model, data, states[end], ctrl)
+            ctrl = plan.control[step, lay.ctrl : lay.ctrl + model.nu]
+            contacts = object_contacts(scene, model, data, states[step], ctrl)
             waypoints.append(
                 WaypointContact(
                     step=k,
                     fingers_in_contact=contacts.parts,
                     n_contacts=contacts.n_contacts,
                     normal_force_n=contacts.normal_force_n,
-                    displacement_mm=float(np.linalg.norm(object_qpos[end, :3] - settled[:3]) * 1e3),
-                    rotation_deg=float(_rotation_angle_deg(settled[3:], object_qpos[end, 3:])),
-                    max_displacement_mm=float(drift_mm.max()),
+                    displacement_mm=float(displacement_mm[step]),
+                    rotation_deg=float(_rotation_angle_deg(object_quat[start], object_quat[step])),
+                    max_displacement_mm=float(displacement_mm[start : step + 1].max()),
+                    time_s=float(t),
                 )
             )
-            if failing < 0:
-                reason = _failure(contacts.parts, float(drift_mm.max()), settings.drift_bound_mm, scene.fingers.thumb)
-                if reason:
-                    failing = k
         mass = float(model.body_mass[scene.object_body])
         friction = float(model.geom_friction[scene.object_geom, 0])
-        return RunReport(failing < 0, failing, reason, tuple(waypoints), 0.0, (), mass, friction)
+        required_n = settings.disturbance_weight_factor * mass * GRAVITY_M_S2
+        if first is None:
+            return RunReport(True, -1, "", tuple(waypoints), 0.0, (), mass, friction, "", -1.0, required_n)
+        step, rule, reason = first
+        at = 0 if rule == "settle" else _waypoint_at(plan, step)
+        when = 0.0 if rule == "settle" else float(plan.time_s(step))
+        return RunReport(False, at, reason, tuple(waypoints), 0.0, (), mass, friction, rule, when, required_n)
 
-    def _with_margins(
-        self,
-        scene: SceneModel,
-        lay: Layout,
-        plan: Schedule,
-        models: list[mujoco.MjModel],
-        states: np.ndarray,
-        reports: list[RunReport],
-        threads: int | None = None,
-    ) -> list[RunReport]:
-        """Grip margins of the held runs' final grasps, all directions in one rollout."""
+    def _with_margins(self, sim: Simulation, reports: list[RunReport], threads: int | None = None) -> list[RunReport]:
+        """Grip margins of the held runs' final grasps, all directions in one rollout; a grasp
+        that does not resist the required disturbance in every direction fails the rule."""
+        scene, lay, plan, models, states = sim.scene, sim.layout, sim.schedule, sim.models, sim.states
         held = [r for r, report in enumerate(reports) if report.held]
         if not held:
             return reports
@@ -274,7 +343,7 @@ class Validator:
         batch_models = [models[r] for r in held for _ in range(n_dir)]
         starts = np.stack([states[r, -1] for r in held for _ in range(n_dir)])
         batch_control = np.concatenate([control] * len(held))
-        ramps = self._rollout(batch_models, starts, batch_control, threads)
+        ramps, _ = self._rollout(batch_models, starts, batch_control, threads)
         sl = slice(lay.qpos + scene.object_qpos, lay.qpos + scene.object_qpos + 3)
         slip_mm = np.linalg.norm(ramps[:, :, sl] - starts[:, None, sl], axis=2) * 1e3
         slipped = slip_mm > settings.margin_slip_mm
@@ -284,34 +353,46 @@ class Validator:
         out = list(reports)
         for i, r in enumerate(held):
             by_direction = tuple(float(m) for m in margins[i * n_dir : (i + 1) * n_dir])
-            out[r] = RunReport(
-                reports[r].held,
-                reports[r].first_failing_step,
-                reports[r].failure_reason,
-                reports[r].waypoints,
-                min(by_direction),
-                by_direction,
-                reports[r].mass_kg,
-                reports[r].friction,
-            )
+            report = dataclasses.replace(reports[r], grip_margin_n=min(by_direction), margin_by_direction_n=by_direction)
+            weakest = int(np.argmin(by_direction))
+            if by_direction[weakest] < report.required_margin_n:
+                report = dataclasses.replace(
+                    report,
+                    held=False,
+                    first_failing_step=len(plan.waypoint_steps) - 1,
+                    failed_rule="disturbance",
+                    failure_time_s=float(plan.time_s(plan.nstep - 1)),
+                    failure_reason=(
+                        f"the final grasp resists {by_direction[weakest]:.2f} N along {_direction_name(directions[weakest])}, "
+                        f"less than the {report.required_margin_n:.2f} N required "
+                        f"({settings.disturbance_weight_factor:g} x the object's weight)"
+                    ),
+                )
+            out[r] = report
         return out
 
 
-def _failure(parts: tuple[str, ...], max_drift_mm: float, bound_mm: float, thumb: str) -> str:
-    """Why a waypoint fails the success rule, or "" when it passes; ``thumb``: the hand's thumb."""
-    if max_drift_mm > bound_mm:
-        return f"object left the hand: drifted {max_drift_mm:.1f} mm from its settled pose (bound {bound_mm:g} mm)"
-    others = [p for p in parts if p not in (thumb, PALM)]
-    if thumb not in parts:
-        return f"the thumb does not touch the object (touching: {', '.join(parts) or 'nothing'})"
-    if not others:
-        return "only the thumb touches the object"
-    return ""
+def _grip_text(thumb_n: float, other_n: float, settings: ValidationSettings) -> str:
+    return (
+        f"the thumb presses {thumb_n:.2f} N and the best other finger {other_n:.2f} N "
+        f"(each needs {settings.min_contact_force_n:g} N)"
+    )
+
+
+def _waypoint_at(plan: Schedule, step: int) -> int:
+    """The waypoint commanded during ``step`` (the last one sent by then)."""
+    sent_s = (step - plan.exec_start) * plan.timestep_s + 1e-9
+    return max(0, int(np.searchsorted(plan.waypoint_times_s, sent_s, side="right")) - 1)
+
+
+def _direction_name(direction: np.ndarray) -> str:
+    axis = int(np.argmax(np.abs(direction)))
+    return ("+" if direction[axis] > 0 else "-") + "xyz"[axis] + " (palm frame)"
 
 
 def _summarise(reports: list[RunReport], check, sim_ms: float) -> ValidationReport:
     failing = [r for r in reports if not r.held]
-    earliest = min(failing, key=lambda r: r.first_failing_step) if failing else None
+    earliest = min(failing, key=lambda r: r.failure_time_s) if failing else None
     return ValidationReport(
         runs=len(reports),
         held_runs=len(reports) - len(failing),
@@ -322,4 +403,6 @@ def _summarise(reports: list[RunReport], check, sim_ms: float) -> ValidationRepo
         run_reports=tuple(reports),
         precheck=check,
         sim_ms=sim_ms,
+        failed_rule=earliest.failed_rule if earliest else "",
+        failure_time_s=earliest.failure_time_s if earliest else -1.0,
     )
