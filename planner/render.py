@@ -56,8 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     plan = plan_regrasp(request, ctx)
     validator = ctx.validator
-    report = validator.validate(plan.object, plan.positions_deg, runs=1, seed=args.seed)
-    sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed)
+    # From the grasp the hand holds (the request's initial posture), at the plan's times.
+    timing = dict(times_s=plan.times_s, current_deg=plan.initial_deg)
+    report = validator.validate(plan.object, plan.positions_deg, runs=1, seed=args.seed, **timing)
+    sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed, **timing)
     width, height = (int(v) for v in args.size.split("x"))
     every = max(1, round(1.0 / (args.fps * validator.settings.timestep_s)))
     frames = render_frames(sim.models[0], sim.states[0], every, width, height)

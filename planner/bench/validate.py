@@ -1,22 +1,25 @@
-"""Validator benchmark and baselines (prints numbers).
+"""Validator benchmark and calibration (prints numbers).
 
     python -m planner.bench.validate [--quick] [--data DIR]
 
-1. time of one validation of 10 steps x 3 runs (workers 1 and 2);
+1. time of one validation of 10 steps x 3 runs with the final hold (workers 1 and 2);
 2. concurrency: 4 validations submitted at once from 4 Python threads, workers 1 vs 2,
    against the same 4 run one after another;
-3. static hold rate of the recorded grasps of the 12 training configurations (each held as a
-   two-waypoint trajectory of the same posture: 0.6 s settle + 0.3 s + 0.5 s hold, 1 run, seed 0),
-   per grasp type, and on the prototype's subset (pinches, tripods, lateral on balls 1-3 and
-   cylinders 6-7);
-4. paper 000's protocol: for each training configuration 5 random pairs of its recorded grasps
-   (fixed seed), 10 steps, 3 runs: held-run rate and median grip margin for LINEAR with
-   size_offset 0 and -0.5 and JOINT_LINEAR, planned in-process from the JointsGrasp postures.
+3. calibration on the 330 recorded training grasps (real grasps that held on the robot), each
+   held (current = the grasp, one waypoint: the same posture), 3 runs, strict rule: held runs,
+   per grasp type, failures by rule; the same grasps opened (every flexion motor to its open
+   limit, thumb opposition to its lower limit) and opened 20 deg on every flexion motor: dropped;
+4. time step: the static verdicts at 2 ms and 1 ms, run by run; runs with mixed outcomes;
+5. paper 000's protocol from the real start: for each training configuration 5 random pairs of
+   its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
+   held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
+   size_offset 0 and -0.5, JOINT_LINEAR and OPTIMISED.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
@@ -29,6 +32,7 @@ from planner.hands import Hand
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
 from planner.validate import Validator
+from planner.validate.settings import ValidationSettings
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)
@@ -71,39 +75,88 @@ def bench_concurrency(hand: Hand, data: GraspData, n_requests: int = 4) -> None:
         )
 
 
-def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int) -> None:
+def opened_deg(hand: Hand, posture_deg: np.ndarray, by_deg: float | None) -> np.ndarray:
+    """``posture_deg`` with every flexion motor opened by ``by_deg`` (None: to its open limit, and
+    the thumb's opposition to its lower limit too), never past the lower limits."""
+    opened = np.array(posture_deg, dtype=np.float64)
+    for k, motor in enumerate(hand.motors):
+        if motor.role == "flexion" or (by_deg is None and motor.role == "opposition"):
+            opened[k] = motor.min_deg if by_deg is None else max(motor.min_deg, opened[k] - by_deg)
+    return opened
+
+
+def static_reports(hand: Hand, data: GraspData, validator: Validator, stride: int, opened_by: float | None | str = "held"):
+    """(grasp type, report) per recorded training grasp: the hand holds it (current), then keeps
+    it ("held") or opens at once to ``opened_by`` (None: fully open)."""
     train = training_subset(hand, data)
-    held: dict[str, list[bool]] = defaultdict(list)
-    prototype: list[bool] = []
-    reasons: dict[str, int] = defaultdict(int)
+    out = []
     for i in range(0, len(train), stride):
-        config = int(train.configuration_ids[i])
-        grasp_type = hand.grasp_types[int(train.grasp_type_ids[i])]
         posture = train.positions_deg[i]
-        report = validator.validate(hand.configurations[config], np.stack([posture, posture]), runs=1, seed=0)
-        held[grasp_type].append(report.success)
-        if config in PROTOTYPE_CONFIGURATIONS and grasp_type in PROTOTYPE_TYPES:
-            prototype.append(report.success)
-        if not report.success:
-            reasons[report.failure_reason.split(":")[0]] += 1
-    print("static hold rate (1 s), training configurations:")
-    for grasp_type, results in sorted(held.items()):
-        print(f"  {grasp_type:<20} {np.mean(results):6.1%}  ({sum(results)}/{len(results)})")
-    everything = [r for results in held.values() for r in results]
-    print(f"  {'all':<20} {np.mean(everything):6.1%}  ({sum(everything)}/{len(everything)})")
-    if prototype:
-        print(f"  prototype subset     {np.mean(prototype):6.1%}  ({sum(prototype)}/{len(prototype)})")
-    print("  failures: " + ", ".join(f"{k} x{n}" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1])))
+        waypoint = posture if opened_by == "held" else opened_deg(hand, posture, opened_by)
+        obj = hand.configurations[int(train.configuration_ids[i])]
+        report = validator.validate(obj, waypoint[None], runs=3, seed=i, current_deg=posture)
+        out.append((hand.grasp_types[int(train.grasp_type_ids[i])], report))
+    return out
+
+
+def _held_runs(reports) -> tuple[int, int]:
+    return sum(r.held_runs for _, r in reports), sum(r.runs for _, r in reports)
+
+
+def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int) -> list:
+    reports = static_reports(hand, data, validator, stride)
+    by_type: dict[str, list] = defaultdict(list)
+    rules: dict[str, int] = defaultdict(int)
+    for grasp_type, report in reports:
+        by_type[grasp_type].append(report)
+        for run in report.run_reports:
+            if not run.held:
+                rules[run.failed_rule] += 1
+    held, total = _held_runs(reports)
+    print(f"static hold of the recorded training grasps, strict rule, 3 runs each: held runs {held}/{total} = {held / total:.1%} (goal >= 95%)")
+    for grasp_type, group in sorted(by_type.items()):
+        h = sum(r.held_runs for r in group)
+        t = sum(r.runs for r in group)
+        print(f"  {grasp_type:<20} {h / t:6.1%}  ({h}/{t})")
+    print("  failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1])))
+    mixed = sum(0 < r.held_runs < r.runs for _, r in reports)
+    print(f"  grasps with mixed outcomes over their runs: {mixed}/{len(reports)} = {mixed / len(reports):.1%}")
+    for label, by in (("opened fully (flexion open, opposition lower limit)", None), ("opened 20 deg on every flexion motor", 20.0)):
+        opened = static_reports(hand, data, validator, stride, by)
+        held, total = _held_runs(opened)
+        print(f"  {label}: dropped {total - held}/{total} = {(total - held) / total:.1%} of runs")
+    return reports
+
+
+def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: int) -> None:
+    """The same static validations at the shipped time step and at half of it, run by run."""
+    fine = Validator(hand, dataclasses.replace(validator.settings, timestep_s=validator.settings.timestep_s / 2))
+    coarse_reports = static_reports(hand, data, validator, stride)
+    fine_reports = static_reports(hand, data, fine, stride)
+    same = total = 0
+    for (_, a), (_, b) in zip(coarse_reports, fine_reports):
+        for ra, rb in zip(a.run_reports, b.run_reports):
+            same += ra.held == rb.held
+            total += 1
+    print(
+        f"verdicts at {validator.settings.timestep_s * 1e3:g} ms and {fine.settings.timestep_s * 1e3:g} ms agree on "
+        f"{same}/{total} = {same / total:.1%} of runs (one recorded grasp in {stride}; goal >= 97%)"
+    )
 
 
 def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs: int) -> None:
     validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, PAIR_SEED)
-    variants = (("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0), ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5), ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0))
-    print(f"paper-protocol pairs: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {PAIR_SEED})")
+    variants = (
+        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0),
+        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5),
+        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0),
+        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5),
+    )
+    print(f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {PAIR_SEED})")
     for label, planner, offset in variants:
-        held_runs = total_runs = all_held = 0
-        margins = []
+        held_runs = total_runs = all_held = mixed = 0
+        margins, rules = [], defaultdict(int)
         for k, pair in enumerate(pairs):
             request = RegraspRequest(
                 validator.hand.name,
@@ -113,17 +166,23 @@ def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs:
                 planner,
                 10,
                 offset,
+                validate=True,
+                runs=runs,
+                seed=k,
             )
-            plan = plan_regrasp(request, ctx)
-            report = validator.validate(plan.object, plan.positions_deg, runs=runs, seed=k)
+            report = plan_regrasp(request, ctx).validation
             held_runs += report.held_runs
             total_runs += report.runs
             all_held += report.success
+            mixed += 0 < report.held_runs < report.runs
             margins.extend(r.grip_margin_n for r in report.run_reports)
+            for run in report.run_reports:
+                if not run.held:
+                    rules[run.failed_rule] += 1
         print(
-            f"  {label:<24} held runs {held_runs}/{total_runs} = {held_runs / total_runs:.1%}; "
-            f"trajectories held in every run {all_held}/{len(pairs)}; median grip margin {np.median(margins):.2f} N "
-            f"(over all runs, dropped = 0)"
+            f"  {label:<24} held runs {held_runs}/{total_runs} = {held_runs / total_runs:.1%}; held in every run "
+            f"{all_held}/{len(pairs)}; mixed outcomes {mixed}/{len(pairs)}; median grip margin {np.median(margins):.2f} N "
+            f"(dropped = 0); failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1]))
         )
 
 
@@ -140,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     bench_timing(hand, data, 5 if args.quick else 20)
     bench_concurrency(hand, data)
     bench_static(hand, data, validator, 10 if args.quick else 1)
+    bench_timestep(hand, data, validator, 10 if args.quick else 3)
     bench_pairs(ctx, data, 1 if args.quick else 5, 3)
     return 0
 
