@@ -125,6 +125,7 @@ class RegraspRequest:
     seed: int = 0  # validation perturbation seed
     weights: OptimiserWeights | None = None  # OPTIMISED: None -> the documented defaults
     solver: str = "osqp"  # OPTIMISED: "osqp" (SQP) or "ipopt" (the reference)
+    step_s: float | None = None  # s between consecutive waypoints; None -> the context's ValidationSettings.step_s
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,11 @@ class ValidateRequest:
     waypoints: tuple[tuple[float, ...], ...]
     runs: int = 0
     seed: int = 0
+    current_deg: tuple[float, ...] | None = None  # the posture held before waypoint 0; None -> waypoint 0
+    # When each waypoint is commanded, s from the start of execution, one per waypoint; None ->
+    # k * step_s, and step_s None -> the context's ValidationSettings.step_s.
+    times_s: tuple[float, ...] | None = None
+    step_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -157,6 +163,7 @@ class RegraspPlan:
     planner: PlannerKind
     model: str
     positions_deg: np.ndarray  # shape (steps + 1, n_motors)
+    times_s: np.ndarray  # when each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)
     latent: np.ndarray | None  # shape (steps + 1, latent_dim); None for JOINT_LINEAR
     initial_deg: np.ndarray  # the requested initial posture, shape (n_motors,)
     target_deg: np.ndarray  # the requested target posture, shape (n_motors,)

@@ -55,6 +55,16 @@ def test_unspecified_planner_means_linear_and_zero_steps_means_ten(stub):
     assert response.planner == pb.LINEAR and len(response.waypoints) == 11
 
 
+def test_waypoints_carry_their_times_from_the_start(stub, ctx):
+    default = stub.PlanRegrasp(good_request(steps=4), timeout=10)
+    step_s = ctx.validation_settings.step_s  # unset step_s: the validator's default
+    assert [w.time_from_start_s for w in default.waypoints] == pytest.approx([k * step_s for k in range(5)])
+    slower = stub.PlanRegrasp(good_request(steps=4, step_s=0.5), timeout=10)
+    assert [w.time_from_start_s for w in slower.waypoints] == pytest.approx([0.0, 0.5, 1.0, 1.5, 2.0])
+    # the timing changes nothing of the path
+    assert [w.positions_deg for w in slower.waypoints] == [w.positions_deg for w in default.waypoints]
+
+
 def test_joint_linear_has_no_latent(stub):
     response = stub.PlanRegrasp(good_request(planner=pb.JOINT_LINEAR), timeout=10)
     assert all(len(w.latent) == 0 for w in response.waypoints)
@@ -147,12 +157,25 @@ TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[30.0], size_label=0.0))), "object.custom.dimensions_mm"),
         (good_request(size_offset=math.nan), "size_offset"),
         (good_request(size_offset=-5.0), "size_offset"),
+        (good_request(step_s=0.0), "step_s"),
+        (good_request(step_s=0.04), "step_s"),
+        (good_request(step_s=5.5), "step_s"),
+        (good_request(step_s=-0.3), "step_s"),
+        (good_request(step_s=math.nan), "step_s"),
+        (good_request(step_s=math.inf), "step_s"),
         (good_request(model="gplvm_sigmoid"), "model"),
         (good_request(planner=42), "planner"),
     ],
 )
 def test_bad_input_is_invalid_argument_naming_the_field(stub, request_, field):
     _expect_invalid(stub, request_, field)
+
+
+def test_step_s_out_of_range_says_the_accepted_range(stub):
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(good_request(step_s=10.0), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert info.value.details().startswith("step_s:") and "[0.05, 5.0] s" in info.value.details()
 
 
 def test_library_grasp_missing_on_that_object_lists_the_recorded_ones(stub, ctx):

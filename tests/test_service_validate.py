@@ -21,11 +21,21 @@ def plan_request(**fields) -> pb.PlanRegraspRequest:
     return req
 
 
-def validate_request(postures, configuration_id: int = 2, runs: int = 1, seed: int = 0) -> pb.ValidateTrajectoryRequest:
-    return pb.ValidateTrajectoryRequest(
+def validate_request(
+    postures, configuration_id: int = 2, runs: int = 1, seed: int = 0, times_s=None, current=None, step_s=None
+) -> pb.ValidateTrajectoryRequest:
+    """``times_s``: one time_from_start_s per posture (None: left unset); ``current``: the held posture."""
+    times_s = [0.0] * len(postures) if times_s is None else times_s
+    req = pb.ValidateTrajectoryRequest(
         hand="icub", object=pb.ObjectSpec(configuration_id=configuration_id),
-        waypoints=[pb.Waypoint(positions_deg=list(map(float, q))) for q in postures], runs=runs, seed=seed,
+        waypoints=[pb.Waypoint(positions_deg=list(map(float, q)), time_from_start_s=t) for q, t in zip(postures, times_s)],
+        runs=runs, seed=seed,
     )
+    if current is not None:
+        req.current.positions_deg.extend(map(float, current))
+    if step_s is not None:
+        req.step_s = step_s
+    return req
 
 
 def test_plan_with_validation_returns_a_consistent_report(stub):
@@ -92,6 +102,82 @@ def test_validate_trajectory_bad_input_names_the_field(stub, waypoints, runs, co
     assert info.value.details().startswith(field + ":"), info.value.details()
 
 
+def _expect_invalid_validation(stub, request, field: str) -> str:
+    with pytest.raises(grpc.RpcError) as info:
+        stub.ValidateTrajectory(request, timeout=30)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT, info.value.details()
+    assert info.value.details().startswith(field + ":"), info.value.details()
+    return info.value.details()
+
+
+@pytest.mark.parametrize(
+    "current",
+    [[10.0] * 8, [10.0] * 10, [10.0] * 8 + [math.nan], [10.0] * 8 + [400.0]],
+    ids=["short", "long", "nan", "past_limit"],
+)
+def test_validate_trajectory_current_is_checked_as_a_posture(stub, current):
+    _expect_invalid_validation(stub, validate_request([[10.0] * 9] * 2, current=current), "current.positions_deg")
+
+
+@pytest.mark.parametrize(
+    "times_s, field, why",
+    [
+        ([0.0, 0.6, 0.3], "waypoints[2].time_from_start_s", "after waypoints[1]"),
+        ([0.0, 0.3, 0.3], "waypoints[2].time_from_start_s", "after waypoints[1]"),
+        ([0.0, 0.3, 0.305], "waypoints[2].time_from_start_s", "0.01 s"),
+        ([-0.1, 0.3, 0.6], "waypoints[0].time_from_start_s", "before the start"),
+        ([0.0, math.nan, 0.6], "waypoints[1].time_from_start_s", "not finite"),
+        ([0.0, 0.3, math.inf], "waypoints[2].time_from_start_s", "not finite"),
+        ([0.0, 300.0, 601.0], "waypoints[2].time_from_start_s", "600"),
+    ],
+)
+def test_validate_trajectory_times_must_increase_from_zero(stub, times_s, field, why):
+    details = _expect_invalid_validation(stub, validate_request([[10.0] * 9] * 3, times_s=times_s), field)
+    assert why in details
+
+
+@pytest.mark.parametrize("step_s", [0.01, 6.0, math.nan])
+def test_validate_trajectory_step_s_out_of_range_is_invalid(stub, step_s):
+    _expect_invalid_validation(stub, validate_request([[10.0] * 9] * 2, step_s=step_s), "step_s")
+
+
+def test_given_times_are_the_reported_waypoint_times(stub, ctx):
+    grasp = ctx.library.lookup(2, "tripod", "x").positions_deg
+    times_s = [0.2, 0.5, 1.1]
+    report = stub.ValidateTrajectory(validate_request([grasp] * 3, runs=2, times_s=times_s, current=grasp), timeout=60)
+    assert [c.time_s for c in report.waypoints] == pytest.approx(times_s)
+    for run in report.run_reports:
+        assert [c.time_s for c in run.waypoints] == pytest.approx(times_s)
+    # the grasp held throughout, from the same posture before the plan, keeps the object
+    assert report.success and report.failed_rule == "" and report.failure_time_s == -1.0
+
+
+def test_without_times_waypoints_are_step_s_apart(stub, ctx):
+    grasp = ctx.library.lookup(2, "tripod", "x").positions_deg
+    report = stub.ValidateTrajectory(validate_request([grasp] * 3, step_s=0.4), timeout=60)
+    assert [c.time_s for c in report.waypoints] == pytest.approx([0.0, 0.4, 0.8])
+
+
+def test_plan_validation_reports_the_times_of_the_plan(stub):
+    response = stub.PlanRegrasp(plan_request(steps=4, runs=1, step_s=0.4), timeout=60)
+    planned = [w.time_from_start_s for w in response.waypoints]
+    assert planned == pytest.approx([0.0, 0.4, 0.8, 1.2, 1.6])
+    assert [c.time_s for c in response.validation.waypoints] == pytest.approx(planned)
+
+
+def test_a_failed_validation_says_which_rule_broke_and_when(stub, ctx):
+    grasp = ctx.library.lookup(2, "tripod", "x").positions_deg
+    open_hand = ctx.hand.lower_deg.copy()
+    open_hand[:2] = grasp[:2]  # keep abduction and opposition: only the fingers open
+    times_s = [0.0, 0.3, 0.6, 0.9]
+    report = stub.ValidateTrajectory(validate_request([grasp, grasp, open_hand, open_hand], runs=1, times_s=times_s), timeout=60)
+    assert not report.success and report.failed_rule
+    run = report.run_reports[0]
+    assert (run.failed_rule, run.failure_time_s) == (report.failed_rule, report.failure_time_s)
+    # the fingers start opening after waypoint 1 (0.3 s): the grasp held until then
+    assert report.failure_time_s > times_s[1]
+
+
 def test_plan_runs_out_of_range_is_invalid(stub):
     with pytest.raises(grpc.RpcError) as info:
         stub.PlanRegrasp(plan_request(runs=100), timeout=10)
@@ -120,3 +206,28 @@ def test_each_run_reports_its_grip_margin_along_all_six_directions(stub, ctx):
         assert np.all(margins <= settings.margin_max_force_n)  # a grasp that never slips scores the ramp's top
         # the run's grip margin is its weakest direction
         assert run.grip_margin_n == margins.min()
+
+
+@pytest.mark.parametrize(("dimensions_mm", "bad"), [([0.5], 0), ([1e300], 0), ([30.0, 0.1], 1), ([30.0, 30.0, 400.0], 2)])
+def test_a_custom_object_the_validator_cannot_simulate_is_invalid_and_says_the_range(stub, dimensions_mm, bad):
+    shape = {1: pb.BALL, 2: pb.CYLINDER, 3: pb.BOX}[len(dimensions_mm)]
+    custom = pb.ObjectSpec(custom=pb.CustomObject(shape=shape, dimensions_mm=dimensions_mm, size_label=0.0))
+    tripod = [30.0, 60.0, 40.0, 10.0, 20.0, 60.0, 10.0, 80.0, 20.0]
+    requests = [
+        pb.PlanRegraspRequest(
+            hand="icub", initial=pb.GraspSpec(joints=pb.JointPositions(positions_deg=tripod)),
+            target=pb.GraspSpec(joints=pb.JointPositions(positions_deg=tripod)), object=custom, validate=True,
+        ),
+        pb.ValidateTrajectoryRequest(hand="icub", object=custom, waypoints=[pb.Waypoint(positions_deg=tripod)]),
+    ]
+    for request, call in zip(requests, (stub.PlanRegrasp, stub.ValidateTrajectory)):
+        with pytest.raises(grpc.RpcError) as info:
+            call(request, timeout=30)
+        assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert info.value.details().startswith(f"object.custom.dimensions_mm[{bad}]")
+        assert "5 to 250 mm" in info.value.details()
+    # without validation the same object still plans: the limit is the simulator's
+    plan = stub.PlanRegrasp(pb.PlanRegraspRequest(
+        hand="icub", initial=requests[0].initial, target=requests[0].target, object=custom,
+    ), timeout=30)
+    assert len(plan.waypoints) == 11

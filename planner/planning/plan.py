@@ -58,13 +58,17 @@ def plan_regrasp(
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
     validation = None
     if r.validate:
+        # The simulation starts from the grasp the hand holds (the requested initial posture), not
+        # from the decoded first waypoint: the move onto the plan is part of the verdict.
         validation = ctx.validator.validate(
-            r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads
+            r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
+            times_s=r.times_s, current_deg=r.initial_deg,
         )
     return RegraspPlan(
         planner=r.planner,
         model=r.model if latent is not None else "",
         positions_deg=frozen_array(positions),
+        times_s=r.times_s,
         latent=None if latent is None else frozen_array(latent),
         initial_deg=r.initial_deg,
         target_deg=r.target_deg,
@@ -84,4 +88,7 @@ def validate_trajectory(
     """Simulate a client's waypoints on the hand holding the object. Raises InvalidRequest."""
     stop.raise_if_stopped("request checks")
     r = resolve_validation(request, ctx)
-    return ctx.validator.validate(r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads)
+    return ctx.validator.validate(
+        r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
+        times_s=r.times_s, current_deg=r.current_deg,
+    )

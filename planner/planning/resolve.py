@@ -31,6 +31,11 @@ from planner.types import (
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
 DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
+# Waypoint timing accepted from a client; the .proto and README state the same numbers, so a
+# change here is a change of the API. 0.05 s is 25 simulator steps at the 2 ms timestep.
+STEP_S_RANGE = (0.05, 5.0)
+MIN_TIME_GAP_S = 0.01  # between consecutive given times: five simulator steps
+MAX_TIME_S = 600.0  # the last given time
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,7 @@ class ResolvedRequest:
     seed: int
     weights: object | None  # OptimiserWeights, checked; None unless OPTIMISED
     solver: str
+    times_s: np.ndarray  # when each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)
     initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
     target_type: str | None
 
@@ -87,6 +93,19 @@ def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
     raise InvalidRequest("object", f"unsupported object spec {type(spec).__name__}")
 
 
+def check_simulatable(spec: object, obj: ObjectConfig, ctx: HandContext) -> None:
+    """A custom object's dimensions within what the validator can simulate (ValidationSettings)."""
+    if not isinstance(spec, CustomObject):
+        return  # the data set's objects are all simulated by the tests
+    settings = ctx.validation_settings
+    lo, hi = settings.min_object_dimension_mm, settings.max_object_dimension_mm
+    for k, d in enumerate(obj.geometry_mm):
+        if not lo <= d <= hi:
+            raise InvalidRequest(
+                f"object.custom.dimensions_mm[{k}]", f"{d:g} mm cannot be simulated; validation takes {lo:g} to {hi:g} mm"
+            )
+
+
 def check_posture(values: object, field: str, ctx: HandContext) -> np.ndarray:
     """A motor vector: right length, finite, within the limits plus the documented tolerance."""
     hand = ctx.hand
@@ -115,6 +134,43 @@ def check_runs(runs: int, ctx: HandContext) -> int:
     return runs or DEFAULT_RUNS
 
 
+def check_step_s(step_s: float | None, ctx: HandContext) -> float:
+    """Seconds between waypoints: the given one within STEP_S_RANGE, or the validator's default."""
+    # ctx.validation_settings is plain data: reading it does not build the (MuJoCo) validator.
+    if step_s is None:
+        return ctx.validation_settings.step_s
+    lo, hi = STEP_S_RANGE
+    if not (_finite(step_s) and lo <= step_s <= hi):
+        raise InvalidRequest("step_s", f"{step_s} s is outside [{lo}, {hi}] s (unset means {ctx.validation_settings.step_s} s)")
+    return float(step_s)
+
+
+def uniform_times_s(n_waypoints: int, step_s: float) -> np.ndarray:
+    """k * step_s for k = 0 .. n_waypoints - 1: waypoint 0 at the start. Shape (n_waypoints,)."""
+    return frozen_array(np.arange(n_waypoints) * step_s)
+
+
+def check_times_s(times_s: tuple[float, ...], n_waypoints: int) -> np.ndarray:
+    """A client's waypoint times: one per waypoint, finite, from >= 0, increasing by >= MIN_TIME_GAP_S, up to MAX_TIME_S."""
+    if len(times_s) != n_waypoints:
+        raise InvalidRequest("waypoints", f"{len(times_s)} times for {n_waypoints} waypoints")
+    for k, t in enumerate(times_s):
+        field = f"waypoints[{k}].time_from_start_s"
+        if not _finite(t):
+            raise InvalidRequest(field, f"{t} is not finite")
+        if k == 0 and t < 0:
+            raise InvalidRequest(field, f"{t} s is before the start (times are >= 0 s)")
+        if k > 0 and not t - times_s[k - 1] >= MIN_TIME_GAP_S:
+            raise InvalidRequest(
+                field,
+                f"{t} s is not at least {MIN_TIME_GAP_S} s after waypoints[{k - 1}] ({times_s[k - 1]} s): "
+                "times must increase (all 0 = unset: then k * step_s)",
+            )
+        if t > MAX_TIME_S:
+            raise InvalidRequest(field, f"{t} s is past the longest trajectory accepted, {MAX_TIME_S} s")
+    return frozen_array(times_s)
+
+
 def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: HandContext) -> np.ndarray:
     hand = ctx.hand
     if spec is None:
@@ -141,6 +197,8 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     if model not in ctx.synergies:
         raise InvalidRequest("model", f"unknown model {model!r}; valid: {', '.join(ctx.synergies)}")
     obj = resolve_object(request.object, ctx)
+    if request.validate:
+        check_simulatable(request.object, obj, ctx)
     initial = resolve_grasp(request.initial, "initial", obj, ctx)
     target = resolve_grasp(request.target, "target", obj, ctx)
 
@@ -167,6 +225,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         if request.solver not in METHODS:
             raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(METHODS)}")
     runs = check_runs(request.runs, ctx)
+    times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
     return ResolvedRequest(
         planner=request.planner,
         model=model,
@@ -181,6 +240,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         seed=request.seed,
         weights=weights,
         solver=request.solver,
+        times_s=times_s,
         initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
         target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
     )
@@ -192,6 +252,8 @@ class ResolvedValidation:
     positions_deg: np.ndarray  # (n_waypoints, n_motors)
     runs: int
     seed: int
+    times_s: np.ndarray  # when each waypoint is commanded, s from the start, shape (n_waypoints,)
+    current_deg: np.ndarray | None  # the posture held before waypoint 0, (n_motors,); None = waypoint 0
 
 
 def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
@@ -199,6 +261,7 @@ def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedVa
     if request.hand != hand.name:
         raise InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {hand.name!r}")
     obj = resolve_object(request.object, ctx)
+    check_simulatable(request.object, obj, ctx)
     if not request.waypoints:
         raise InvalidRequest("waypoints", "need at least one waypoint")
     if len(request.waypoints) > MAX_STEPS + 1:
@@ -206,4 +269,13 @@ def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedVa
     positions = np.stack(
         [check_posture(w, f"waypoints[{i}].positions_deg", ctx) for i, w in enumerate(request.waypoints)]
     )
-    return ResolvedValidation(obj, frozen_array(positions), check_runs(request.runs, ctx), request.seed)
+    current = None if request.current_deg is None else check_posture(request.current_deg, "current.positions_deg", ctx)
+    # step_s is checked even when the waypoints carry times: a wrong value is wrong either way.
+    step_s = check_step_s(request.step_s, ctx)
+    if request.times_s is None:
+        times_s = uniform_times_s(len(positions), step_s)
+    else:
+        times_s = check_times_s(request.times_s, len(positions))
+    return ResolvedValidation(
+        obj, frozen_array(positions), check_runs(request.runs, ctx), request.seed, times_s=times_s, current_deg=current
+    )

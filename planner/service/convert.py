@@ -73,6 +73,7 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         seed=msg.seed,
         weights=weights_from_pb(msg.weights) if msg.HasField("weights") else None,
         solver=SOLVER_FROM_PB.get(msg.solver, str(msg.solver)),
+        step_s=msg.step_s if msg.HasField("step_s") else None,
     )
 
 
@@ -89,12 +90,19 @@ def solver_to_pb(report: SolverReport) -> pb.SolverReport:
 
 
 def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateRequest:
+    times_s = tuple(w.time_from_start_s for w in msg.waypoints)
+    # proto3 cannot tell an unset double from 0: all zeros means the client gave no times (a
+    # NaN is != 0, so it counts as given and is rejected by the checks).
+    given = any(t != 0.0 for t in times_s)
     return ValidateRequest(
         hand=msg.hand,
         object=object_from_pb(msg.object, msg.HasField("object")),
         waypoints=tuple(tuple(w.positions_deg) for w in msg.waypoints),
         runs=msg.runs,
         seed=msg.seed,
+        current_deg=tuple(msg.current.positions_deg) if msg.HasField("current") else None,
+        times_s=times_s if given else None,
+        step_s=msg.step_s if msg.HasField("step_s") else None,
     )
 
 
@@ -138,6 +146,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
         pb.Waypoint(
             positions_deg=plan.positions_deg[i].tolist(),
             latent=[] if plan.latent is None else plan.latent[i].tolist(),
+            time_from_start_s=float(plan.times_s[i]),
         )
         for i in range(len(plan.positions_deg))
     ]

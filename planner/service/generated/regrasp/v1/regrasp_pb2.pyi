@@ -75,7 +75,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -89,6 +89,7 @@ class PlanRegraspRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     WEIGHTS_FIELD_NUMBER: _ClassVar[int]
     SOLVER_FIELD_NUMBER: _ClassVar[int]
+    STEP_S_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -102,7 +103,8 @@ class PlanRegraspRequest(_message.Message):
     seed: int
     weights: OptimiserWeights
     solver: Solver
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ...) -> None: ...
+    step_s: float
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision")
@@ -161,12 +163,14 @@ class SolverReport(_message.Message):
     def __init__(self, method: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., converged: _Optional[bool] = ..., fell_back_to_linear: _Optional[bool] = ..., cost_before: _Optional[_Mapping[str, float]] = ..., cost_after: _Optional[_Mapping[str, float]] = ..., solve_ms: _Optional[float] = ..., min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., message: _Optional[str] = ..., accepted_steps: _Optional[int] = ...) -> None: ...
 
 class Waypoint(_message.Message):
-    __slots__ = ("positions_deg", "latent")
+    __slots__ = ("positions_deg", "latent", "time_from_start_s")
     POSITIONS_DEG_FIELD_NUMBER: _ClassVar[int]
     LATENT_FIELD_NUMBER: _ClassVar[int]
+    TIME_FROM_START_S_FIELD_NUMBER: _ClassVar[int]
     positions_deg: _containers.RepeatedScalarFieldContainer[float]
     latent: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, positions_deg: _Optional[_Iterable[float]] = ..., latent: _Optional[_Iterable[float]] = ...) -> None: ...
+    time_from_start_s: float
+    def __init__(self, positions_deg: _Optional[_Iterable[float]] = ..., latent: _Optional[_Iterable[float]] = ..., time_from_start_s: _Optional[float] = ...) -> None: ...
 
 class PlanMetrics(_message.Message):
     __slots__ = ("max_joint_jump_deg", "mean_joint_jump_deg", "initial_error_deg", "target_error_deg", "aperture_deviation_mm", "max_limit_excess_deg")
@@ -215,7 +219,7 @@ class PlanRegraspResponse(_message.Message):
     def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ...) -> None: ...
 
 class WaypointContact(_message.Message):
-    __slots__ = ("step", "fingers_in_contact", "n_contacts", "normal_force_n", "displacement_mm", "rotation_deg", "max_displacement_mm")
+    __slots__ = ("step", "fingers_in_contact", "n_contacts", "normal_force_n", "displacement_mm", "rotation_deg", "max_displacement_mm", "time_s")
     STEP_FIELD_NUMBER: _ClassVar[int]
     FINGERS_IN_CONTACT_FIELD_NUMBER: _ClassVar[int]
     N_CONTACTS_FIELD_NUMBER: _ClassVar[int]
@@ -223,6 +227,7 @@ class WaypointContact(_message.Message):
     DISPLACEMENT_MM_FIELD_NUMBER: _ClassVar[int]
     ROTATION_DEG_FIELD_NUMBER: _ClassVar[int]
     MAX_DISPLACEMENT_MM_FIELD_NUMBER: _ClassVar[int]
+    TIME_S_FIELD_NUMBER: _ClassVar[int]
     step: int
     fingers_in_contact: _containers.RepeatedScalarFieldContainer[str]
     n_contacts: int
@@ -230,10 +235,11 @@ class WaypointContact(_message.Message):
     displacement_mm: float
     rotation_deg: float
     max_displacement_mm: float
-    def __init__(self, step: _Optional[int] = ..., fingers_in_contact: _Optional[_Iterable[str]] = ..., n_contacts: _Optional[int] = ..., normal_force_n: _Optional[float] = ..., displacement_mm: _Optional[float] = ..., rotation_deg: _Optional[float] = ..., max_displacement_mm: _Optional[float] = ...) -> None: ...
+    time_s: float
+    def __init__(self, step: _Optional[int] = ..., fingers_in_contact: _Optional[_Iterable[str]] = ..., n_contacts: _Optional[int] = ..., normal_force_n: _Optional[float] = ..., displacement_mm: _Optional[float] = ..., rotation_deg: _Optional[float] = ..., max_displacement_mm: _Optional[float] = ..., time_s: _Optional[float] = ...) -> None: ...
 
 class RunReport(_message.Message):
-    __slots__ = ("held", "first_failing_step", "failure_reason", "waypoints", "grip_margin_n", "mass_kg", "friction", "margin_by_direction_n")
+    __slots__ = ("held", "first_failing_step", "failure_reason", "waypoints", "grip_margin_n", "mass_kg", "friction", "margin_by_direction_n", "failed_rule", "failure_time_s", "required_margin_n")
     HELD_FIELD_NUMBER: _ClassVar[int]
     FIRST_FAILING_STEP_FIELD_NUMBER: _ClassVar[int]
     FAILURE_REASON_FIELD_NUMBER: _ClassVar[int]
@@ -242,6 +248,9 @@ class RunReport(_message.Message):
     MASS_KG_FIELD_NUMBER: _ClassVar[int]
     FRICTION_FIELD_NUMBER: _ClassVar[int]
     MARGIN_BY_DIRECTION_N_FIELD_NUMBER: _ClassVar[int]
+    FAILED_RULE_FIELD_NUMBER: _ClassVar[int]
+    FAILURE_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    REQUIRED_MARGIN_N_FIELD_NUMBER: _ClassVar[int]
     held: bool
     first_failing_step: int
     failure_reason: str
@@ -250,7 +259,10 @@ class RunReport(_message.Message):
     mass_kg: float
     friction: float
     margin_by_direction_n: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, held: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., grip_margin_n: _Optional[float] = ..., mass_kg: _Optional[float] = ..., friction: _Optional[float] = ..., margin_by_direction_n: _Optional[_Iterable[float]] = ...) -> None: ...
+    failed_rule: str
+    failure_time_s: float
+    required_margin_n: float
+    def __init__(self, held: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., grip_margin_n: _Optional[float] = ..., mass_kg: _Optional[float] = ..., friction: _Optional[float] = ..., margin_by_direction_n: _Optional[_Iterable[float]] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ..., required_margin_n: _Optional[float] = ...) -> None: ...
 
 class PrecheckReport(_message.Message):
     __slots__ = ("min_finger_object_distance_mm", "min_finger_finger_distance_mm", "penetrating_steps", "colliding_steps")
@@ -265,7 +277,7 @@ class PrecheckReport(_message.Message):
     def __init__(self, min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., penetrating_steps: _Optional[_Iterable[int]] = ..., colliding_steps: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ValidationReport(_message.Message):
-    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms")
+    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms", "failed_rule", "failure_time_s")
     RUNS_FIELD_NUMBER: _ClassVar[int]
     HELD_RUNS_FIELD_NUMBER: _ClassVar[int]
     SUCCESS_FIELD_NUMBER: _ClassVar[int]
@@ -276,6 +288,8 @@ class ValidationReport(_message.Message):
     RUN_REPORTS_FIELD_NUMBER: _ClassVar[int]
     PRECHECK_FIELD_NUMBER: _ClassVar[int]
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
+    FAILED_RULE_FIELD_NUMBER: _ClassVar[int]
+    FAILURE_TIME_S_FIELD_NUMBER: _ClassVar[int]
     runs: int
     held_runs: int
     success: bool
@@ -286,21 +300,27 @@ class ValidationReport(_message.Message):
     run_reports: _containers.RepeatedCompositeFieldContainer[RunReport]
     precheck: PrecheckReport
     sim_ms: float
-    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ...) -> None: ...
+    failed_rule: str
+    failure_time_s: float
+    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ...) -> None: ...
 
 class ValidateTrajectoryRequest(_message.Message):
-    __slots__ = ("hand", "object", "waypoints", "runs", "seed")
+    __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s")
     HAND_FIELD_NUMBER: _ClassVar[int]
     OBJECT_FIELD_NUMBER: _ClassVar[int]
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     RUNS_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
+    CURRENT_FIELD_NUMBER: _ClassVar[int]
+    STEP_S_FIELD_NUMBER: _ClassVar[int]
     hand: str
     object: ObjectSpec
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
     runs: int
     seed: int
-    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
+    current: JointPositions
+    step_s: float
+    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., current: _Optional[_Union[JointPositions, _Mapping]] = ..., step_s: _Optional[float] = ...) -> None: ...
 
 class DescribeHandRequest(_message.Message):
     __slots__ = ("hand",)
