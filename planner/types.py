@@ -126,6 +126,7 @@ class RegraspRequest:
     weights: OptimiserWeights | None = None  # OPTIMISED: None -> the documented defaults
     solver: str = "osqp"  # OPTIMISED: "osqp" (SQP) or "ipopt" (the reference)
     step_s: float | None = None  # s between consecutive waypoints; None -> the context's ValidationSettings.step_s
+    decoded_ends: bool = False  # True: paper 000's unanchored plan (waypoints 0 and N decoded)
 
 
 @dataclass(frozen=True)
@@ -148,12 +149,13 @@ class ValidateRequest:
 class PlanMetrics:
     """Per-plan figures; definitions in planner/planning/metrics.py."""
 
-    max_joint_jump_deg: float
-    mean_joint_jump_deg: float
-    initial_error_deg: float  # decoded first waypoint vs requested initial posture, L2 over motors
-    target_error_deg: float  # decoded last waypoint vs requested target posture, L2 over motors
+    max_joint_jump_deg: float  # over every commanded move: from the held grasp to waypoint 0, then each step
+    mean_joint_jump_deg: float  # over the plan's steps
+    initial_error_deg: float  # first waypoint vs requested initial posture, L2 over motors (0 when anchored)
+    target_error_deg: float  # last waypoint vs requested target posture, L2 over motors (0 when anchored)
     aperture_deviation_mm: float
     max_limit_excess_deg: float  # how far any waypoint goes past a motor limit (0 when inside)
+    start_jump_deg: float = 0.0  # the first command's move from the held grasp (the requested initial), L2
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ def test_plan_has_steps_plus_one_waypoints(ctx, steps, expected):
 
 
 def test_latent_waypoints_are_the_straight_line_between_the_encoded_grasps(ctx):
-    plan = plan_regrasp(request(size_offset=0.0), ctx)
+    plan = plan_regrasp(request(size_offset=0.0, decoded_ends=True), ctx)  # Algorithm 1 as published
     synergy = ctx.synergies["cvae"]
     c = plan.condition.vector(ctx.hand.shapes)
     z0, z1 = synergy.encode(plan.initial_deg, c), synergy.encode(plan.target_deg, c)
@@ -41,8 +41,38 @@ def test_latent_waypoints_are_the_straight_line_between_the_encoded_grasps(ctx):
     np.testing.assert_allclose(plan.positions_deg, synergy.decode(plan.latent, c), atol=1e-12)
 
 
+# the firmness weight at t = i / 10, worked by hand: 0 at the ends, up by 1 / 0.5 per unit of t
+FADE_10_STEPS = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.8, 0.6, 0.4, 0.2, 0.0])
+
+
+def test_anchored_plans_start_at_the_held_grasp_and_end_at_the_target(ctx):
+    plan = plan_regrasp(request(), ctx)  # size offset -0.5
+    np.testing.assert_array_equal(plan.positions_deg[0], plan.initial_deg)
+    np.testing.assert_array_equal(plan.positions_deg[-1], plan.target_deg)
+    assert plan.metrics.initial_error_deg == 0.0 and plan.metrics.target_error_deg == 0.0
+    # the interior: the decoded path at the object's label, the firmer one faded in and out, and
+    # the two end residuals blended out along the path (planner/anchor.py), recomputed here
+    synergy = ctx.synergies["cvae"]
+    c, firm_c = plan.condition.vector(ctx.hand.shapes), plan.decode_condition.vector(ctx.hand.shapes)
+    plain, firm = synergy.decode(plan.latent, c), synergy.decode(plan.latent, firm_c)
+    t = np.linspace(0.0, 1.0, 11)[:, None]
+    residuals = (1 - t) * (plan.initial_deg - plain[0]) + t * (plan.target_deg - plain[-1])
+    expected = plain + FADE_10_STEPS[:, None] * (firm - plain) + residuals
+    np.testing.assert_allclose(plan.positions_deg, expected, atol=1e-9)
+
+
+def test_the_paper_plan_starts_away_from_the_held_grasp_and_the_anchored_one_does_not(ctx):
+    paper = plan_regrasp(request(decoded_ends=True), ctx)
+    anchored = plan_regrasp(request(), ctx)
+    assert paper.metrics.initial_error_deg > 10.0  # the unplanned first jump
+    assert paper.metrics.start_jump_deg == pytest.approx(paper.metrics.initial_error_deg)
+    assert paper.metrics.max_joint_jump_deg >= paper.metrics.start_jump_deg  # the first move counts
+    assert anchored.metrics.start_jump_deg == 0.0
+    np.testing.assert_allclose(paper.latent, anchored.latent)  # the same synergy path
+
+
 def test_endpoints_decode_close_to_the_requested_grasps_without_offset(ctx):
-    plan = plan_regrasp(request(size_offset=0.0), ctx)
+    plan = plan_regrasp(request(size_offset=0.0, decoded_ends=True), ctx)
     # the 2-D synergy reconstructs a recorded grasp to about its training RMSE per motor
     rmse = ctx.synergies["cvae"].info["metrics"]["reconstruction_rmse_deg"]
     assert plan.metrics.initial_error_deg < 4 * rmse * 3  # L2 over 9 motors = 3 x RMS

@@ -96,15 +96,21 @@ def test_custom_object_with_joint_postures(stub, ctx):
     assert response.encode_condition.shape == pb.BALL
     assert response.encode_condition.size_label == pytest.approx(0.2, abs=1e-12)
     assert response.decode_condition.size_label == pytest.approx(0.2 - 0.5, abs=1e-12)  # default offset -0.5
-    # the labels reached the CVAE: the ends are the custom ball's encodings, decoded at the
-    # offset label (condition vectors built here: [size label, one-hot ball/cylinder/box])
+    # the labels reached the CVAE: the latent ends are the custom ball's encodings at 0.2, and the
+    # interior is decoded at 0.2 with the firmer -0.3 faded in (condition vectors built here:
+    # [size label, one-hot ball/cylinder/box]; the fade a triangle, planner/anchor.py)
     cvae = ctx.synergies["cvae"]
-    z_a, z_b = cvae.encode(a, np.array([0.2, 1.0, 0.0, 0.0])), cvae.encode(b, np.array([0.2, 1.0, 0.0, 0.0]))
+    own, firmer = np.array([0.2, 1.0, 0.0, 0.0]), np.array([-0.3, 1.0, 0.0, 0.0])
+    z_a, z_b = cvae.encode(a, own), cvae.encode(b, own)
     latent = np.array([w.latent for w in response.waypoints])
     np.testing.assert_allclose(latent[[0, -1]], np.vstack([z_a, z_b]).reshape(2, -1), atol=1e-9)
-    np.testing.assert_allclose(
-        [w.positions_deg for w in response.waypoints], cvae.decode(latent, np.array([-0.3, 1.0, 0.0, 0.0])), atol=1e-9
-    )
+    positions = np.array([w.positions_deg for w in response.waypoints])
+    np.testing.assert_array_equal(positions[0], a)  # anchored: it starts where the hand is
+    np.testing.assert_array_equal(positions[-1], b)
+    plain, firm = cvae.decode(latent, own), cvae.decode(latent, firmer)
+    t = np.linspace(0.0, 1.0, 11)[:, None]
+    expected = plain + (1 - np.abs(2 * t - 1)) * (firm - plain) + (1 - t) * (a - plain[0]) + t * (b - plain[-1])
+    np.testing.assert_allclose(positions, expected, atol=1e-9)
 
 
 def test_describe_hand_lists_what_a_client_needs(stub):
@@ -152,6 +158,7 @@ TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=3.0))), "object.custom.size_label"),
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=math.nan))), "object.custom.size_label"),
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.SHAPE_UNSPECIFIED, dimensions_mm=[50.0]))), "object.custom.shape"),
+        (good_request(planner=pb.JOINT_LINEAR, decoded_ends=True), "decoded_ends"),
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[-1.0, 2, 3]))), "object.custom.dimensions_mm"),
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[30.0, 30.0, 30.0], size_label=0.0)), initial=pb.GraspSpec(library_grasp="tripod")), "initial.library_grasp"),
         (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BOX, dimensions_mm=[30.0], size_label=0.0))), "object.custom.dimensions_mm"),

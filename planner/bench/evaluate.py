@@ -62,6 +62,7 @@ class Variant:
     model: str
     planner: PlannerKind
     size_offset: float
+    decoded_ends: bool = False  # paper 000's unanchored plan
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ def run_regrasp_task(task: RegraspTask) -> dict:
     request = RegraspRequest(
         task.hand, JointsGrasp(task.initial_deg), JointsGrasp(task.target_deg), ConfigurationRef(task.configuration_id),
         v.planner, task.steps, v.size_offset, validate=True, model=v.model, runs=task.runs, seed=task.pair_index,
+        decoded_ends=v.decoded_ends,
     )
     plan = plan_regrasp(request, ctx)
     report = plan.validation
@@ -95,6 +97,9 @@ def run_regrasp_task(task: RegraspTask) -> dict:
         "run_held": [r.held for r in report.run_reports],
         "grip_margin_n": report.grip_margin_n,
         "max_joint_jump_deg": plan.metrics.max_joint_jump_deg,
+        "start_jump_deg": plan.metrics.start_jump_deg,
+        "endpoint_error_deg": max(plan.metrics.initial_error_deg, plan.metrics.target_error_deg),
+        "failed_rules": [r.failed_rule for r in report.run_reports if not r.held],
         "aperture_deviation_mm": plan.metrics.aperture_deviation_mm,
         "first_failing_step": report.first_failing_step,
         "failure_reason": report.failure_reason,

@@ -85,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         problem = build_problem(
             terms, functions, obj, z0, z1, dec, args.steps, weights, settings,
             hand.lower_deg, hand.upper_deg, pair.initial_type, pair.target_type,
+            anchor_deg=(pair.initial_deg, pair.target_deg), plain_condition=enc,
         )
         started = time.perf_counter()
         _, linear = synergy_line(synergy, pair.initial_deg, pair.target_deg, enc, dec, args.steps)

@@ -59,6 +59,8 @@ def variants(ctx) -> list[Variant]:
         if synergy.conditional:
             # the paper's offset, and half of it (below label 0 the CVAE's grip opens again)
             out.append(Variant(f"{name} LINEAR size -0.5", name, PlannerKind.LINEAR, -0.5))
+            # paper 000's plan as published: both ends decoded, the first command a jump
+            out.append(Variant(f"{name} LINEAR size -0.5 decoded ends", name, PlannerKind.LINEAR, -0.5, decoded_ends=True))
             out.append(Variant(f"{name} LINEAR size -0.25", name, PlannerKind.LINEAR, -0.25))
         out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
     return out
@@ -188,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             "run_rates": run_rates,
             "median_grip_margin_n": float(np.median([r["grip_margin_n"] for r in rows])),
             "median_max_jump_deg": float(np.median([r["max_joint_jump_deg"] for r in rows])),
+            "median_start_jump_deg": float(np.median([r.get("start_jump_deg", 0.0) for r in rows])),
+            "median_endpoint_error_deg": float(np.median([r.get("endpoint_error_deg", 0.0) for r in rows])),
             "median_aperture_deviation_mm": float(np.median([r["aperture_deviation_mm"] for r in rows])),
             "n_trajectories": len(rows),
         }
@@ -274,16 +278,21 @@ def render_markdown(summary: dict, ctx) -> str:
         "![regrasp success](fig8_regrasp_success.png)",
         "",
         f"{summary['pairs']} paper-protocol pairs (random pairs of recorded grasps per training configuration, seed {PAIR_SEED}), "
-        f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction perturbed). Held run = thumb and another "
-        "finger on the object at every waypoint and no drift past 35 mm (robots/icub/README.md, Simulation).",
+        f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction and actuator gains perturbed), "
+        "simulated from the requested initial grasp held in the hand. Held run = the strict rule of README.md "
+        "(thumb and another finger each pressing >= 0.2 N every 20 ms, at most 10 mm (or 15% of the width) from the "
+        "settled start, at rest at the end, resisting 2 x the weight in six directions). Run spread: the held rate of "
+        "each seeded run index on its own (min-max). Max jump includes the first command's move from the held grasp.",
         "",
-        "| variant | held runs | trajectories held in every run | median grip margin (N) | median max jump (deg) | median aperture dev. (mm) |",
-        "|---|---|---|---|---|---|",
+        "| variant | held runs | run spread | trajectories held in every run | median grip margin (N) | median max jump (deg) | median start jump (deg) | median endpoint error (deg) | median aperture dev. (mm) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for label, s in summary["regrasp"].items():
+        spread = f"{min(s['run_rates']):.0%}-{max(s['run_rates']):.0%}"
         lines.append(
-            f"| {label} | {s['held_run_rate']:.1%} | {s['all_runs_held']:.1%} | {s['median_grip_margin_n']:.2f} | "
-            f"{s['median_max_jump_deg']:.1f} | {s['median_aperture_deviation_mm']:.1f} |"
+            f"| {label} | {s['held_run_rate']:.1%} | {spread} | {s['all_runs_held']:.1%} | {s['median_grip_margin_n']:.2f} | "
+            f"{s['median_max_jump_deg']:.1f} | {s.get('median_start_jump_deg', float('nan')):.1f} | "
+            f"{s.get('median_endpoint_error_deg', float('nan')):.1f} | {s['median_aperture_deviation_mm']:.1f} |"
         )
     lines += [
         "",

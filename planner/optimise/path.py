@@ -53,8 +53,12 @@ def optimise_path(
     initial_grasp_type: str | None = None,
     target_grasp_type: str | None = None,
     should_stop: Callable[[], bool] | None = None,
+    anchored: bool = True,
 ) -> OptimisedPath:
     """Latent waypoints z_1..z_{N-1} optimised from the straight line (Algorithm 1).
+
+    anchored: the plan starts at initial_deg and ends at target_deg, the firmness of the decode
+    condition fading in and out (planner/anchor.py); False: the decoded ends, as paper 000.
 
     The result is never worse than the straight line on the objective of planner/optimise/
     problem.py: only decreasing steps are accepted, and a failed or non-improving solve returns
@@ -80,6 +84,8 @@ def optimise_path(
     problem = build_problem(
         terms, functions, obj, z_first, z_last, decode_c, steps, weights, settings,
         hand.lower_deg, hand.upper_deg, initial_grasp_type, target_grasp_type, scratch,
+        anchor_deg=(initial, target) if anchored else None,
+        plain_condition=encode_c if anchored and synergy.conditional else None,
     )
     extras: dict = {}
     if settings.method == "osqp":

@@ -30,11 +30,12 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from planner.anchor import end_offsets_deg, firmness_weights, interpolation_times
 from planner.hands import limit_excess_deg as hand_limit_excess_deg
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery
 from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
 from planner.optimise.config import OptimiserSettings, OptimiserWeights
-from planner.optimise.decoder import DecoderFunctions
+from planner.optimise.decoder import DecodedBatch, DecoderFunctions
 from planner.types import ObjectConfig
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision")
@@ -70,6 +71,12 @@ class PathProblem:
     line: "Iterate | None" = None  # the straight line evaluated (the solvers' start)
     prior_centre: np.ndarray | None = None  # (latent_dim,) centre of the training encodings
     prior_scale: np.ndarray | None = None  # (latent_dim,) their spread (1 std)
+    # Anchored plans (planner/anchor.py): interior posture i = plain(z_i) + fade_i (firm(z_i) -
+    # plain(z_i)) + offsets_i, firm decoded under decode_condition, plain under plain_condition
+    # (None: no fade, posture = firm + offsets). Unanchored: offsets 0, no plain condition.
+    plain_condition: np.ndarray | None = None
+    fade: np.ndarray | None = None  # (m,)
+    offsets_deg: np.ndarray | None = None  # (m, n_motors)
 
     def prior_residual(self, latent: np.ndarray) -> np.ndarray:
         """(z - centre) / scale for each interior waypoint, shape (m, latent_dim)."""
@@ -164,6 +171,22 @@ def collision_thresholds_mm(end_distances_mm: np.ndarray, n_interior: int) -> np
     return np.tile(threshold, (n_interior, 1))
 
 
+def interior_postures(problem: PathProblem, functions: DecoderFunctions, latent: np.ndarray) -> DecodedBatch:
+    """The interior postures (m, n_motors) and d q_i / d z_i (m, n_motors, latent_dim) at latents (m, latent_dim)."""
+    if latent.shape[0] == 0:
+        return DecodedBatch(np.zeros((0, problem.n_motors)), np.zeros((0, problem.n_motors, problem.latent_dim)))
+    firm = functions.batch(latent, problem.decode_condition)
+    q, dq_dz = firm.positions_deg, firm.jacobians_deg_per_latent
+    if problem.plain_condition is not None:
+        plain = functions.batch(latent, problem.plain_condition)
+        w = problem.fade[:, None]
+        q = plain.positions_deg + w * (q - plain.positions_deg)
+        dq_dz = plain.jacobians_deg_per_latent + w[..., None] * (dq_dz - plain.jacobians_deg_per_latent)
+    if problem.offsets_deg is not None:
+        q = q + problem.offsets_deg
+    return DecodedBatch(q, dq_dz)
+
+
 def build_problem(
     terms: DistanceQuery,
     functions: DecoderFunctions,
@@ -179,13 +202,31 @@ def build_problem(
     initial_grasp_type: str | None = None,
     target_grasp_type: str | None = None,
     scratch=None,
+    anchor_deg: tuple[np.ndarray, np.ndarray] | None = None,
+    plain_condition: np.ndarray | None = None,
 ) -> PathProblem:
-    """The request's fixed data: decoded ends, aperture targets, object poses, bounds."""
+    """The request's fixed data: the fixed ends, aperture targets, object poses, bounds.
+
+    anchor_deg: (initial, target) postures the plan starts and ends at (planner/anchor.py), with
+    plain_condition the object's own condition (the firmness fades from it to decode_condition
+    and back); None: the decoded ends, as paper 000's Algorithm 1.
+    """
     scratch = terms.scratch() if scratch is None else scratch
-    times = np.arange(steps + 1, dtype=np.float64) / steps
+    times = interpolation_times(steps)
     z_line = (1.0 - times[:, None]) * z_first + times[:, None] * z_last
-    ends = functions.batch(np.vstack([z_first, z_last]), decode_condition).positions_deg
-    line = functions.batch(z_line, decode_condition).positions_deg
+    anchoring: dict = {}
+    if anchor_deg is None:
+        ends = functions.batch(np.vstack([z_first, z_last]), decode_condition).positions_deg
+    else:
+        plain_c = decode_condition if plain_condition is None else plain_condition
+        plain_ends = functions.batch(np.vstack([z_first, z_last]), plain_c).positions_deg
+        ends = np.vstack([np.asarray(anchor_deg[0], dtype=np.float64), np.asarray(anchor_deg[1], dtype=np.float64)])
+        same = plain_condition is None or np.array_equal(plain_condition, decode_condition)
+        anchoring = dict(
+            plain_condition=None if same else np.asarray(plain_condition, dtype=np.float64),
+            fade=firmness_weights(times[1:-1]),
+            offsets_deg=end_offsets_deg(plain_ends[0], plain_ends[1], ends[0], ends[1], times[1:-1]),
+        )
 
     tip_names = terms.tip_names
     opposing_first = settings.opposing_for(initial_grasp_type)
@@ -233,8 +274,8 @@ def build_problem(
         q_last_deg=ends[1],
         decode_condition=np.asarray(decode_condition, dtype=np.float64),
         weights=weights,
-        lower_deg=np.minimum(lower_deg, line.min(axis=0)),
-        upper_deg=np.maximum(upper_deg, line.max(axis=0)),
+        lower_deg=np.asarray(lower_deg, dtype=np.float64),
+        upper_deg=np.asarray(upper_deg, dtype=np.float64),
         aperture_tips=aperture_tips,
         thumb_tip=thumb,
         aperture_targets_mm=aperture_targets,
@@ -243,6 +284,11 @@ def build_problem(
         z_line=z_line[1:-1].copy(),
         prior_centre=functions.prior_centre,
         prior_scale=functions.prior_scale,
+        **anchoring,
+    )
+    line = np.vstack([ends[0], interior_postures(problem, functions, z_line[1:-1]).positions_deg, ends[1]])
+    problem = dataclasses.replace(
+        problem, lower_deg=np.minimum(lower_deg, line.min(axis=0)), upper_deg=np.maximum(upper_deg, line.max(axis=0))
     )
     line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
     start = evaluate(problem, functions, terms, problem.z_line, scratch)
@@ -355,7 +401,7 @@ def evaluate(
 ) -> Iterate:
     """Decode Z, run Pinocchio/coal on the interior postures, and price every term."""
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
-    decoded = functions.batch(latent, problem.decode_condition)
+    decoded = interior_postures(problem, functions, latent)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
     residuals = residuals_at(problem, terms, decoded.positions_deg, latent, scratch)
     costs = objective_costs(problem, residuals)

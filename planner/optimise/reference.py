@@ -193,7 +193,14 @@ def solve_ipopt(
     path = _PathFunctions("path", problem, terms, scratch)
     Z = casadi.MX.sym("Z", n)
     s = casadi.MX.sym("s")
-    interior = casadi.vec(functions.decode.map(m)(casadi.reshape(Z, d, m), casadi.DM(problem.decode_condition)))
+    latents = casadi.reshape(Z, d, m)
+    postures = functions.decode.map(m)(latents, casadi.DM(problem.decode_condition))  # (n_motors, m)
+    if problem.plain_condition is not None:  # the firmness fade of anchored plans (problem.interior_postures)
+        plain = functions.decode.map(m)(latents, casadi.DM(problem.plain_condition))
+        postures = plain + (postures - plain) * casadi.repmat(casadi.DM(problem.fade).T, n_motors, 1)
+    if problem.offsets_deg is not None:
+        postures = postures + casadi.DM(problem.offsets_deg.T)
+    interior = casadi.vec(postures)
     outputs = path(casadi.vertcat(interior, Z))
     residuals = outputs[: path.n_res]
     jumps = casadi.reshape(outputs[path.n_res :], n_motors, problem.steps)  # column i = jump i

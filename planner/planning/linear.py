@@ -5,12 +5,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from planner.anchor import anchored_positions_deg, interpolation_times
 from planner.synergy.exported import ExportedCVAE
-
-
-def interpolation_times(steps: int) -> np.ndarray:
-    """t_i = i / N for i = 0..N, shape (steps + 1,)."""
-    return np.arange(steps + 1, dtype=np.float64) / steps
 
 
 def latent_line(z_initial: npt.ArrayLike, z_target: npt.ArrayLike, steps: int) -> np.ndarray:
@@ -26,13 +22,21 @@ def synergy_line(
     encode_condition: npt.ArrayLike,
     decode_condition: npt.ArrayLike,
     steps: int,
+    anchored: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Algorithm 1: encode both grasps under the object's condition, interpolate, decode under
-    the (size-offset) decoding condition. Returns (latent (N+1, d_z), positions_deg (N+1, n_motors))."""
+    the (size-offset) decoding condition. Returns (latent (N+1, d_z), positions_deg (N+1, n_motors)).
+
+    anchored: the ends are the requested postures and the firmness fades in and out
+    (planner/anchor.py); False: the decoded path as paper 000 publishes it."""
     z0 = synergy.encode(initial_deg, encode_condition)
     z1 = synergy.encode(target_deg, encode_condition)
     latent = latent_line(z0, z1, steps)
-    return latent, synergy.decode(latent, decode_condition)
+    firm = synergy.decode(latent, decode_condition)
+    if not anchored:
+        return latent, firm
+    plain = synergy.decode(latent, encode_condition) if synergy.conditional else firm
+    return latent, anchored_positions_deg(plain, firm, initial_deg, target_deg)
 
 
 def joint_line(initial_deg: npt.ArrayLike, target_deg: npt.ArrayLike, steps: int) -> np.ndarray:

@@ -41,11 +41,14 @@ def plan_metrics(
 ) -> PlanMetrics:
     q = np.asarray(positions_deg, dtype=np.float64)
     jumps = joint_jumps_deg(q)
+    # The hand holds the initial grasp: the move from it to waypoint 0 is the first command.
+    start_jump = float(np.linalg.norm(q[0] - np.asarray(initial_deg)))
     return PlanMetrics(
-        max_joint_jump_deg=float(jumps.max()),
+        max_joint_jump_deg=max(float(jumps.max()), start_jump),
         mean_joint_jump_deg=float(jumps.mean()),
         initial_error_deg=float(np.linalg.norm(q[0] - np.asarray(initial_deg))),
         target_error_deg=float(np.linalg.norm(q[-1] - np.asarray(target_deg))),
         aperture_deviation_mm=aperture_deviation_mm(apertures_mm(hand, q)),
         max_limit_excess_deg=float(hand.limit_excess_deg(q).max()),
+        start_jump_deg=start_jump,
     )

@@ -54,6 +54,7 @@ class ResolvedRequest:
     weights: object | None  # OptimiserWeights, checked; None unless OPTIMISED
     solver: str
     times_s: np.ndarray  # when each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)
+    anchored: bool  # the plan's ends are the requested postures (not the decoded ones)
     initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
     target_type: str | None
 
@@ -203,6 +204,8 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     target = resolve_grasp(request.target, "target", obj, ctx)
 
     condition = Condition(obj.size_label, obj.shape)
+    if request.decoded_ends and request.planner == PlannerKind.JOINT_LINEAR:
+        raise InvalidRequest("decoded_ends", "JOINT_LINEAR decodes nothing: its ends are the requested postures")
     if request.planner != PlannerKind.JOINT_LINEAR and not ctx.synergies[model].conditional:
         # The size label conditions nothing in PCA, AE, VAE or a GPLVM: an offset would be a no-op.
         if request.size_offset is not None and request.size_offset != 0.0:
@@ -241,6 +244,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         weights=weights,
         solver=request.solver,
         times_s=times_s,
+        anchored=not request.decoded_ends,
         initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
         target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
     )

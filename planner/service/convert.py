@@ -74,6 +74,7 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         weights=weights_from_pb(msg.weights) if msg.HasField("weights") else None,
         solver=SOLVER_FROM_PB.get(msg.solver, str(msg.solver)),
         step_s=msg.step_s if msg.HasField("step_s") else None,
+        decoded_ends=msg.decoded_ends,
     )
 
 

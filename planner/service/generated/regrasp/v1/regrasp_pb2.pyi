@@ -75,7 +75,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -90,6 +90,7 @@ class PlanRegraspRequest(_message.Message):
     WEIGHTS_FIELD_NUMBER: _ClassVar[int]
     SOLVER_FIELD_NUMBER: _ClassVar[int]
     STEP_S_FIELD_NUMBER: _ClassVar[int]
+    DECODED_ENDS_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -104,7 +105,8 @@ class PlanRegraspRequest(_message.Message):
     weights: OptimiserWeights
     solver: Solver
     step_s: float
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ...) -> None: ...
+    decoded_ends: bool
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision")
@@ -173,20 +175,22 @@ class Waypoint(_message.Message):
     def __init__(self, positions_deg: _Optional[_Iterable[float]] = ..., latent: _Optional[_Iterable[float]] = ..., time_from_start_s: _Optional[float] = ...) -> None: ...
 
 class PlanMetrics(_message.Message):
-    __slots__ = ("max_joint_jump_deg", "mean_joint_jump_deg", "initial_error_deg", "target_error_deg", "aperture_deviation_mm", "max_limit_excess_deg")
+    __slots__ = ("max_joint_jump_deg", "mean_joint_jump_deg", "initial_error_deg", "target_error_deg", "aperture_deviation_mm", "max_limit_excess_deg", "start_jump_deg")
     MAX_JOINT_JUMP_DEG_FIELD_NUMBER: _ClassVar[int]
     MEAN_JOINT_JUMP_DEG_FIELD_NUMBER: _ClassVar[int]
     INITIAL_ERROR_DEG_FIELD_NUMBER: _ClassVar[int]
     TARGET_ERROR_DEG_FIELD_NUMBER: _ClassVar[int]
     APERTURE_DEVIATION_MM_FIELD_NUMBER: _ClassVar[int]
     MAX_LIMIT_EXCESS_DEG_FIELD_NUMBER: _ClassVar[int]
+    START_JUMP_DEG_FIELD_NUMBER: _ClassVar[int]
     max_joint_jump_deg: float
     mean_joint_jump_deg: float
     initial_error_deg: float
     target_error_deg: float
     aperture_deviation_mm: float
     max_limit_excess_deg: float
-    def __init__(self, max_joint_jump_deg: _Optional[float] = ..., mean_joint_jump_deg: _Optional[float] = ..., initial_error_deg: _Optional[float] = ..., target_error_deg: _Optional[float] = ..., aperture_deviation_mm: _Optional[float] = ..., max_limit_excess_deg: _Optional[float] = ...) -> None: ...
+    start_jump_deg: float
+    def __init__(self, max_joint_jump_deg: _Optional[float] = ..., mean_joint_jump_deg: _Optional[float] = ..., initial_error_deg: _Optional[float] = ..., target_error_deg: _Optional[float] = ..., aperture_deviation_mm: _Optional[float] = ..., max_limit_excess_deg: _Optional[float] = ..., start_jump_deg: _Optional[float] = ...) -> None: ...
 
 class Condition(_message.Message):
     __slots__ = ("size_label", "shape")
