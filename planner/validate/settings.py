@@ -74,6 +74,11 @@ class ValidationSettings:
     margin_slip_mm: float = 10.0
     margin_max_force_n: float = 10.0
     margin_ramp_s: float = 0.5
+    # Light viscous damping on the object during the ramp: a few-gram object pushed out at up to
+    # 10 N otherwise accelerates until MuJoCo diverges (its warnings flooded the logs). Light, so
+    # the margin moves little (measured in README.md).
+    margin_damping_n_s_per_m: float = 0.5
+    margin_damping_nm_s_per_rad: float = 0.0005
     margin_directions: tuple[tuple[float, float, float], ...] = SIX_DIRECTIONS
     # Seeded perturbations, independent per run (uniform within the bounds): the object's start
     # position per axis and its rotation about a random axis (a real hand never holds an object

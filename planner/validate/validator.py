@@ -340,7 +340,13 @@ class Validator:
         directions = np.array(settings.margin_directions, dtype=np.float64)
         control, force_n = margin_control(scene, lay, plan.final_ctrl, directions, settings)
         n_dir = len(directions)
-        batch_models = [models[r] for r in held for _ in range(n_dir)]
+        # Damped like the settle: a slip starts at the same force (the ramp is quasi-static), but a
+        # few-gram object pushed out at up to 10 N no longer accelerates until MuJoCo diverges.
+        ramp_models = {
+            r: damped_model(scene, models[r], settings.margin_damping_n_s_per_m, settings.margin_damping_nm_s_per_rad)
+            for r in held
+        }
+        batch_models = [ramp_models[r] for r in held for _ in range(n_dir)]
         starts = np.stack([states[r, -1] for r in held for _ in range(n_dir)])
         batch_control = np.concatenate([control] * len(held))
         ramps, _ = self._rollout(batch_models, starts, batch_control, threads)
