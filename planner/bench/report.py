@@ -118,6 +118,27 @@ def _plot_success(per_variant_run_rates: dict[str, list[float]], out: Path) -> N
     plt.close(fig)
 
 
+def flexion_change_by_configuration(ctx, data, offset: float) -> dict[str, float]:
+    """Per training configuration, the mean change of the summed flexion motors (deg) when its
+    recorded grasps are encoded at their label and decoded at label + offset (CVAE)."""
+    from planner.data import training_subset
+    from planner.types import Condition
+
+    hand, cvae = ctx.hand, ctx.synergies["cvae"]
+    train = training_subset(hand, data)
+    flexion = [k for k, m in enumerate(hand.motors) if m.role == "flexion"]
+    out = {}
+    for cid in sorted(set(train.configuration_ids.tolist())):
+        rows = np.flatnonzero(train.configuration_ids == cid)
+        condition = Condition(hand.configurations[cid].size_label, hand.configurations[cid].shape)
+        own = np.tile(condition.vector(hand.shapes), (len(rows), 1))
+        shifted = np.tile(condition.shifted(offset).vector(hand.shapes), (len(rows), 1))
+        z = cvae.encode(train.positions_deg[rows], own)
+        change = cvae.decode(z, shifted)[:, flexion].sum(axis=1) - cvae.decode(z, own)[:, flexion].sum(axis=1)
+        out[str(cid)] = float(change.mean())
+    return out
+
+
 def size_sweep_summary(sizes: np.ndarray, mean_mm: np.ndarray, std_mm: np.ndarray) -> dict:
     """Slopes of the mean aperture against the size label inside the training range [0, 1] and
     below it (the grid is balanced, so the slope of the means is the pooled least-squares slope)."""
@@ -204,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         "reconstruction_2d": {name: s.info["metrics"]["reconstruction_mse_deg2"] for name, s in ctx.synergies.items()},
         "mean_posture_mse_deg2": float(np.mean((data.positions_deg - data.positions_deg.mean(axis=0)) ** 2)),
         "size_sweep": size_sweep_summary(sizes, distances.mean(axis=0), distances.std(axis=0)),
+        "flexion_change_deg": flexion_change_by_configuration(ctx, data, ctx.hand.default_size_offset),
         "regrasp": success,
         "pairs": len(pairs),
         "runs": args.runs,
@@ -258,6 +280,7 @@ def render_markdown(summary: dict, ctx) -> str:
         paper = " | ".join(f"{m:.1f} ({sd:.1f})" for m, sd in PAPER_SMOOTHNESS[model])
         lines.append(f"| {LABELS[model]} | {summary['reconstruction_2d'][model]:.1f} | {ours} | {paper} |")
     sw = summary["size_sweep"]
+    fc = summary.get("flexion_change_deg", {"?": float("nan")})
     lines += [
         "",
         "## The size label (Figs. 11-12)",
@@ -269,9 +292,12 @@ def render_markdown(summary: dict, ctx) -> str:
         f"{sw['slope_training_range_mm_per_label']:.1f} mm per unit of size label, as paper 000 reports (almost linear growth). "
         f"Below the training range our CVAE does not extrapolate that way: the mean distance is smallest near label "
         f"{sw['label_of_smallest_aperture']:.2f} and grows again towards −1 ({sw['slope_below_zero_mm_per_label']:.1f} mm per unit "
-        f"below 0; {sw['mean_mm'][0]:.1f} mm at −1 against {min(sw['mean_mm']):.1f} mm at the minimum). So the −0.5 offset "
-        "tightens the grip for objects labelled 0.5 and 1 but opens it for those labelled 0 (half of the training "
-        "configurations), which is one reason it helps little in the simulated regrasps below.",
+        f"below 0; {sw['mean_mm'][0]:.1f} mm at −1 against {min(sw['mean_mm']):.1f} mm at the minimum). That growth is not "
+        f"an opening grip: decoded at the offset label the hand closes further (the summed flexion of the decoded "
+        f"training grasps rises in {sum(v > 0 for v in fc.values())} of {len(fc)} training configurations, by "
+        f"{min(fc.values()):.0f} to {max(fc.values()):.0f} deg) and the thumb tip swings past the index tip, so the "
+        "thumb-index distance grows although the fingers close. It is a poor measure of firmness there, and the offset "
+        "moves the thumb past its opposition for the objects labelled 0.",
         "",
         "## Regrasp success in MuJoCo (Fig. 8)",
         "",
