@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -133,6 +134,43 @@ def test_least_squares_jacobian_matches_central_differences(requests):
         e[j] = h
         fd = (residuals(flat + e) - residuals(flat - e)) / (2 * h)
         np.testing.assert_allclose(ls.jacobian[:, j], fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(fd).max()))
+
+
+def test_grip_residuals_and_their_jacobian_match_the_distances_and_central_differences(requests):
+    # a tight band (-1 mm: each holding finger must stay 1 mm closer than the blend of its ends)
+    # activates the term on most waypoints
+    request = requests[0]
+    hand, synergy = request["hand"], request["synergy"]
+    settings = dataclasses.replace(OptimiserSettings().for_hand(hand), grip_band_mm=-1.0)
+    functions = decoder_functions(synergy)
+    terms = kinematic_terms(hand, settings, request["obj"])
+    weights = OptimiserWeights(collision=0.0, grip=4.0)
+    problem = build_problem(
+        terms, functions, request["obj"], synergy.encode(request["initial_deg"], request["encode_condition"]),
+        synergy.encode(request["target_deg"], request["encode_condition"]), request["decode_condition"], STEPS, weights,
+        settings, hand.lower_deg, hand.upper_deg, request["initial_grasp_type"], request["target_grasp_type"],
+        anchor_deg=(request["initial_deg"], request["target_deg"]), plain_condition=request["encode_condition"],
+    )
+    z = problem.z_line + 0.05 * np.cos(np.arange(problem.z_line.size)).reshape(problem.z_line.shape)
+    it = evaluate(problem, functions, terms, z)
+    grip = it.residuals.values[it.residuals.segments["grip"]].reshape(problem.n_interior, problem.n_grip)
+    assert np.count_nonzero(grip) > 0 and it.costs["grip"] > 0
+    # each residual is 2 x (the finger's nearest pair's distance - its limit), recomputed from the distances
+    holding = (settings.thumb, *settings.opposing_for(request["initial_grasp_type"]))
+    for g, finger in enumerate(dict.fromkeys(holding)):
+        columns = [p for p, (label, kind) in enumerate(zip(terms.pair_labels, terms.pair_kinds)) if kind == FINGER_OBJECT and label[0] == finger]
+        nearest = it.distances_mm[:, columns].min(axis=1)
+        np.testing.assert_allclose(grip[:, g], 2.0 * np.maximum(0.0, nearest - problem.grip_limits_mm[:, g]), atol=1e-9)
+    ls = least_squares(problem, it)
+    residuals = _residual_function(problem, functions, terms)
+    h = 1e-6
+    flat = z.ravel()
+    rows = it.residuals.segments["grip"]
+    for j in range(flat.size):
+        e = np.zeros_like(flat)
+        e[j] = h
+        fd = (residuals(flat + e) - residuals(flat - e))[rows] / (2 * h)
+        np.testing.assert_allclose(ls.jacobian[rows, j], fd, rtol=1e-4, atol=1e-4 * max(1.0, np.abs(fd).max()))
 
 
 def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requests):

@@ -22,11 +22,15 @@ if TYPE_CHECKING:
     from planner.hands import Hand
 
 METHODS = ("osqp", "ipopt")
+# The largest weight accepted: 1e5 times the largest default, ample to make one term dominate.
+# Beyond it the QP's matrices lose the other terms to rounding, and near 1e308 their entries
+# overflow to inf and OSQP's setup fails.
+MAX_WEIGHT = 1e6
 
 
 @dataclass(frozen=True)
 class OptimiserWeights:
-    """Weights of the latent-waypoint objective; every one finite and >= 0 (0 switches a term off).
+    """Weights of the latent-waypoint objective; every one in [0, MAX_WEIGHT] (0 switches a term off).
 
     joint_jump: per deg² of sum_i ||q_{i+1} - q_i||² (all N jumps).
     max_jump:   per deg² of max_i ||q_{i+1} - q_i||², through a slack s >= every squared jump,
@@ -37,6 +41,10 @@ class OptimiserWeights:
                 negative log density up to a factor 2): keeps waypoints where the CVAE saw data.
     collision:  per mm² of sum of squared penetrations deeper than the endpoints' own (finger-
                 object and finger-finger; see collision_thresholds_mm in planner/optimise/problem.py for why "deeper").
+    grip:       per mm² of sum over interior waypoints and holding fingers (the thumb and its
+                opposing fingers of either grasp) of how far the finger is from the object beyond
+                the straight blend of its end distances plus settings.grip_band_mm (0 inside).
+                Off (0) by default: measured in README.md.
     """
 
     joint_jump: float = 1.0
@@ -44,15 +52,16 @@ class OptimiserWeights:
     aperture: float = 10.0
     prior: float = 10.0
     collision: float = 2.0
+    grip: float = 0.0
 
     def validated(self, field_prefix: str = "weights") -> "OptimiserWeights":
-        """self, or InvalidRequest naming the first negative or non-finite weight."""
+        """self, or InvalidRequest naming the first weight that is negative, not finite or above MAX_WEIGHT."""
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be a number, got {type(value).__name__}")
-            if not math.isfinite(value) or value < 0:
-                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be finite and >= 0, got {value}")
+            if not (math.isfinite(value) and 0 <= value <= MAX_WEIGHT):
+                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be in [0, {MAX_WEIGHT:g}], got {value}")
         return self
 
 
@@ -88,6 +97,10 @@ class OptimiserSettings:
     # Finger pairs of the finger-finger collision term (and the reported minimum); (): the
     # hand's fingers.collision_pairs.
     finger_pairs: tuple[tuple[str, str], ...] = ()
+    # Grip term: a holding finger (the thumb and the fingers opposing it in either grasp) may be
+    # at most this much further from the object than the straight blend of its distances at the
+    # two ends (mm): fingers that hold at both ends keep squeezing, one that lets go does so gradually.
+    grip_band_mm: float = 2.0
 
     def for_hand(self, hand: "Hand") -> "OptimiserSettings":
         """These settings with the finger roles left empty taken from ``hand``."""

@@ -38,7 +38,7 @@ from planner.optimise.config import OptimiserSettings, OptimiserWeights
 from planner.optimise.decoder import DecodedBatch, DecoderFunctions
 from planner.types import ObjectConfig
 
-TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision")
+TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +77,10 @@ class PathProblem:
     plain_condition: np.ndarray | None = None
     fade: np.ndarray | None = None  # (m,)
     offsets_deg: np.ndarray | None = None  # (m, n_motors)
+    # Grip term: per holding finger g, which pairs are its finger-object pairs, and how far from
+    # the object it may be at each interior waypoint (the blend of its end distances + the band).
+    grip_masks: np.ndarray | None = None  # (n_grip, n_pairs) bool
+    grip_limits_mm: np.ndarray | None = None  # (m, n_grip)
 
     def prior_residual(self, latent: np.ndarray) -> np.ndarray:
         """(z - centre) / scale for each interior waypoint, shape (m, latent_dim)."""
@@ -103,6 +107,14 @@ class PathProblem:
     @property
     def uses_collision(self) -> bool:
         return self.weights.collision > 0
+
+    @property
+    def n_grip(self) -> int:
+        return 0 if self.grip_masks is None else int(self.grip_masks.shape[0])
+
+    @property
+    def uses_grip(self) -> bool:
+        return self.weights.grip > 0 and self.n_grip > 0
 
     def full_latent(self, interior: np.ndarray) -> np.ndarray:
         return np.vstack([self.z_first, np.reshape(interior, (self.n_interior, self.latent_dim)), self.z_last])
@@ -263,6 +275,16 @@ def build_problem(
         end_placements = [placements[0], placements[-1]]
     end_distances = terms.evaluate(ends, end_placements, scratch=scratch).distances_mm
     thresholds = collision_thresholds_mm(end_distances, steps - 1)
+    grip: dict = {}
+    if terms.object_index >= 0 and placements[0] is not None:
+        holding = (settings.thumb, *aperture_names)
+        masks = np.array([
+            [kind == FINGER_OBJECT and label[0] == finger for label, kind in zip(terms.pair_labels, terms.pair_kinds)]
+            for finger in holding
+        ])
+        end_grip = np.stack([np.min(np.where(masks, d[None, :], np.inf), axis=1) for d in end_distances])  # (2, n_grip)
+        limits = (1.0 - interior_t) * end_grip[0] + interior_t * end_grip[1] + settings.grip_band_mm
+        grip = dict(grip_masks=masks, grip_limits_mm=limits)
 
     problem = PathProblem(
         steps=steps,
@@ -285,6 +307,7 @@ def build_problem(
         prior_centre=functions.prior_centre,
         prior_scale=functions.prior_scale,
         **anchoring,
+        **grip,
     )
     line = np.vstack([ends[0], interior_postures(problem, functions, z_line[1:-1]).positions_deg, ends[1]])
     problem = dataclasses.replace(
@@ -311,13 +334,18 @@ def kinematic_residuals(
     residuals sqrt(w_coll) max(0, d* - d).
     """
     w = problem.weights
-    use_collision = problem.uses_collision
+    use_collision, use_grip = problem.uses_collision, problem.uses_grip
+    gradient_below = None
+    if use_collision or use_grip:
+        gradient_below = problem.thresholds_mm if use_collision else np.full_like(problem.thresholds_mm, -np.inf)
+        if use_grip:  # every holding finger's pairs: the nearest one can change between iterates
+            gradient_below = np.where(problem.grip_masks.any(axis=0)[None, :], np.inf, gradient_below)
     values = terms.evaluate(
         positions_deg,
         problem.object_placements,
-        gradient_below_mm=problem.thresholds_mm if use_collision else None,
+        gradient_below_mm=gradient_below,
         scratch=scratch,
-        distances=use_collision,
+        distances=use_collision or use_grip,
         tips=(problem.thumb_tip, *problem.aperture_tips),
     )
     thumb = problem.thumb_tip
@@ -341,8 +369,21 @@ def kinematic_residuals(
     else:
         penetration_res = np.zeros((m, n_pairs))
         penetration_grad = np.zeros((m, n_pairs, problem.n_motors))
-    residuals = np.concatenate([aperture_res, penetration_res], axis=1)
-    jacobian = np.concatenate([root_ap * aperture_grad, penetration_grad], axis=1)
+    grip_res = np.zeros((m, problem.n_grip))
+    grip_grad = np.zeros((m, problem.n_grip, problem.n_motors))
+    if use_grip:
+        # a finger's distance is its nearest capsule's; the gradient is that pair's
+        root_g = np.sqrt(w.grip)
+        masked = np.where(problem.grip_masks[None, :, :], values.distances_mm[:, None, :], np.inf)  # (m, n_grip, n_pairs)
+        nearest = np.argmin(masked, axis=2)  # (m, n_grip)
+        distance = np.take_along_axis(masked, nearest[..., None], axis=2)[..., 0]
+        excess = distance - problem.grip_limits_mm
+        active = excess > 0
+        grip_res = root_g * np.where(active, excess, 0.0)
+        gradients = np.take_along_axis(values.distance_gradients_mm_per_deg, nearest[..., None], axis=1)  # (m, n_grip, n_motors)
+        grip_grad = root_g * gradients * active[..., None]
+    residuals = np.concatenate([aperture_res, penetration_res, grip_res], axis=1)
+    jacobian = np.concatenate([root_ap * aperture_grad, penetration_grad, grip_grad], axis=1)
     return residuals, jacobian, values.distances_mm
 
 
@@ -385,12 +426,14 @@ def residuals_at(
         root_j * jumps_by_posture, kin_by_posture.reshape(rows_kin, m * n_motors), np.zeros((rows_prior, m * n_motors))
     ])
     by_latent = np.vstack([np.zeros((rows_jump + rows_kin, m * d)), root_p * np.diag(np.tile(1.0 / scale, m))])
-    # The kinematic rows interleave per waypoint: aperture (n_ap) then penetration (n_pairs).
+    # The kinematic rows interleave per waypoint: aperture (n_ap), penetration (n_pairs), grip (n_grip).
     kin_rows = np.arange(rows_kin).reshape(m, n_kin) + rows_jump
+    n_pairs = problem.thresholds_mm.shape[1]
     segments = {
         "joint_jump": np.arange(rows_jump),
         "aperture": kin_rows[:, :n_ap].ravel(),
-        "collision": kin_rows[:, n_ap:].ravel(),
+        "collision": kin_rows[:, n_ap : n_ap + n_pairs].ravel(),
+        "grip": kin_rows[:, n_ap + n_pairs :].ravel(),
         "prior": np.arange(rows_prior) + rows_jump + rows_kin,
     }
     return Residuals(values, by_posture, by_latent, segments, jumps, jumps_by_posture, distances)

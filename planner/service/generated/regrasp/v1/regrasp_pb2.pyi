@@ -109,18 +109,20 @@ class PlanRegraspRequest(_message.Message):
     def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
-    __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision")
+    __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
     JOINT_JUMP_FIELD_NUMBER: _ClassVar[int]
     MAX_JUMP_FIELD_NUMBER: _ClassVar[int]
     APERTURE_FIELD_NUMBER: _ClassVar[int]
     PRIOR_FIELD_NUMBER: _ClassVar[int]
     COLLISION_FIELD_NUMBER: _ClassVar[int]
+    GRIP_FIELD_NUMBER: _ClassVar[int]
     joint_jump: float
     max_jump: float
     aperture: float
     prior: float
     collision: float
-    def __init__(self, joint_jump: _Optional[float] = ..., max_jump: _Optional[float] = ..., aperture: _Optional[float] = ..., prior: _Optional[float] = ..., collision: _Optional[float] = ...) -> None: ...
+    grip: float
+    def __init__(self, joint_jump: _Optional[float] = ..., max_jump: _Optional[float] = ..., aperture: _Optional[float] = ..., prior: _Optional[float] = ..., collision: _Optional[float] = ..., grip: _Optional[float] = ...) -> None: ...
 
 class SolverReport(_message.Message):
     __slots__ = ("method", "status", "iterations", "converged", "fell_back_to_linear", "cost_before", "cost_after", "solve_ms", "min_finger_object_distance_mm", "min_finger_finger_distance_mm", "message", "accepted_steps")
