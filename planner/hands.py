@@ -74,6 +74,17 @@ class Hand:
         """Motors (indices, motor order) the validator's pre-shape keeps as commanded."""
         return tuple(k for k, m in enumerate(self.motors) if m.role != OPENED_IN_PRESHAPE)
 
+    def preshape_deg(self, posture_deg: npt.ArrayLike) -> np.ndarray:
+        """Where closing onto an object in ``posture_deg`` starts: every flexion motor at its lower
+        limit (open), the others (abduction, opposition) as in the posture. Closing from the fully
+        open hand instead swings the thumb's opposition across the object's side: for many recorded
+        iCub pinches the thumb-index gap then never exceeds the object (64 mm ball: 53-55 mm all
+        the way), so the object could not be put between them at all."""
+        preshape = self.lower_deg.copy()
+        kept = list(self.preshape_kept_motors)
+        preshape[kept] = np.asarray(posture_deg, dtype=np.float64)[kept]
+        return preshape
+
     @property
     def lower_deg(self) -> np.ndarray:
         return np.array([m.min_deg for m in self.motors])

@@ -11,7 +11,7 @@ import pytest
 from planner.errors import InvalidRequest
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
-from planner.optimise.path import kinematic_terms
+from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import build_problem, build_qp, evaluate, least_squares, squared_jump_gradients
 from planner.kinematics import FINGER_OBJECT
 from planner.planning.linear import synergy_line
@@ -65,6 +65,7 @@ def _problem(request: dict, weights: OptimiserWeights = OptimiserWeights()):
         request["decode_condition"], request["steps"], weights, settings,
         hand.lower_deg, hand.upper_deg, request["initial_grasp_type"], request["target_grasp_type"],
         anchor_deg=(request["initial_deg"], request["target_deg"]), plain_condition=request["encode_condition"],
+        object_placer=object_placer(hand, request["obj"]),
     )
     return problem, functions, terms
 
@@ -150,6 +151,7 @@ def test_grip_residuals_and_their_jacobian_match_the_distances_and_central_diffe
         synergy.encode(request["target_deg"], request["encode_condition"]), request["decode_condition"], STEPS, weights,
         settings, hand.lower_deg, hand.upper_deg, request["initial_grasp_type"], request["target_grasp_type"],
         anchor_deg=(request["initial_deg"], request["target_deg"]), plain_condition=request["encode_condition"],
+        object_placer=object_placer(hand, request["obj"]),
     )
     z = problem.z_line + 0.05 * np.cos(np.arange(problem.z_line.size)).reshape(problem.z_line.shape)
     it = evaluate(problem, functions, terms, z)

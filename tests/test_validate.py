@@ -12,7 +12,6 @@ from planner.data import load_grasp_data
 from planner.errors import InvalidRequest
 from planner.hands import load_hand
 from planner.validate import Validator
-from planner.validate.protocol import open_posture_deg
 from planner.validate.scene import build_scene, material_of
 from planner.validate.settings import load_materials
 
@@ -191,7 +190,7 @@ def test_a_grasp_too_weak_for_the_required_disturbance_fails(hand, tripod_on_bal
 
 
 def test_a_posture_too_open_for_the_object_fails_before_the_plan_starts(validator, hand, tripod_on_ball_deg):
-    too_open = open_posture_deg(hand.lower_deg, tripod_on_ball_deg, hand.preshape_kept_motors)  # flexions open
+    too_open = hand.preshape_deg(tripod_on_ball_deg)  # flexions open
     report = validator.validate(hand.configurations[MEDIUM_BALL], [too_open] * 2, runs=1)
     assert not report.success and report.first_failing_step == 0 and report.failed_rule == "settle"
 
@@ -218,3 +217,34 @@ def test_runs_outside_the_documented_range_are_rejected(validator, hand, tripod_
     with pytest.raises(InvalidRequest) as error:
         validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=runs)
     assert error.value.field == "runs"
+
+
+def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, hand, tripod_on_ball_deg, ctx):
+    from planner.kinematics.grasp_placement import place_object
+    from planner.optimise.path import object_placer
+
+    obj = hand.configurations[MEDIUM_BALL]
+    placement = place_object(hand.kinematics, hand.fingers.thumb, obj, tripod_on_ball_deg, hand.preshape_deg(tripod_on_ball_deg))
+    sim = validator.simulate(obj, [tripod_on_ball_deg], [0], 0)
+    np.testing.assert_allclose(sim.nominal_pose, placement.position_quat_wxyz, atol=1e-12)
+    # the optimiser's object at an end posture is the same pose (its coal shape's)
+    shape_pose = object_placer(hand, obj)(tripod_on_ball_deg)
+    np.testing.assert_allclose(shape_pose.homogeneous, placement.shape_pose(obj).homogeneous, atol=1e-12)
+
+
+def test_the_ball_sits_between_the_thumb_and_the_opposing_finger_where_the_closing_hand_spans_it(hand, tripod_on_ball_deg):
+    # At the span posture the thumb's and the opposer's capsules touch the ball's surface (signed
+    # distances from coal, within 1 mm), and nothing else is inside it by more than 2 mm.
+    from planner.kinematics.grasp_placement import place_object
+    from planner.kinematics.placement import object_shape
+
+    obj = hand.configurations[MEDIUM_BALL]
+    opened = hand.preshape_deg(tripod_on_ball_deg)
+    placement = place_object(hand.kinematics, hand.fingers.thumb, obj, tripod_on_ball_deg, opened)
+    span = opened + placement.span_fraction * (tripod_on_ball_deg - opened)
+    shape, _ = object_shape(obj)
+    distances = hand.kinematics.distances_to_shape_mm(span, shape, placement.shape_pose(obj), parts=("palm", *hand.fingers.names))
+    assert 0.0 < placement.span_fraction < 1.0
+    assert abs(distances[hand.fingers.thumb]) <= 1.0, distances
+    assert min(abs(distances[f]) for f in placement.opposing) <= 1.0, distances
+    assert min(distances.values()) >= -2.0, distances

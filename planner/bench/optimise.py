@@ -22,7 +22,7 @@ from planner.bench.pairs import PaperPair, paper_pairs
 from planner.data import load_grasp_data, resolve_data_dir
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
-from planner.optimise.path import kinematic_terms
+from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import build_problem, min_distances_mm
 from planner.planning import load_context
 from planner.planning.linear import joint_line, synergy_line
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         problem = build_problem(
             terms, functions, obj, z0, z1, dec, args.steps, weights, settings,
             hand.lower_deg, hand.upper_deg, pair.initial_type, pair.target_type,
-            anchor_deg=(pair.initial_deg, pair.target_deg), plain_condition=enc,
+            anchor_deg=(pair.initial_deg, pair.target_deg), plain_condition=enc, object_placer=object_placer(hand, obj),
         )
         started = time.perf_counter()
         _, linear = synergy_line(synergy, pair.initial_deg, pair.target_deg, enc, dec, args.steps)
@@ -107,12 +107,9 @@ def main(argv: list[str] | None = None) -> int:
             ("JOINT_LINEAR", joint, joint_ms),
         ):
             m = plan_metrics(hand, positions, pair.initial_deg, pair.target_deg)
-            # JOINT_LINEAR's ends are the recorded postures, the others' the decoded ones; the
-            # object is placed from each plan's own ends the same way (problem.py) for all.
-            if name == "JOINT_LINEAR":
-                min_object, min_finger = _joint_line_distances(hand, terms, obj, joint, pair, settings)
-            else:
-                min_object, min_finger = min_distances_mm(problem, terms, positions)
+            # anchored: every planner starts and ends at the recorded postures, so the object
+            # sits where the validator places it there for all three (grasp_placement.py)
+            min_object, min_finger = min_distances_mm(problem, terms, positions)
             row = results[name]
             row["max_jump"].append(m.max_joint_jump_deg)
             row["mean_jump"].append(m.mean_joint_jump_deg)
@@ -175,24 +172,6 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"IPOPT outcomes: {ipopt_status}")
     return 0
-
-
-def _joint_line_distances(hand, terms, obj, positions, pair, settings) -> tuple[float, float]:
-    """Min distances of a plan whose ends are the recorded postures: object from those ends."""
-    from planner.kinematics import FINGER_FINGER, FINGER_OBJECT
-    from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
-
-    tips = hand.kinematics.fingertip_positions_m(positions[[0, -1]])
-    names = hand.kinematics.fingertip_names
-    _, in_frame = object_shape(obj)
-    frames = [
-        grasp_frame(tips[0], names, settings.opposing_for(pair.initial_type), settings.thumb).placement,
-        grasp_frame(tips[1], names, settings.opposing_for(pair.target_type), settings.thumb).placement,
-    ]
-    times = np.linspace(0.0, 1.0, positions.shape[0])
-    placements = [f * in_frame for f in object_placements_blended(frames[0], frames[1], times)]
-    d = terms.evaluate(positions, placements).distances_mm
-    return float(d[:, terms.pair_kinds == FINGER_OBJECT].min()), float(d[:, terms.pair_kinds == FINGER_FINGER].min())
 
 
 if __name__ == "__main__":

@@ -19,26 +19,24 @@ import pinocchio as pin
 from planner.types import ObjectConfig
 
 
-@dataclass(frozen=True)
-class GraspFrame:
-    placement: pin.SE3  # grasp frame in the palm frame, metres
-    tip_gap_mm: float  # thumb tip to the opposing tips' mean, mm
-
-
 def _perpendicular(u: np.ndarray) -> np.ndarray:
     helper = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
     v = np.cross(u, helper)
     return v / np.linalg.norm(v)
 
 
+def frame_along(x: np.ndarray) -> np.ndarray:
+    """A rotation whose first column is the unit vector x and whose second is perpendicular to x
+    and the palm normal (z) where it can be."""
+    y = _perpendicular(x)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
 def grasp_frame(
     tips_m: npt.ArrayLike, fingertip_names: Sequence[str], opposing: Sequence[str], thumb: str
-) -> GraspFrame:
-    """From fingertip positions (n_tips, 3) in the palm frame; ``thumb`` vs the mean of ``opposing``.
-
-    thumb and opposing are the hand's roles (Hand.fingers, OptimiserSettings.thumb). The default
-    thumb only serves planner/optimise/problem.py until it passes settings.thumb: remove it then.
-    """
+) -> pin.SE3:
+    """From fingertip positions (n_tips, 3) in the palm frame: midway between ``thumb`` and the
+    mean of ``opposing``, x from the thumb towards them (the hand's roles, Hand.fingers)."""
     tips = np.asarray(tips_m, dtype=np.float64)
     names = list(fingertip_names)
     thumb_m = tips[names.index(thumb)]
@@ -46,9 +44,7 @@ def grasp_frame(
     gap = other_m - thumb_m
     length = float(np.linalg.norm(gap))
     x = gap / length if length > 1e-9 else np.array([1.0, 0.0, 0.0])
-    y = _perpendicular(x)
-    rotation = np.column_stack([x, y, np.cross(x, y)])
-    return GraspFrame(pin.SE3(rotation, 0.5 * (thumb_m + other_m)), length * 1e3)
+    return pin.SE3(frame_along(x), 0.5 * (thumb_m + other_m))
 
 
 def object_shape(obj: ObjectConfig) -> tuple[coal.CollisionGeometry, pin.SE3]:

@@ -11,6 +11,7 @@ import numpy.typing as npt
 from planner.errors import InvalidRequest
 from planner.hands import Hand
 from planner.kinematics import DistanceQuery
+from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import object_shape
 from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
 from planner.optimise.decoder import decoder_functions
@@ -28,6 +29,13 @@ def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig |
     return hand.kinematics.distance_query(
         settings.for_hand(hand).finger_pairs, shape_key, (lambda: object_shape(obj)[0]) if has_shape else None
     )
+
+
+def object_placer(hand: Hand, obj: ObjectConfig):
+    """The object's shape pose for an end posture: the validator's placement (grasp_placement.py)."""
+    return lambda posture_deg: place_object(
+        hand.kinematics, hand.fingers.thumb, obj, posture_deg, hand.preshape_deg(posture_deg)
+    ).shape_pose(obj)
 
 
 def _vector(values: npt.ArrayLike, size: int, field: str) -> np.ndarray:
@@ -86,6 +94,7 @@ def optimise_path(
         hand.lower_deg, hand.upper_deg, initial_grasp_type, target_grasp_type, scratch,
         anchor_deg=(initial, target) if anchored else None,
         plain_condition=encode_c if anchored and synergy.conditional else None,
+        object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
     )
     extras: dict = {}
     if settings.method == "osqp":

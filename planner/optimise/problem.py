@@ -24,6 +24,7 @@ squared jumps), the limits linearised through dq/dz, and a box trust region on d
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -216,12 +217,15 @@ def build_problem(
     scratch=None,
     anchor_deg: tuple[np.ndarray, np.ndarray] | None = None,
     plain_condition: np.ndarray | None = None,
+    object_placer: Callable[[np.ndarray], pin.SE3] | None = None,
 ) -> PathProblem:
     """The request's fixed data: the fixed ends, aperture targets, object poses, bounds.
 
     anchor_deg: (initial, target) postures the plan starts and ends at (planner/anchor.py), with
     plain_condition the object's own condition (the firmness fades from it to decode_condition
     and back); None: the decoded ends, as paper 000's Algorithm 1.
+    object_placer: the object's coal-shape pose for an end posture (the validator's placement,
+    planner/kinematics/grasp_placement.py); None: midway between the end's tips (grasp_frame).
     """
     scratch = terms.scratch() if scratch is None else scratch
     times = interpolation_times(steps)
@@ -265,13 +269,15 @@ def build_problem(
     placements: tuple[pin.SE3 | None, ...] = (None,) * (steps + 1)
     end_placements: list[pin.SE3 | None] = [None, None]
     if obj is not None and obj.geometry_mm and terms.object_index >= 0:
-        _, in_frame = object_shape(obj)
-        frames = [
-            grasp_frame(end_values.tips_m[0], tip_names, opposing_first, settings.thumb).placement,
-            grasp_frame(end_values.tips_m[1], tip_names, opposing_last, settings.thumb).placement,
-        ]
-        blended = object_placements_blended(frames[0], frames[1], times)
-        placements = tuple(f * in_frame for f in blended)
+        if object_placer is not None:
+            placements = tuple(object_placements_blended(object_placer(ends[0]), object_placer(ends[1]), times))
+        else:
+            _, in_frame = object_shape(obj)
+            frames = [
+                grasp_frame(end_values.tips_m[0], tip_names, opposing_first, settings.thumb),
+                grasp_frame(end_values.tips_m[1], tip_names, opposing_last, settings.thumb),
+            ]
+            placements = tuple(f * in_frame for f in object_placements_blended(frames[0], frames[1], times))
         end_placements = [placements[0], placements[-1]]
     end_distances = terms.evaluate(ends, end_placements, scratch=scratch).distances_mm
     thresholds = collision_thresholds_mm(end_distances, steps - 1)

@@ -8,7 +8,6 @@ weld's active flag, so the whole protocol (freeze, release, waypoints) needs no 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -79,21 +78,6 @@ class Schedule:
 
 def _steps(duration_s: float, timestep_s: float) -> int:
     return max(1, round(duration_s / timestep_s))
-
-
-def open_posture_deg(lower_deg: np.ndarray, first_deg: np.ndarray, kept_motors: Sequence[int]) -> np.ndarray:
-    """Where closing starts: the pre-shape of the grasp held.
-
-    kept_motors (Hand.preshape_kept_motors: every motor whose hand.toml role is not flexion) as
-    commanded, every other motor at its lower limit (open). Closing from the fully open hand
-    instead swings the thumb's opposition across the object's side: for many recorded iCub
-    pinches the thumb-index gap then never exceeds the object (64 mm ball: 53-55 mm all the
-    way), so the object could not be put between them at all.
-    """
-    preshape = np.asarray(lower_deg, dtype=np.float64).copy()
-    kept = list(kept_motors)
-    preshape[kept] = np.asarray(first_deg, dtype=np.float64)[kept]
-    return preshape
 
 
 def commanded_motors_deg(current_deg: np.ndarray, positions_deg: np.ndarray, times_s: np.ndarray, at_s: np.ndarray) -> np.ndarray:

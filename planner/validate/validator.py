@@ -24,7 +24,7 @@ from planner.hands import Hand
 from planner.kinematics import Coupling
 from planner.types import ObjectConfig
 from planner.validate.contacts import object_contacts
-from planner.validate.placement import place_object
+from planner.kinematics.grasp_placement import place_object
 from planner.validate.precheck import precheck
 from planner.validate.protocol import (
     CONTROL_SPEC,
@@ -33,7 +33,6 @@ from planner.validate.protocol import (
     initial_state,
     layout,
     margin_control,
-    open_posture_deg,
     schedule,
 )
 from planner.validate.report import RunReport, ValidationReport, WaypointContact
@@ -143,7 +142,7 @@ class Validator:
         times_s: each waypoint's time from the start of execution (None: k * settings.step_s);
         finite, times_s[0] >= 0, strictly increasing.
         grasp_type is accepted for the caller's records; the placement rule is geometric
-        (planner/validate/placement.py) and does not need it. ``stop(where)`` is called between
+        (planner/kinematics/grasp_placement.py) and does not need it. ``stop(where)`` is called between
         the phases and rollout chunks, and raises to abandon the run.
         ``threads``: rollout threads for this call (None: the validator's ``workers``).
         """
@@ -212,12 +211,11 @@ class Validator:
         times = self._times(positions.shape[0], times_s)
         scene = self.scene(obj)
         lay = layout(scene.model)
-        held_qpos = joint_ctrl_rad(scene, self._coupling, current)
-        open_deg = open_posture_deg(self.hand.lower_deg, current, self.hand.preshape_kept_motors)
+        open_deg = self.hand.preshape_deg(current)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
         width_m = opposition_width_m(obj)
-        symmetric = obj.shape == "ball" or (obj.shape == "cylinder" and obj.opposition_along_axis)
-        nominal_pose = place_object(scene, held_qpos, open_qpos, width_m, symmetric)
+        # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
+        nominal_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, current, open_deg).position_quat_wxyz
         plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
         nu = scene.model.nu
         perturbations = [perturbation(nominal_pose, settings, seed, r, nu) for r in runs]

@@ -1,0 +1,200 @@
+"""Where a held object sits in the hand, found from the grasp's own finger geometry (Pinocchio + coal).
+
+The one placement the validator (the object's starting pose), the optimiser (the object at the
+plan's ends) and the pre-check use. The recorded postures close 10-56 mm tighter than their
+objects (the position servos squeeze; at the held posture the thumb-opposer pad gap is a median
+25 mm narrower than the object), so the object cannot sit where the held fingertips meet. Instead:
+
+1. At the held posture, the fingers whose last two capsules come within OPPOSING_TOLERANCE_MM of
+   the nearest one to the thumb tip oppose it (one for pinches, two for tripods).
+2. Along the closing path (motors from the pre-shape to the held posture, as the validator
+   closes), the posture where the gap between the thumb's pad and the opposing capsule(s) (centre
+   distance minus two capsule radii) equals the object's width along the opposition axis (a
+   coarse scan, then bisection).
+3. The object's centre starts midway between them there, its x axis along the opposition axis.
+4. Its turn about that axis (for shapes not round about it: boxes, cylinders held across) and its
+   offset from the axis are searched: the candidate that least overlaps the palm and the fingers
+   that do not oppose while the thumb and an opposing finger still reach it at the held posture.
+   Which way a box's other sides lie is the grasp's choice, not a convention of objects.toml.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from planner.kinematics.model import HandKinematics
+from planner.kinematics.placement import frame_along, object_shape
+from planner.kinematics.query import PALM_PART, DistanceQuery
+from planner.types import ObjectConfig
+
+OPPOSING_TOLERANCE_MM = 10.0
+CLOSING_SAMPLES = 41  # coarse scan along the closing path, 2.5 % of the travel apart
+SPAN_TOLERANCE = 1e-3  # bisection stops at this fraction of the closing travel (well under 0.1 mm)
+SHIFTS_MM = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
+N_SHIFT_DIRECTIONS = 8
+SHIFT_PENALTY_PER_MM = 0.05  # prefers the smaller shift when two candidates overlap alike
+N_TURNS = 12  # turns about the opposition axis tried, 15 degrees apart over a half turn
+REACH_PENALTY = 10.0  # per mm the thumb or the nearest opposing finger falls short of the object, held
+
+
+@dataclass(frozen=True, eq=False)
+class GraspPlacement:
+    """The object's body frame in the palm frame (x = the opposition axis), metres."""
+
+    pose: pin.SE3
+    opposing: tuple[str, ...]  # the fingers found opposing the thumb
+    span_fraction: float  # where on the closing path the fingers span the object (0 open, 1 held)
+
+    def shape_pose(self, obj: ObjectConfig) -> pin.SE3:
+        """The coal shape's pose (object_shape's frame inside the body frame)."""
+        return self.pose * object_shape(obj)[1]
+
+    @property
+    def position_quat_wxyz(self) -> np.ndarray:
+        """(7,): position, then the unit quaternion w x y z (MuJoCo's free-joint layout)."""
+        q = pin.Quaternion(self.pose.rotation)
+        return np.concatenate([self.pose.translation, [q.w, q.x, q.y, q.z]])
+
+
+def opposition_width_mm(obj: ObjectConfig) -> float:
+    """The object's extent along the opposition axis (the body frame's x), mm."""
+    g = obj.geometry_mm
+    return float(g[1] if obj.shape == "cylinder" and obj.opposition_along_axis else g[0])
+
+
+def symmetric_about_opposition(obj: ObjectConfig) -> bool:
+    """True when a turn about the opposition axis leaves the shape the same (its turn is not searched)."""
+    return obj.shape == "ball" or (obj.shape == "cylinder" and obj.opposition_along_axis)
+
+
+class _Capsules:
+    """The hand's capsules (segment ends, radius; metres) and fingertips at a posture; one
+    pin.Data / GeometryData reused over the many postures of a placement."""
+
+    def __init__(self, kinematics: HandKinematics) -> None:
+        self._kinematics = kinematics
+        self._data = kinematics.model.createData()
+        self._geometry_data = pin.GeometryData(kinematics.collision_model)
+        self._tip_ids = [kinematics.model.getFrameId(f) for f in kinematics.fingertip_frames]
+        self._capsules = [
+            (g, part, geom.geometry)
+            for g, (part, geom) in enumerate(zip(kinematics.geometry_parts, kinematics.collision_model.geometryObjects))
+            if hasattr(geom.geometry, "halfLength")  # not the palm box
+        ]
+
+    def at(self, motors_deg: np.ndarray) -> tuple[np.ndarray, dict[str, list[tuple[np.ndarray, np.ndarray, float]]]]:
+        """(fingertips (n_tips, 3), per part its capsules' (end, end, radius)) at the posture."""
+        k = self._kinematics
+        pin.forwardKinematics(k.model, self._data, k.configuration(motors_deg))
+        pin.updateFramePlacements(k.model, self._data)
+        pin.updateGeometryPlacements(k.model, self._data, k.collision_model, self._geometry_data)
+        tips = np.array([self._data.oMf[f].translation for f in self._tip_ids])
+        ends: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
+        for g, part, shape in self._capsules:
+            pose = self._geometry_data.oMg[g]
+            axis = pose.rotation[:, 2] * shape.halfLength
+            ends.setdefault(part, []).append((pose.translation - axis, pose.translation + axis, float(shape.radius)))
+        return tips, ends
+
+
+def _closest_on_segment(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = float(np.clip((point - a) @ ab / max(ab @ ab, 1e-18), 0.0, 1.0))
+    return a + t * ab
+
+
+def _thumb_and_closest(capsules: _Capsules, thumb_index: int, others: tuple[str, ...], motors_deg: np.ndarray):
+    """The thumb tip, per other finger the point of its last two capsules closest to it (metres),
+    and the capsules."""
+    tips, ends = capsules.at(motors_deg)
+    tip = tips[thumb_index]
+    closest = {}
+    for finger in others:
+        points = [_closest_on_segment(tip, a, b) for a, b, _ in ends[finger][-2:]]
+        closest[finger] = min(points, key=lambda p: float(np.linalg.norm(p - tip)))
+    return tip, closest, ends
+
+
+def place_object(
+    kinematics: HandKinematics,
+    thumb: str,
+    obj: ObjectConfig,
+    held_deg: npt.ArrayLike,
+    open_deg: npt.ArrayLike,
+) -> GraspPlacement:
+    """The object's pose for the held posture (motors, deg), closing from ``open_deg`` (the
+    pre-shape). ``thumb``: the hand's thumb (Hand.fingers.thumb)."""
+    held = np.asarray(held_deg, dtype=np.float64)
+    opened = np.asarray(open_deg, dtype=np.float64)
+    others = tuple(f for f in kinematics.fingertip_names if f != thumb)
+    capsules = _Capsules(kinematics)
+    thumb_index = kinematics.fingertip_names.index(thumb)
+    tip, closest, _ = _thumb_and_closest(capsules, thumb_index, others, held)
+    distance_mm = {f: float(np.linalg.norm(p - tip)) * 1e3 for f, p in closest.items()}
+    nearest = min(distance_mm.values())
+    opposing = tuple(f for f in others if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+    width_m = opposition_width_mm(obj) * 1e-3
+
+    def gap(fraction: float):
+        posture = opened + fraction * (held - opened)
+        tip, closest, ends = _thumb_and_closest(capsules, thumb_index, opposing, posture)
+        other = np.mean([closest[f] for f in opposing], axis=0)
+        pad_m = 2.0 * ends[thumb][-1][2]
+        return float(np.linalg.norm(other - tip)) - pad_m - width_m, tip, other
+
+    spanning = 0.0
+    if gap(0.0)[0] >= 0.0:
+        for fraction in np.linspace(0.0, 1.0, CLOSING_SAMPLES)[1:]:
+            if gap(float(fraction))[0] < 0.0:
+                low, high = spanning, float(fraction)
+                while high - low > SPAN_TOLERANCE:
+                    middle = 0.5 * (low + high)
+                    low, high = (middle, high) if gap(middle)[0] >= 0.0 else (low, middle)
+                spanning = low
+                break
+            spanning = float(fraction)
+    _, tip, other = gap(spanning)
+    span_posture = opened + spanning * (held - opened)
+    x = (other - tip) / max(float(np.linalg.norm(other - tip)), 1e-9)
+    frame = frame_along(x)
+    centre = 0.5 * (tip + other)
+
+    shape, in_body = object_shape(obj)
+    query = DistanceQuery(kinematics, (), shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+    labels = [label[0] for label in query.pair_labels]
+    bystander = np.array([part == PALM_PART or (part != thumb and part not in opposing) for part in labels])
+    thumb_pairs = np.array([part == thumb for part in labels])
+    opposer_pairs = [np.array([part == f for part in labels]) for f in opposing]
+    postures = np.vstack([span_posture, held])
+    scratch = query.scratch()
+
+    def cost(rotation: np.ndarray, position: np.ndarray) -> float:
+        pose = pin.SE3(rotation, position) * in_body
+        d = query.evaluate(postures, [pose, pose], scratch=scratch, tips=(), tip_jacobians=False).distances_mm
+        # At the span posture the thumb and the opposers are meant to squeeze the object (the
+        # held posture closes tighter than it), so only the bystanders' overlap counts there.
+        overlap = float(np.sum(np.maximum(0.0, -d[0, bystander])))
+        reach = max(0.0, float(d[1, thumb_pairs].min())) + max(0.0, min(float(d[1, m].min()) for m in opposer_pairs))
+        return overlap + REACH_PENALTY * reach
+
+    turns = (0.0,) if symmetric_about_opposition(obj) else tuple(np.arange(N_TURNS) * np.pi / N_TURNS)
+    rotations = [frame @ pin.utils.rotate("x", a) for a in turns]
+    scored = [(cost(r, centre), k) for k, r in enumerate(rotations)]
+    centre_cost, k = min(scored)
+    rotation = rotations[k]
+    if centre_cost == 0.0:  # nothing in the way and both reach it: no shift can do better
+        return GraspPlacement(pin.SE3(rotation, centre), opposing, spanning)
+    best, best_cost = centre, np.inf
+    angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
+    for shift_mm in SHIFTS_MM:
+        for angle in angles if shift_mm else angles[:1]:
+            direction = rotation[:, 1] * np.cos(angle) + rotation[:, 2] * np.sin(angle)
+            candidate = centre + direction * shift_mm * 1e-3
+            candidate_cost = cost(rotation, candidate) + SHIFT_PENALTY_PER_MM * shift_mm
+            if candidate_cost < best_cost - 1e-9:
+                best, best_cost = candidate, candidate_cost
+    return GraspPlacement(pin.SE3(rotation, best), opposing, spanning)
