@@ -1,11 +1,13 @@
 """Serve regrasp plans over gRPC.
 
-    python server.py --hand icub [--port 50051] [--workers 2] [--max-in-flight 16] [--log-json]
+    python server.py --hand icub [--host 127.0.0.1] [--port 50051] [--workers 2] [--max-in-flight 16]
+                     [--tls-cert CERT --tls-key KEY [--tls-client-ca CA]] [--reflection] [--log-json]
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import signal
@@ -14,16 +16,35 @@ import threading
 from pathlib import Path
 
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
-from planner.planning import load_context
-from planner.service.pool import PlanningPool, PoolConfig
-from planner.service.server import create_server
+from planner.service.logs import configure_logging
 
 
-def main(argv: list[str] | None = None) -> int:
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or localhost: reachable from this machine only."""
+    bare = host.strip("[]")
+    if bare == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(bare).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to any interface
+
+
+def grpc_address(host: str, port: int) -> str:
+    bare = host.strip("[]")
+    return f"[{bare}]:{port}" if ":" in bare else f"{bare}:{port}"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The flags, checked: a host beyond loopback needs TLS (exits 2 with the reason otherwise)."""
     parser = argparse.ArgumentParser(description="Regrasp planner gRPC server")
     parser.add_argument("--hand", default="icub")
     parser.add_argument("--port", type=int, default=50051)
-    parser.add_argument("--host", default="[::]")
+    parser.add_argument("--host", default="127.0.0.1", help="interface to listen on; any but loopback needs --tls-cert/--tls-key")
+    parser.add_argument("--tls-cert", type=Path, help="PEM certificate chain of the server")
+    parser.add_argument("--tls-key", type=Path, help="PEM private key of --tls-cert")
+    parser.add_argument("--tls-client-ca", type=Path, help="PEM CA certificates; clients must present a certificate signed by one (mutual TLS)")
+    parser.add_argument("--reflection", action="store_true", help="serve gRPC server reflection (for grpcurl without the .proto)")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
     parser.add_argument("--robots", type=Path, default=DEFAULT_ROBOTS_DIR)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="planning processes (0: in the server's threads)")
@@ -31,17 +52,50 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-threads", type=int, default=2, help="MuJoCo rollout threads per validation")
     parser.add_argument("--fast-lane", type=int, default=1, help="extra processes for LINEAR/JOINT_LINEAR plans without validation (0: none)")
     parser.add_argument("--grace-s", type=float, default=10.0, help="on SIGTERM, how long in-flight requests may run on")
-    parser.add_argument("--log-json", action="store_true", help="one JSON object per log line")
+    parser.add_argument("--log-json", action="store_true", help="everything the server logs as one JSON object per line")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s" if args.log_json else "%(asctime)s %(levelname)s %(name)s %(message)s")
-    log = logging.getLogger("regrasp.server")
+    if (args.tls_cert is None) != (args.tls_key is None):
+        parser.error("--tls-cert and --tls-key go together")
+    if args.tls_client_ca is not None and args.tls_cert is None:
+        parser.error("--tls-client-ca needs --tls-cert and --tls-key")
+    if args.tls_cert is None and not is_loopback(args.host):
+        parser.error(
+            f"--host {args.host} listens beyond this machine: give --tls-cert and --tls-key "
+            "(and --tls-client-ca to require client certificates), or use --host 127.0.0.1"
+        )
+    for flag in ("tls_cert", "tls_key", "tls_client_ca"):
+        path = getattr(args, flag)
+        if path is not None and not path.is_file():
+            parser.error(f"--{flag.replace('_', '-')} {path}: no such file")
+    return args
 
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.log_json:
+        # gRPC's C core writes its own (non-JSON) lines to stderr; the Python side logs instead
+        os.environ.setdefault("GRPC_VERBOSITY", "NONE")
+    configure_logging(args.log_json)
+    log = logging.getLogger("regrasp.server")
+    # Imported after the logging is set up: importing grpc starts its C core.
+    from planner.planning import load_context
+    from planner.service.pool import PlanningPool, PoolConfig
+    from planner.service.server import BindError, Tls, create_server
+
+    tls = None if args.tls_cert is None else Tls.from_files(args.tls_cert, args.tls_key, args.tls_client_ca)
     ctx = load_context(args.hand, args.robots, args.models)
     pool = PlanningPool(
-        PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight, args.sim_threads, args.fast_lane),
+        PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight, args.sim_threads, args.fast_lane, args.log_json),
         ctx,
+        start=False,  # bind first: a busy port fails in a second, not after the workers load
     )
-    running = create_server(ctx, pool, f"{args.host}:{args.port}", log_json=args.log_json)
+    address = grpc_address(args.host, args.port)
+    try:
+        running = create_server(ctx, pool, address, log_json=args.log_json, tls=tls, reflection_on=args.reflection)
+    except BindError as error:
+        log.error("%s", error)
+        return 1
+    pool.start()
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -50,8 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     running.server.start()
-    log.info("serving hand=%s port=%d workers=%d max_in_flight=%d", ctx.hand.name, running.port, args.workers, args.max_in_flight)
-    print(f"listening on port {running.port}", flush=True)
+    log.info(
+        "serving hand=%s address=%s port=%d tls=%s mutual_tls=%s reflection=%s workers=%d max_in_flight=%d",
+        ctx.hand.name, address, running.port, tls is not None, args.tls_client_ca is not None, args.reflection,
+        args.workers, args.max_in_flight,
+    )
+    if not args.log_json:
+        print(f"listening on port {running.port}", flush=True)
     stop.wait()
     log.info("shutting down: health NOT_SERVING, draining in-flight requests (grace %.1f s)", args.grace_s)
     running.stop(args.grace_s)

@@ -2,6 +2,22 @@
 
 from __future__ import annotations
 
+# How much of a client's string an error message or a log line quotes: enough to recognise it,
+# never enough to push a status past what a client accepts (gRPC refuses details past ~8 KB).
+MAX_QUOTED_CHARS = 64
+
+
+def clipped(value: object, limit: int = MAX_QUOTED_CHARS) -> str:
+    """A client's string cut to ``limit`` characters, its full length said when cut."""
+    text = str(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def quoted(value: object, limit: int = MAX_QUOTED_CHARS) -> str:
+    """A client's string as error messages quote it: clipped, then Python-quoted, so control and
+    other non-printable characters are escaped (a newline cannot start a forged log line)."""
+    return repr(clipped(value, limit))
+
 
 class PlanningError(Exception):
     """Base of every error the planning code raises on purpose."""
@@ -34,6 +50,11 @@ class DeadlineExceeded(Stopped):
 
 class Cancelled(Stopped):
     """The client cancelled the call."""
+
+
+class Unavailable(PlanningError):
+    """No worker can run the request now: the worker process running it died (it is being
+    replaced) or the server is shutting down. Plans are pure functions, so retrying is safe."""
 
 
 class Overloaded(PlanningError):

@@ -25,7 +25,7 @@ PINCH = pb.GraspSpec(library_grasp="palmar_pinch")
 def good_request(**overrides) -> pb.PlanRegraspRequest:
     req = pb.PlanRegraspRequest(hand="icub", initial=TRIPOD, target=PINCH, object=pb.ObjectSpec(configuration_id=2))
     for key, value in overrides.items():
-        if isinstance(value, pb.GraspSpec | pb.ObjectSpec):
+        if isinstance(value, pb.GraspSpec | pb.ObjectSpec | pb.OptimiserWeights):
             getattr(req, key).CopyFrom(value)
         else:
             setattr(req, key, value)
@@ -172,10 +172,28 @@ TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
         (good_request(step_s=math.inf), "step_s"),
         (good_request(model="gplvm_sigmoid"), "model"),
         (good_request(planner=42), "planner"),
+        # weights OSQP cannot set up (1e308) and any past the documented bound of 1e6
+        (good_request(planner=pb.OPTIMISED, weights=pb.OptimiserWeights(joint_jump=1e308)), "weights.joint_jump"),
+        (good_request(planner=pb.OPTIMISED, weights=pb.OptimiserWeights(aperture=1.000001e6)), "weights.aperture"),
+        (good_request(planner=pb.OPTIMISED, weights=pb.OptimiserWeights(collision=-1.0)), "weights.collision"),
+        (good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=0.2, material="unobtainium"))), "object.custom.material"),
+        (good_request(validate=True, object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], size_label=0.2, material="steel"))), "object.custom.material"),
     ],
 )
 def test_bad_input_is_invalid_argument_naming_the_field(stub, request_, field):
     _expect_invalid(stub, request_, field)
+
+
+def test_weights_up_to_the_bound_are_solved(stub):
+    bound = pb.OptimiserWeights(joint_jump=1e6, max_jump=1e6, aperture=1e6, prior=1e6, collision=1e6)
+    response = stub.PlanRegrasp(good_request(planner=pb.OPTIMISED, weights=bound), timeout=30)
+    assert len(response.waypoints) == 11 and response.solver.status != "failed"
+
+
+def test_an_unknown_material_lists_the_hands_materials(stub):
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(good_request(object=pb.ObjectSpec(custom=pb.CustomObject(shape=pb.BALL, dimensions_mm=[50.0], material="steel"))), timeout=10)
+    assert info.value.details() == "object.custom.material: unknown material 'steel'; valid: sponge, rubber, wood, metal"
 
 
 def test_step_s_out_of_range_says_the_accepted_range(stub):
@@ -213,12 +231,33 @@ def test_server_stays_healthy_after_bad_input(stub, channel):
     assert len(stub.PlanRegrasp(good_request(), timeout=10).waypoints) == 11
 
 
-def test_reflection_lists_the_service(channel):
+def _listed_services(channel) -> set[str]:
     from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
     stub = reflection_pb2_grpc.ServerReflectionStub(channel)
     responses = stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=5)
-    names = {s.name for r in responses for s in r.list_services_response.service}
+    return {s.name for r in responses for s in r.list_services_response.service}
+
+
+def test_reflection_is_off_unless_asked_for(channel):
+    with pytest.raises(grpc.RpcError) as info:
+        _listed_services(channel)
+    assert info.value.code() == grpc.StatusCode.UNIMPLEMENTED
+
+
+def test_reflection_lists_the_service_when_turned_on(ctx):
+    from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
+    from planner.service.pool import PlanningPool, PoolConfig
+    from planner.service.server import create_server
+
+    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=0, max_in_flight=2), ctx)
+    running = create_server(ctx, pool, "127.0.0.1:0", reflection_on=True)
+    running.server.start()
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{running.port}") as ch:
+            names = _listed_services(ch)
+    finally:
+        running.stop(0)
     assert "regrasp.v1.RegraspPlanner" in names and "grpc.health.v1.Health" in names
 
 

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
-from planner.errors import InvalidRequest
+from planner.errors import InvalidRequest, quoted
 from planner.optimise import OptimiserWeights
 from planner.optimise.config import METHODS
 from planner.planning.context import HandContext
@@ -27,6 +29,7 @@ from planner.types import (
     ValidateRequest,
     frozen_array,
 )
+from planner.validate.settings import load_materials  # plain TOML reading: no MuJoCo
 
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
@@ -63,6 +66,20 @@ def _finite(value: float) -> bool:
     return math.isfinite(value)
 
 
+@lru_cache(maxsize=8)
+def _material_names(path: Path) -> tuple[str, ...]:
+    """The materials a hand folder's materials.toml defines (read once per file)."""
+    return tuple(load_materials(path)) if path.is_file() else ()
+
+
+def check_material(material: str, field: str, ctx: HandContext) -> None:
+    """A custom object's material among the hand's (robots/<hand>/materials.toml); "" means the
+    validator's default. Checked here, where the field's proto name is known."""
+    names = _material_names(ctx.hand.folder / "materials.toml")
+    if material and names and material not in names:
+        raise InvalidRequest(field, f"unknown material {quoted(material)}; valid: {', '.join(names)}")
+
+
 def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
     hand = ctx.hand
     if spec is None:
@@ -71,7 +88,7 @@ def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
         return hand.configuration(spec.configuration_id, "object.configuration_id")
     if isinstance(spec, CustomObject):
         if spec.shape not in hand.shapes:
-            raise InvalidRequest("object.custom.shape", f"unknown shape {spec.shape!r}; valid: {', '.join(hand.shapes)}")
+            raise InvalidRequest("object.custom.shape", f"unknown shape {quoted(spec.shape)}; valid: {', '.join(hand.shapes)}")
         if not spec.dimensions_mm or not all(_finite(d) and d > 0 for d in spec.dimensions_mm):
             raise InvalidRequest("object.custom.dimensions_mm", "need one or more finite, positive lengths in mm")
         lo, hi = hand.size_label_range
@@ -85,6 +102,7 @@ def resolve_object(spec: object, ctx: HandContext) -> ObjectConfig:
                 "object.custom.dimensions_mm",
                 f"a {spec.shape} needs {want} values (ball: diameter; cylinder: diameter, length; box: x along the opposition, y, z)",
             )
+        check_material(spec.material, "object.custom.material", ctx)
         # A custom cylinder is grasped across its diameter; x of the box is the opposition axis.
         width = spec.opposition_width_mm or spec.dimensions_mm[0]
         return ObjectConfig(
@@ -178,7 +196,10 @@ def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: Ha
         raise InvalidRequest(field, "required: give joints or library_grasp")
     if isinstance(spec, LibraryGrasp):
         name_field = f"{field}.library_grasp"
-        hand.grasp_type_id(spec.grasp_type, name_field)
+        if spec.grasp_type not in hand.grasp_types.values():
+            raise InvalidRequest(
+                name_field, f"unknown grasp type {quoted(spec.grasp_type)}; valid: {', '.join(hand.grasp_types.values())}"
+            )
         if obj.id == 0:
             raise InvalidRequest(name_field, "library grasps need object.configuration_id (a custom object has none)")
         return ctx.library.lookup(obj.id, spec.grasp_type, name_field).positions_deg
@@ -190,13 +211,13 @@ def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: Ha
 def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     hand = ctx.hand
     if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {hand.name!r}")
+        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {hand.name!r}")
     if request.steps < 0 or request.steps > MAX_STEPS:
         raise InvalidRequest("steps", f"{request.steps} is outside [0, {MAX_STEPS}] (0 means {DEFAULT_STEPS})")
     steps = request.steps or DEFAULT_STEPS
     model = request.model or "cvae"
     if model not in ctx.synergies:
-        raise InvalidRequest("model", f"unknown model {model!r}; valid: {', '.join(ctx.synergies)}")
+        raise InvalidRequest("model", f"unknown model {quoted(model)}; valid: {', '.join(ctx.synergies)}")
     obj = resolve_object(request.object, ctx)
     if request.validate:
         check_simulatable(request.object, obj, ctx)
@@ -226,7 +247,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     if request.planner == PlannerKind.OPTIMISED:
         weights = (request.weights or OptimiserWeights()).validated("weights")
         if request.solver not in METHODS:
-            raise InvalidRequest("solver", f"unknown solver {request.solver!r}; valid: {', '.join(METHODS)}")
+            raise InvalidRequest("solver", f"unknown solver {quoted(request.solver)}; valid: {', '.join(METHODS)}")
     runs = check_runs(request.runs, ctx)
     times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
     return ResolvedRequest(
@@ -263,7 +284,7 @@ class ResolvedValidation:
 def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
     hand = ctx.hand
     if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {hand.name!r}")
+        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {hand.name!r}")
     obj = resolve_object(request.object, ctx)
     check_simulatable(request.object, obj, ctx)
     if not request.waypoints:

@@ -6,6 +6,7 @@ hides gRPC, raising ServiceError for a failed call, and names the message types 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 
 import grpc
@@ -20,6 +21,19 @@ PlanRegraspResponse = pb.PlanRegraspResponse
 
 # By planner name as PlannerKind spells it ("linear", "optimised", "joint_linear").
 PLANNERS = {kind.value: value for kind, value in PLANNER_TO_PB.items()}
+
+# UNAVAILABLE: no server answered yet, or the worker process running the call died and is being
+# replaced. Every rpc is a pure function of its request, so gRPC may send it again (each try
+# within the call's one deadline).
+RETRY_UNAVAILABLE = json.dumps({
+    "methodConfig": [{
+        "name": [{"service": pb.DESCRIPTOR.services_by_name["RegraspPlanner"].full_name}],
+        "retryPolicy": {
+            "maxAttempts": 3, "initialBackoff": "0.2s", "maxBackoff": "2s", "backoffMultiplier": 2,
+            "retryableStatusCodes": ["UNAVAILABLE"],
+        },
+    }]
+})
 
 
 class ServiceError(Exception):
@@ -45,7 +59,7 @@ def grasp_spec(grasp: str | Sequence[float]) -> pb.GraspSpec:
 
 class RegraspClient:
     def __init__(self, address: str = "localhost:50051", timeout_s: float = 30.0) -> None:
-        self._channel = grpc.insecure_channel(address)
+        self._channel = grpc.insecure_channel(address, options=[("grpc.service_config", RETRY_UNAVAILABLE)])
         self._stub = pb_grpc.RegraspPlannerStub(self._channel)
         self._timeout_s = timeout_s
 

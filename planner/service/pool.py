@@ -4,22 +4,38 @@ instead of queueing on one interpreter's GIL.
 The front process (gRPC threads) admits at most ``max_in_flight`` requests; one more is refused
 at once (Overloaded -> RESOURCE_EXHAUSTED) rather than queued without bound. Each admitted
 request holds a slot in a shared byte array through which the front tells the worker it was
-cancelled; the deadline travels with the request. No grpc here.
+cancelled; the deadline travels with the request. The front supervises the workers: one that
+dies (killed, out of memory, a crash in native code) is replaced, and only the request it was
+running fails (Unavailable -> UNAVAILABLE). No grpc here.
 """
 
 from __future__ import annotations
 
+import atexit
+import logging
 import multiprocessing
 import os
+import signal
 import threading
-from concurrent.futures import Future, ProcessPoolExecutor
+import time
+import traceback
+import weakref
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
-from planner.errors import Overloaded
+from planner.errors import Overloaded, Unavailable
 from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
+from planner.service.logs import configure_logging
 from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest, ValidateRequest
+
+log = logging.getLogger("regrasp.pool")
+
+# The lanes: MAIN workers run any request, FAST ones the cheap requests (is_cheap).
+MAIN, FAST = "main", "fast"
 
 # What a worker can be asked to do, by request type: the pure functions of planner.planning.
 JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
@@ -40,10 +56,11 @@ class PoolConfig:
     # A separate process for cheap requests (LINEAR / JOINT_LINEAR without validation, ~1 ms), so
     # they never queue behind validations in the FIFO of the main workers. 0 disables it.
     fast_lane_workers: int = 1
+    log_json: bool = False  # the workers' own log lines (a crash while loading) as JSON, like the server's
 
 
-# Per-process state of a worker, set once by the pool initializer: the standard pattern for
-# ProcessPoolExecutor, since the loaded models and shared flags cannot travel with each task.
+# Per-process state of a worker, set once when it starts (_worker_main): the loaded models and
+# the shared flags cannot travel with each task.
 _worker_ctx: HandContext | None = None
 _worker_flags = None
 
@@ -68,8 +85,42 @@ def _warm_up_planners(ctx: HandContext, fast_lane: bool = False) -> None:
     plan_regrasp(request, ctx)
 
 
-def _warm_up() -> int:
-    return os.getpid()
+class RemoteTraceback(Exception):
+    """A worker's traceback, chained as the cause of the exception it sent back."""
+
+    def __str__(self) -> str:
+        return "\n" + self.args[0]
+
+
+def _worker_main(config: PoolConfig, flags, fast_lane: bool, conn) -> None:
+    """A worker process: load the models, say ready, then run one task at a time from ``conn``
+    and send back (ok, result or exception, traceback text) until told to stop (None)."""
+    # Ctrl-C in a terminal reaches the whole process group: the front decides when workers stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    configure_logging(config.log_json)
+    try:
+        _init_worker(config, flags, fast_lane)
+    except Exception:
+        logging.getLogger("regrasp.pool").exception("worker failed to load the models")
+        raise SystemExit(1) from None
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return  # the front is gone
+        if task is None:
+            return
+        # Received: from here a death fails this request; before it the front re-queues it.
+        conn.send(("started",))
+        try:
+            outcome = (True, _run_in_worker(*task), "")
+        except Exception as error:
+            outcome = (False, error, traceback.format_exc())
+        try:
+            conn.send(outcome)
+        except Exception as error:  # a result or an exception that does not pickle
+            conn.send((False, RuntimeError(f"unpicklable outcome: {type(error).__name__}: {error}"), outcome[2]))
 
 
 def _run_in_worker(
@@ -115,40 +166,262 @@ class Admission:
                 self._pool._release(self.slot, self.heavy)
 
 
+@dataclass
+class _Task:
+    request: RegraspRequest | ValidateRequest
+    deadline_monotonic_s: float | None
+    slot: int
+    sim_threads: int
+    future: Future
+    started: bool = False  # the worker said it received it
+
+
+class _Worker:
+    """One worker process, the front's end of its pipe, and the task it runs (None: idle)."""
+
+    def __init__(self, lane: str, process, conn) -> None:
+        self.lane = lane  # MAIN or FAST
+        self.process = process
+        self.conn = conn
+        self.loaded = False  # it said ready: its models are loaded
+        self.broken = False  # a send to it failed: dead, though its reader may not know yet
+        self.task: _Task | None = None
+
+    @property
+    def ready(self) -> bool:
+        """Takes tasks."""
+        return self.loaded and not self.broken
+
+
+def _exit_reason(exitcode: int | None) -> str:
+    if exitcode is None:
+        return "its pipe closed"
+    if exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit code {exitcode}"
+
+
+def _close_at_exit(pool_ref: "weakref.ref[PlanningPool]") -> None:
+    pool = pool_ref()
+    if pool is not None:
+        with pool._lock:
+            pool._closed = True
+
+
 class PlanningPool:
-    def __init__(self, config: PoolConfig, ctx: HandContext | None = None) -> None:
+    """Worker processes under supervision, in two lanes: MAIN runs every request, FAST (if
+    configured) the cheap ones. A worker that dies is replaced; the request it was running fails
+    with Unavailable (UNAVAILABLE: retry), queued ones wait for a worker. While the fast lane has
+    no worker, cheap requests run in the main lane. ``serving`` is False only while the main lane
+    has no worker that can take a request; listeners hear each change (the server's health)."""
+
+    def __init__(self, config: PoolConfig, ctx: HandContext | None = None, start: bool = True) -> None:
         self.config = config
-        mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
-        self._flags = mp.RawArray("b", config.max_in_flight)
+        self._mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
+        self._flags = self._mp.RawArray("b", config.max_in_flight)
         self._free = list(range(config.max_in_flight))
         self._heavy_in_flight = 0
         self._lock = threading.Lock()
-        self._executor: ProcessPoolExecutor | None = None
-        self._fast: ProcessPoolExecutor | None = None
+        self._changed = threading.Condition(self._lock)  # a worker became ready or died
+        self._workers: list[_Worker] = []
+        self._queues: dict[str, deque[_Task]] = {MAIN: deque(), FAST: deque()}
+        self._early_deaths = {MAIN: 0, FAST: 0}  # deaths in a row before ready, per lane (backoff)
+        self._listeners: list[Callable[[bool], None]] = []
+        self._notifying = threading.Lock()
+        self._started = False
+        self._closed = False
+        self._start_error: str | None = None
         self._local_ctx = ctx
-        if config.workers > 0:
-            self._executor = self._start(mp, config.workers, fast_lane=False)
-            if config.fast_lane_workers > 0:
-                self._fast = self._start(mp, config.fast_lane_workers, fast_lane=True)
-            self.worker_pids = tuple(
-                sorted(self._pids(self._executor, config.workers) | self._pids(self._fast, config.fast_lane_workers))
-            )
-        else:
-            if self._local_ctx is None:
-                self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
-            self.worker_pids = (os.getpid(),)
+        # At interpreter exit multiprocessing terminates the workers: not a death to repair.
+        atexit.register(_close_at_exit, weakref.ref(self))
+        if config.workers == 0 and self._local_ctx is None:
+            self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
+        if start:
+            self.start()
 
-    def _start(self, mp, workers: int, fast_lane: bool) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            workers, mp_context=mp, initializer=_init_worker, initargs=(self.config, self._flags, fast_lane)
+    # -- processes -------------------------------------------------------------------------
+
+    def start(self, timeout_s: float = 300.0) -> None:
+        """Start every worker and wait until each has loaded its models (so no request pays for
+        that); RuntimeError if one dies on the way or they are not ready in ``timeout_s``."""
+        if self.config.workers == 0 or self._started:
+            self._started = True
+            return
+        for lane, count in ((MAIN, self.config.workers), (FAST, self.config.fast_lane_workers)):
+            for _ in range(count):
+                self._spawn(lane)
+        give_up = time.monotonic() + timeout_s
+        with self._changed:
+            while self._start_error is None and not all(w.ready for w in self._workers):
+                left = give_up - time.monotonic()
+                if left <= 0:
+                    self._start_error = f"workers not ready within {timeout_s} s"
+                    break
+                self._changed.wait(left)
+            error = self._start_error
+            self._started = error is None
+        if error is not None:
+            self.shutdown()
+            raise RuntimeError(f"planning workers failed to start: {error}")
+        self._notify()
+
+    def _spawn(self, lane: str) -> None:
+        front, back = self._mp.Pipe(duplex=True)
+        process = self._mp.Process(
+            target=_worker_main, args=(self.config, self._flags, lane == FAST, back), name=f"regrasp-{lane}", daemon=True
         )
+        process.start()
+        back.close()  # the worker's end lives in the worker: its death then closes the pipe here
+        worker = _Worker(lane, process, front)
+        with self._lock:
+            self._workers.append(worker)
+        threading.Thread(target=self._read, args=(worker,), name=f"pool-{lane}-{process.pid}", daemon=True).start()
 
-    @staticmethod
-    def _pids(executor: ProcessPoolExecutor | None, workers: int) -> set[int]:
-        """Start every worker and load its models now, not in the first requests."""
-        if executor is None:
-            return set()
-        return {f.result() for f in [executor.submit(_warm_up) for _ in range(4 * workers)]}
+    def _read(self, worker: _Worker) -> None:
+        """The worker's messages, in one thread per worker, until its pipe closes."""
+        try:
+            worker.conn.recv()  # ("ready", pid) once its models are loaded
+            with self._changed:
+                worker.loaded = True
+                self._early_deaths[worker.lane] = 0
+                self._dispatch(worker.lane)
+                self._changed.notify_all()
+            self._notify()
+            while True:
+                message = worker.conn.recv()
+                if len(message) == 1:  # ("started",)
+                    with self._lock:
+                        if worker.task is not None:
+                            worker.task.started = True
+                    continue
+                ok, value, remote_traceback = message
+                with self._lock:
+                    task, worker.task = worker.task, None
+                    self._dispatch(worker.lane)
+                if task is not None and not task.future.done():
+                    if ok:
+                        task.future.set_result(value)
+                    else:
+                        if remote_traceback:
+                            value.__cause__ = RemoteTraceback(remote_traceback)
+                        task.future.set_exception(value)
+        except (EOFError, OSError):
+            pass  # the worker exited: its end of the pipe closed
+        except Exception:  # a message that does not unpickle here: treat the worker as lost
+            log.exception("%s worker %d sent a message the front cannot read; replacing it", worker.lane, worker.process.pid)
+            worker.process.kill()
+        self._on_exit(worker)
+
+    def _on_exit(self, worker: _Worker) -> None:
+        worker.process.join(timeout=10)
+        reason = _exit_reason(worker.process.exitcode)
+        worker.conn.close()
+        with self._changed:
+            self._workers.remove(worker)
+            task, worker.task = worker.task, None
+            if task is not None and not task.started and not self._closed:
+                # it died before reading the task (killed just as it was sent): run it elsewhere
+                self._queues[worker.lane].appendleft(task)
+                task = None
+            was_ready, closed = worker.loaded, self._closed
+            if not was_ready and not self._started and self._start_error is None:
+                self._start_error = f"a {worker.lane} worker exited while loading ({reason})"
+            if not was_ready:
+                self._early_deaths[worker.lane] += 1
+            if worker.lane == FAST and not any(w.ready for w in self._workers if w.lane == FAST):
+                # cheap requests waiting for the fast lane go to the main one meanwhile
+                self._queues[MAIN].extend(self._queues[FAST])
+                self._queues[FAST].clear()
+            for lane in (MAIN, FAST):
+                self._dispatch(lane)
+            self._changed.notify_all()
+            delay_s = min(30.0, 0.5 * 2 ** self._early_deaths[worker.lane]) if not was_ready else 0.0
+            replace = self._started and not closed
+        if task is not None and not task.future.done():
+            task.future.set_exception(Unavailable(
+                f"the worker process running this request exited ({reason}); it is being replaced: retry"
+            ))
+        if closed:
+            return
+        log.warning(
+            "%s worker %d exited (%s)%s; starting a replacement", worker.lane, worker.process.pid, reason,
+            "; its request was answered UNAVAILABLE" if task is not None else "",
+        )
+        self._notify()
+        if replace:
+            if delay_s:
+                time.sleep(delay_s)  # a worker that dies while loading would otherwise respawn in a loop
+            with self._lock:
+                if self._closed:
+                    return
+            self._spawn(worker.lane)
+
+    def _dispatch(self, lane: str) -> None:
+        """Hand queued tasks of ``lane`` to its idle ready workers. Call with the lock held."""
+        queue = self._queues[lane]
+        for worker in self._workers:
+            if not queue:
+                return
+            if worker.lane == lane and worker.ready and worker.task is None:
+                task = queue.popleft()
+                try:
+                    worker.conn.send((task.request, task.deadline_monotonic_s, task.slot, task.sim_threads))
+                except (OSError, ValueError):
+                    # It died and its reader has not seen it yet; the task never reached it, so it
+                    # waits for another worker instead of failing.
+                    worker.broken = True
+                    queue.appendleft(task)
+                    continue
+                worker.task = task
+
+    # -- health ------------------------------------------------------------------------------
+
+    @property
+    def serving(self) -> bool:
+        """Whether a request of every kind can run now (cheap ones fall back to the main lane)."""
+        if self.config.workers == 0:
+            return True
+        with self._lock:
+            return self._started and not self._closed and any(w.ready for w in self._workers if w.lane == MAIN)
+
+    def add_listener(self, listener: Callable[[bool], None]) -> None:
+        """Call ``listener(serving)`` now and after every worker start or death."""
+        with self._notifying:
+            with self._lock:
+                self._listeners.append(listener)
+            listener(self.serving)
+
+    def _notify(self) -> None:
+        # One notification at a time, each reading the state when it runs: the last one told is
+        # the current state, whichever thread's change came last.
+        with self._notifying:
+            serving = self.serving
+            with self._lock:
+                listeners = list(self._listeners)
+            for listener in listeners:
+                listener(serving)
+
+    def pids(self, lane: str | None = None) -> tuple[int, ...]:
+        """Process ids of the ready workers (of one lane: MAIN or FAST), sorted."""
+        if self.config.workers == 0:
+            return (os.getpid(),)
+        with self._lock:
+            return tuple(sorted(w.process.pid for w in self._workers if w.ready and lane in (None, w.lane)))
+
+    @property
+    def worker_pids(self) -> tuple[int, ...]:
+        return self.pids()
+
+    @property
+    def busy_pids(self) -> tuple[int, ...]:
+        """Process ids of the workers running a request now."""
+        with self._lock:
+            return tuple(sorted(w.process.pid for w in self._workers if w.task is not None))
+
+    # -- requests ----------------------------------------------------------------------------
 
     def admit(self) -> Admission:
         with self._lock:
@@ -177,19 +450,46 @@ class PlanningPool:
                 self._heavy_in_flight += 1
             alone = self._heavy_in_flight <= 1
         sim_threads = self.config.sim_threads if alone else 1
-        if self._executor is None:
-            future: Future = Future()
+        future: Future = Future()
+        if self.config.workers == 0:
             flags, slot = self._flags, admission.slot
             stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
             try:
                 future.set_result(JOBS[type(request)](request, self._local_ctx, stop, sim_threads))
-            except BaseException as error:  # handed to the caller through the future, as the pool does
+            except BaseException as error:  # handed to the caller through the future, as a worker's is
                 future.set_exception(error)
             return future
-        executor = self._fast if self._fast is not None and cheap else self._executor
-        return executor.submit(_run_in_worker, request, deadline_monotonic_s, admission.slot, sim_threads)
+        task = _Task(request, deadline_monotonic_s, admission.slot, sim_threads, future)
+        with self._lock:
+            if self._closed:
+                raise Unavailable("the server is shutting down")
+            fast_ready = any(w.ready and w.lane == FAST for w in self._workers)
+            lane = FAST if cheap and fast_ready else MAIN
+            self._queues[lane].append(task)
+            self._dispatch(lane)
+        return future
 
-    def shutdown(self) -> None:
-        for executor in (self._executor, self._fast):
-            if executor is not None:
-                executor.shutdown(wait=True, cancel_futures=True)
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        """Stop the workers once their current request is done (after ``timeout_s``: terminate);
+        queued requests fail with Unavailable."""
+        with self._lock:
+            self._closed = True
+            queued = [t for q in self._queues.values() for t in q]
+            for q in self._queues.values():
+                q.clear()
+            workers = list(self._workers)
+            for worker in workers:
+                try:
+                    worker.conn.send(None)
+                except (OSError, ValueError):
+                    pass
+        for task in queued:
+            if not task.future.done():
+                task.future.set_exception(Unavailable("the server is shutting down"))
+        give_up = time.monotonic() + timeout_s
+        for worker in workers:
+            worker.process.join(max(0.0, give_up - time.monotonic()))
+            if worker.process.is_alive():
+                worker.process.terminate()
+                worker.process.join(5)
+        self._notify()

@@ -9,7 +9,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 
 import grpc
 
-from planner.errors import DeadlineExceeded, InvalidRequest, PlanningError
+from planner.errors import MAX_QUOTED_CHARS, DeadlineExceeded, InvalidRequest, PlanningError, clipped, quoted
 from planner.planning import HandContext
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
@@ -28,17 +28,39 @@ MAX_REQUEST_S = 120.0
 RESULT_SLACK_S = 2.0
 
 
+# A status's details past ~8 KB make the client reject the whole status: a safety net behind
+# planner.errors.quoted, which already cuts the client's strings that messages quote.
+MAX_DETAILS_CHARS = 1000
+
+
+def _details(error: Exception) -> str:
+    text = str(error)
+    return text if len(text) <= MAX_DETAILS_CHARS else text[:MAX_DETAILS_CHARS] + "..."
+
+
+def log_value(value: object) -> str:
+    """A value for a key=value line: as is when it is a plain token, else clipped and quoted as
+    logfmt does (a JSON string: control characters and non-ASCII escaped), so spaces, "=" or a
+    newline in a client's string cannot forge a field or a line."""
+    text = str(value)
+    if text and len(text) <= MAX_QUOTED_CHARS and all(c.isascii() and c.isprintable() and not c.isspace() and c not in "='\"\\" for c in text):
+        return text
+    return json.dumps(clipped(text))
+
+
 class RequestLog:
-    """One structured line per request: key=value by default, JSON with --log-json."""
+    """One structured line per request: key=value by default (client strings quoted and cut,
+    log_value), with --log-json the fields of one JSON object (planner.service.logs)."""
 
     def __init__(self, as_json: bool) -> None:
         self.as_json = as_json
 
     def emit(self, **fields: object) -> None:
         if self.as_json:
-            log.info(json.dumps(fields, sort_keys=False))
+            # JSON escapes control characters itself; a long client string is only cut
+            log.info("request", extra={"fields": {k: clipped(v) if isinstance(v, str) else v for k, v in fields.items()}})
         else:
-            log.info(" ".join(f"{k}={v}" for k, v in fields.items()))
+            log.info(" ".join(f"{k}={log_value(v)}" for k, v in fields.items()))
 
 
 def _planner_name(value: int) -> str:
@@ -74,7 +96,7 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
             return convert_out(self._run(convert_in(request), context))
         except PlanningError as error:
             code = status_for(error)
-            context.abort(code, str(error))
+            context.abort(code, _details(error))
         except Exception:
             code = grpc.StatusCode.INTERNAL
             log.exception("%s failed", rpc)
@@ -98,9 +120,9 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
         code = grpc.StatusCode.OK
         try:
             if request.hand != self._ctx.hand.name:
-                error = InvalidRequest("hand", f"unknown hand {request.hand!r}; this server plans for {self._ctx.hand.name!r}")
+                error = InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {self._ctx.hand.name!r}")
                 code = status_for(error)
-                context.abort(code, str(error))
+                context.abort(code, _details(error))
             return convert.hand_description_to_pb(self._ctx, SERVED_PLANNERS)
         finally:
             self._log.emit(rpc="DescribeHand", hand=request.hand, status=code.name, ms=round((time.perf_counter() - started) * 1e3, 2))

@@ -11,6 +11,7 @@ from planner.errors import (
     ModelNotFound,
     Overloaded,
     PlanningError,
+    Unavailable,
 )
 
 STATUS_OF: tuple[tuple[type[Exception], grpc.StatusCode], ...] = (
@@ -19,6 +20,7 @@ STATUS_OF: tuple[tuple[type[Exception], grpc.StatusCode], ...] = (
     (DeadlineExceeded, grpc.StatusCode.DEADLINE_EXCEEDED),
     (Cancelled, grpc.StatusCode.CANCELLED),
     (Overloaded, grpc.StatusCode.RESOURCE_EXHAUSTED),
+    (Unavailable, grpc.StatusCode.UNAVAILABLE),
     (PlanningError, grpc.StatusCode.INTERNAL),
 )
 
