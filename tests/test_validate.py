@@ -248,3 +248,25 @@ def test_the_ball_sits_between_the_thumb_and_the_opposing_finger_where_the_closi
     assert abs(distances[hand.fingers.thumb]) <= 1.0, distances
     assert min(abs(distances[f]) for f in placement.opposing) <= 1.0, distances
     assert min(distances.values()) >= -2.0, distances
+
+
+def test_caches_of_custom_objects_stay_bounded(validator, hand, tripod_on_ball_deg):
+    from planner.kinematics.query import MAX_QUERIES, QueryCache
+    from planner.kinematics.placement import object_shape
+    from planner.types import ObjectConfig
+    from planner.validate.validator import MAX_CUSTOM_SCENES
+
+    balls = [
+        ObjectConfig(0, "custom", "ball", (40.0 + k,), "wood", 40.0 + k, 0.0, False, geometry_mm=(40.0 + k,))
+        for k in range(MAX_CUSTOM_SCENES + 4)
+    ]
+    for ball in balls:
+        validator.scene(ball)
+    assert validator.n_custom_scenes == MAX_CUSTOM_SCENES
+    assert validator.scene(balls[-1]) is validator.scene(balls[-1])  # the recent ones are kept
+    assert validator.scene(hand.configurations[MEDIUM_BALL]) is validator.scene(hand.configurations[MEDIUM_BALL])
+    cache = QueryCache()
+    for k in range(MAX_QUERIES + 10):
+        ball = ObjectConfig(0, "custom", "ball", (30.0 + k,), "wood", 30.0 + k, 0.0, False, geometry_mm=(30.0 + k,))
+        cache.get(hand.kinematics, (), ("ball", (30.0 + k,)), lambda ball=ball: object_shape(ball)[0])
+    assert len(cache) == MAX_QUERIES

@@ -20,6 +20,7 @@ from __future__ import annotations
 import itertools
 import threading
 import weakref
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -226,16 +227,26 @@ class DistanceQuery:
         return distances[:, columns].min(axis=1)
 
 
+# Queries kept, least recently used dropped first: the data set's 20 objects and the optimiser's
+# and pre-check's pair sets take about 45; clients' custom objects (any dimensions) must not grow
+# the cache without bound.
+MAX_QUERIES = 64
+
+
 class QueryCache:
-    """DistanceQuery per (hand kinematics, finger pairs, object shape key).
+    """DistanceQuery per (hand kinematics, finger pairs, object shape key), at most MAX_QUERIES.
 
     Copying the collision model and registering ~80 pairs costs about a millisecond, so it is
     done once per object shape, not per request. Entries go with their HandKinematics.
     """
 
-    def __init__(self) -> None:
-        self._entries: dict[tuple, DistanceQuery] = {}
+    def __init__(self, max_entries: int = MAX_QUERIES) -> None:
+        self._entries: OrderedDict[tuple, DistanceQuery] = OrderedDict()
+        self._max_entries = max_entries
         self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._entries)
 
     def get(
         self,
@@ -248,12 +259,16 @@ class QueryCache:
         key = (id(kinematics), tuple(tuple(p) for p in finger_pairs), shape_key)
         with self._lock:
             query = self._entries.get(key)
-            if query is None:
-                geometry = make_shape() if shape_key is not None else None
-                query = DistanceQuery(kinematics, key[1], geometry)
-                if not any(k[0] == key[0] for k in self._entries):
-                    weakref.finalize(kinematics, self._drop, key[0])
-                self._entries[key] = query
+            if query is not None:
+                self._entries.move_to_end(key)
+                return query
+            geometry = make_shape() if shape_key is not None else None
+            query = DistanceQuery(kinematics, key[1], geometry)
+            if not any(k[0] == key[0] for k in self._entries):
+                weakref.finalize(kinematics, self._drop, key[0])
+            self._entries[key] = query
+            while len(self._entries) > self._max_entries:
+                self._entries.popitem(last=False)
             return query
 
     def _drop(self, kinematics_id: int) -> None:

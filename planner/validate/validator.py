@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -90,6 +91,15 @@ class Simulation:
     opposition_width_mm: float
 
 
+# Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
+# dropped first; the data set's objects are always kept.
+MAX_CUSTOM_SCENES = 16
+
+
+def _scene_key(obj: ObjectConfig) -> tuple:
+    return (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis, obj.material)
+
+
 # 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine.
 ROLLOUT_CHUNK_STEPS = 1000
 
@@ -106,22 +116,37 @@ class Validator:
         self._coupling = Coupling.from_toml(hand.hand_toml)
         self._materials = load_materials(hand.folder / "materials.toml")
         self._scene_xml = str(hand.folder / "scene.xml")
-        self._scenes: dict[tuple, SceneModel] = {}
+        self._scenes: dict[tuple, SceneModel] = {}  # the data set's objects, kept
+        self._custom_scenes: OrderedDict[tuple, SceneModel] = OrderedDict()  # clients' objects, LRU
         self._lock = threading.Lock()
         for obj in hand.configurations.values():  # every data-set object, compiled now
-            self.scene(obj)
+            key = _scene_key(obj)
+            self._scenes[key] = self._build(obj)
 
     def scene(self, obj: ObjectConfig) -> SceneModel:
         """The compiled scene for ``obj``, built on first use and cached by shape, size and material."""
-        key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis, obj.material)
+        key = _scene_key(obj)
         with self._lock:
-            cached = self._scenes.get(key)
-        if cached is not None:
-            return cached
+            cached = self._scenes.get(key) or self._custom_scenes.get(key)
+            if cached is not None:
+                if key in self._custom_scenes:
+                    self._custom_scenes.move_to_end(key)
+                return cached
+        built = self._build(obj)
+        with self._lock:
+            scene = self._custom_scenes.setdefault(key, built)
+            while len(self._custom_scenes) > MAX_CUSTOM_SCENES:
+                self._custom_scenes.popitem(last=False)
+            return scene
+
+    @property
+    def n_custom_scenes(self) -> int:
+        return len(self._custom_scenes)
+
+    def _build(self, obj: ObjectConfig) -> SceneModel:
         built = build_scene(self._scene_xml, obj, material_of(obj, self._materials), self._coupling, self.hand.fingers)
         built.model.opt.timestep = self.settings.timestep_s
-        with self._lock:
-            return self._scenes.setdefault(key, built)
+        return built
 
     def validate(
         self,
