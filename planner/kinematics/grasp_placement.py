@@ -27,8 +27,8 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from planner.kinematics.model import HandKinematics
-from planner.kinematics.placement import frame_along, object_shape
-from planner.kinematics.query import PALM_PART, DistanceQuery
+from planner.kinematics.placement import frame_along, object_shape, shape_key
+from planner.kinematics.query import PALM_PART
 from planner.types import ObjectConfig
 
 OPPOSING_TOLERANCE_MM = 10.0
@@ -164,7 +164,8 @@ def place_object(
     centre = 0.5 * (tip + other)
 
     shape, in_body = object_shape(obj)
-    query = DistanceQuery(kinematics, (), shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+    # cached per shape: building a query copies the collision model (about a millisecond)
+    query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
     labels = [label[0] for label in query.pair_labels]
     bystander = np.array([part == PALM_PART or (part != thumb and part not in opposing) for part in labels])
     thumb_pairs = np.array([part == thumb for part in labels])

@@ -305,12 +305,17 @@ class HandKinematics:
             raise ValueError(f"{argument}: unknown parts {unknown}; valid: {', '.join(self.parts)}")
 
     def distance_query(
-        self, finger_pairs: Sequence[tuple[str, str]] | None = None, obj_shape_key: tuple | None = None, make_shape=None
+        self,
+        finger_pairs: Sequence[tuple[str, str]] | None = None,
+        obj_shape_key: tuple | None = None,
+        make_shape=None,
+        object_parts: Sequence[str] | None = None,
     ) -> DistanceQuery:
         """The shared (cached) batched query for these part pairs (default: every pair of fingers),
-        and an object shape when obj_shape_key names one (make_shape() builds its coal geometry)."""
+        and an object shape when obj_shape_key names one (make_shape() builds its coal geometry),
+        measured against object_parts (default: the fingers)."""
         pairs = tuple(itertools.combinations(self.fingertip_names, 2)) if finger_pairs is None else tuple(finger_pairs)
-        return QUERIES.get(self, pairs, obj_shape_key, make_shape)
+        return QUERIES.get(self, pairs, obj_shape_key, make_shape, object_parts)
 
     def geometry_distances_mm(
         self, motors_deg: npt.ArrayLike, pairs: Sequence[tuple[str, str]] | None = None

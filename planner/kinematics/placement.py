@@ -47,6 +47,11 @@ def grasp_frame(
     return pin.SE3(frame_along(x), 0.5 * (thumb_m + other_m))
 
 
+def shape_key(obj: ObjectConfig) -> tuple:
+    """What object_shape depends on: a cache key for queries built on the object's shape."""
+    return (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis)
+
+
 def object_shape(obj: ObjectConfig) -> tuple[coal.CollisionGeometry, pin.SE3]:
     """The coal shape of ``obj`` and its pose in the grasp frame (coal cylinders run along z)."""
     g = np.asarray(obj.geometry_mm, dtype=np.float64) * 1e-3

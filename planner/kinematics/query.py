@@ -254,16 +254,19 @@ class QueryCache:
         finger_pairs: Sequence[tuple[str, str]],
         shape_key: tuple | None,
         make_shape,
+        object_parts: Sequence[str] | None = None,
     ) -> DistanceQuery:
-        """shape_key: hashable description of the object shape (None: no object); make_shape() builds it."""
-        key = (id(kinematics), tuple(tuple(p) for p in finger_pairs), shape_key)
+        """shape_key: hashable description of the object shape (None: no object); make_shape() builds it.
+        object_parts: the parts measured against the object (None: the fingers)."""
+        parts = None if object_parts is None else tuple(object_parts)
+        key = (id(kinematics), tuple(tuple(p) for p in finger_pairs), shape_key, parts)
         with self._lock:
             query = self._entries.get(key)
             if query is not None:
                 self._entries.move_to_end(key)
                 return query
             geometry = make_shape() if shape_key is not None else None
-            query = DistanceQuery(kinematics, key[1], geometry)
+            query = DistanceQuery(kinematics, key[1], geometry, object_parts=parts)
             if not any(k[0] == key[0] for k in self._entries):
                 weakref.finalize(kinematics, self._drop, key[0])
             self._entries[key] = query

@@ -12,7 +12,7 @@ from planner.errors import InvalidRequest
 from planner.hands import Hand
 from planner.kinematics import DistanceQuery
 from planner.kinematics.grasp_placement import place_object
-from planner.kinematics.placement import object_shape
+from planner.kinematics.placement import object_shape, shape_key
 from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.problem import Iterate, build_problem, min_distances_mm
@@ -25,9 +25,10 @@ from planner.types import ObjectConfig, frozen_array
 def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig | None) -> DistanceQuery:
     """The hand's shared distance query for the optimiser's finger pairs and the object's shape."""
     has_shape = obj is not None and bool(obj.geometry_mm)
-    shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis) if has_shape else None
     return hand.kinematics.distance_query(
-        settings.for_hand(hand).finger_pairs, shape_key, (lambda: object_shape(obj)[0]) if has_shape else None
+        settings.for_hand(hand).finger_pairs,
+        shape_key(obj) if has_shape else None,
+        (lambda: object_shape(obj)[0]) if has_shape else None,
     )
 
 

@@ -7,7 +7,7 @@ import pinocchio as pin
 
 from planner.hands import Hand
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT
-from planner.kinematics.placement import object_shape
+from planner.kinematics.placement import object_shape, shape_key
 from planner.types import ObjectConfig
 from planner.validate.report import PrecheckReport
 
@@ -25,8 +25,7 @@ def precheck(hand: Hand, obj: ObjectConfig, positions_deg: np.ndarray, object_po
     placement = grasp_frame * in_grasp_frame
     # Every pair of fingers, and the fingers against the object: one batched query of the
     # hand's kinematics (the optimiser's), cached per object shape.
-    shape_key = (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis)
-    query = hand.kinematics.distance_query(None, shape_key, lambda: shape)
+    query = hand.kinematics.distance_query(None, shape_key(obj), lambda: shape)
     positions = np.atleast_2d(positions_deg)
     values = query.evaluate(positions, [placement] * len(positions), tips=(), tip_jacobians=False)
     object_mm = query.min_by_kind_mm(values.distances_mm, FINGER_OBJECT)

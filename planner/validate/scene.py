@@ -68,14 +68,6 @@ def object_geom_pose(obj: ObjectConfig) -> tuple[int, np.ndarray, np.ndarray]:
     raise InvalidRequest("object.shape", f"unknown shape {obj.shape!r}; valid: ball, cylinder, box")
 
 
-def opposition_width_m(obj: ObjectConfig) -> float:
-    """The object's extent along the grasp frame's x axis (the opposition axis), metres."""
-    g = np.asarray(obj.geometry_mm, dtype=np.float64) * 1e-3
-    if obj.shape == "cylinder" and obj.opposition_along_axis:
-        return float(g[1])
-    return float(g[0])
-
-
 def material_of(obj: ObjectConfig, materials: dict[str, Material]) -> Material:
     name = obj.material or DEFAULT_MATERIAL
     if name not in materials:

@@ -25,7 +25,7 @@ from planner.hands import Hand
 from planner.kinematics import Coupling
 from planner.types import ObjectConfig
 from planner.validate.contacts import object_contacts
-from planner.kinematics.grasp_placement import place_object
+from planner.kinematics.grasp_placement import opposition_width_mm, place_object
 from planner.validate.precheck import precheck
 from planner.validate.protocol import (
     CONTROL_SPEC,
@@ -37,7 +37,7 @@ from planner.validate.protocol import (
     schedule,
 )
 from planner.validate.report import RunReport, ValidationReport, WaypointContact
-from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, opposition_width_m, perturbed_model
+from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, perturbed_model
 from planner.validate.settings import GRAVITY_M_S2, RULES, ValidationSettings, load_materials
 
 DEFAULT_WORKERS = 2  # this machine's cores; see README.md "Simulation" for the measurement
@@ -238,7 +238,7 @@ class Validator:
         lay = layout(scene.model)
         open_deg = self.hand.preshape_deg(current)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
-        width_m = opposition_width_m(obj)
+        width_m = opposition_width_mm(obj) * 1e-3
         # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
         nominal_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, current, open_deg).position_quat_wxyz
         plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
