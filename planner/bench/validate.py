@@ -144,16 +144,16 @@ def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: in
     )
 
 
-def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs: int) -> None:
+def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED) -> None:
     validator = ctx.validator
-    pairs = paper_pairs(validator.hand, data, per_configuration, PAIR_SEED)
+    pairs = paper_pairs(validator.hand, data, per_configuration, pair_seed)
     variants = (
         ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0),
         ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5),
         ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0),
         ("OPTIMISED", PlannerKind.OPTIMISED, -0.5),
     )
-    print(f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {PAIR_SEED})")
+    print(f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed})")
     for label, planner, offset in variants:
         held_runs = total_runs = all_held = mixed = 0
         margins, rules = [], defaultdict(int)
@@ -191,16 +191,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hand", default="icub")
     parser.add_argument("--data", default=None, help="recorded data directory (default: resolve_data_dir)")
     parser.add_argument("--quick", action="store_true", help="fewer repeats, every 10th grasp, 1 pair per configuration")
+    parser.add_argument("--pair-seed", type=int, default=PAIR_SEED, help="draw of the paper-protocol pairs")
+    parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     validator = ctx.validator  # 2 rollout threads, as built by load_context
-    bench_timing(hand, data, 5 if args.quick else 20)
-    bench_concurrency(hand, data)
-    bench_static(hand, data, validator, 10 if args.quick else 1)
-    bench_timestep(hand, data, validator, 10 if args.quick else 3)
-    bench_pairs(ctx, data, 1 if args.quick else 5, 3)
+    if not args.pairs_only:
+        bench_timing(hand, data, 5 if args.quick else 20)
+        bench_concurrency(hand, data)
+        bench_static(hand, data, validator, 10 if args.quick else 1)
+        bench_timestep(hand, data, validator, 10 if args.quick else 3)
+    bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed)
     return 0
 
 
