@@ -91,10 +91,10 @@ def test_client_cancellation_frees_the_slot(small_server):
 
 
 def heavy_request() -> pb.PlanRegraspRequest:
-    # OPTIMISED over 300 steps with 16 simulated runs: tens of seconds of work in one worker
+    # OPTIMISED over 100 steps with 16 simulated runs (within the cost limits): seconds of work in one worker
     return pb.PlanRegraspRequest(
         hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
-        object=pb.ObjectSpec(configuration_id=2), planner=pb.OPTIMISED, steps=300, validate=True, runs=16,
+        object=pb.ObjectSpec(configuration_id=2), planner=pb.OPTIMISED, steps=100, validate=True, runs=16,
     )
 
 
@@ -112,7 +112,7 @@ def test_a_deadline_passing_in_the_server_stops_the_work_and_the_server_recovers
         def logged() -> list[str]:
             return [
                 r.getMessage() for r in caplog.records
-                if r.name == "regrasp.service" and "rpc=PlanRegrasp" in r.getMessage() and "steps=300" in r.getMessage()
+                if r.name == "regrasp.service" and "rpc=PlanRegrasp" in r.getMessage() and "steps=100 " in r.getMessage()
             ]
 
         # The servicer logs a request when its handler returns: the line shows the server took

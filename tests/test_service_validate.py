@@ -186,7 +186,7 @@ def test_plan_runs_out_of_range_is_invalid(stub):
 
 def test_validation_deadline_is_deadline_exceeded_and_the_server_recovers(stub):
     with pytest.raises(grpc.RpcError) as info:
-        stub.PlanRegrasp(plan_request(steps=400, runs=8), timeout=0.3)
+        stub.PlanRegrasp(plan_request(steps=100, runs=16), timeout=0.3)
     assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
     assert len(stub.PlanRegrasp(plan_request(runs=1), timeout=60).waypoints) == 11
 

@@ -39,6 +39,10 @@ DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
 STEP_S_RANGE = (0.05, 5.0)
 MIN_TIME_GAP_S = 0.01  # between consecutive given times: five simulator steps
 MAX_TIME_S = 600.0  # the last given time
+# IPOPT, the reference solver, differentiates the Pinocchio/coal terms through a dense CasADi
+# callback whose memory grows as about steps^4: peak RSS 270 MB at 5 steps, 1.5 GB at 10, 5.3 GB
+# at 15, 13 GB at 20, std::bad_alloc at 50 (README.md, "Limits"). Past this it is refused.
+MAX_IPOPT_STEPS = 10
 
 
 @dataclass(frozen=True)
@@ -153,6 +157,18 @@ def check_runs(runs: int, ctx: HandContext) -> int:
     return runs or DEFAULT_RUNS
 
 
+def check_simulation_cost(runs: int, times_s: np.ndarray, ctx: HandContext, field: str) -> None:
+    """Refuse a validation that would simulate more than the settings' max_simulated_run_s."""
+    settings = ctx.validation_settings
+    per_run_s = settings.run_seconds(float(times_s[-1]))
+    if runs * per_run_s > settings.max_simulated_run_s:
+        raise InvalidRequest(
+            field,
+            f"{runs} runs x {per_run_s:.1f} s simulated each = {runs * per_run_s:.0f} run-seconds, more than "
+            f"the {settings.max_simulated_run_s:g} one request may ask for: fewer runs, fewer steps or a shorter step_s",
+        )
+
+
 def check_step_s(step_s: float | None, ctx: HandContext) -> float:
     """Seconds between waypoints: the given one within STEP_S_RANGE, or the validator's default."""
     # ctx.validation_settings is plain data: reading it does not build the (MuJoCo) validator.
@@ -248,8 +264,14 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         weights = (request.weights or OptimiserWeights()).validated("weights")
         if request.solver not in METHODS:
             raise InvalidRequest("solver", f"unknown solver {quoted(request.solver)}; valid: {', '.join(METHODS)}")
+        if request.solver == "ipopt" and steps > MAX_IPOPT_STEPS:
+            raise InvalidRequest(
+                "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (its memory grows as steps^4); use OSQP"
+            )
     runs = check_runs(request.runs, ctx)
     times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
+    if request.validate:
+        check_simulation_cost(runs, times_s, ctx, "runs")
     return ResolvedRequest(
         planner=request.planner,
         model=model,
@@ -301,6 +323,6 @@ def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedVa
         times_s = uniform_times_s(len(positions), step_s)
     else:
         times_s = check_times_s(request.times_s, len(positions))
-    return ResolvedValidation(
-        obj, frozen_array(positions), check_runs(request.runs, ctx), request.seed, times_s=times_s, current_deg=current
-    )
+    runs = check_runs(request.runs, ctx)
+    check_simulation_cost(runs, times_s, ctx, "runs")
+    return ResolvedValidation(obj, frozen_array(positions), runs, request.seed, times_s=times_s, current_deg=current)

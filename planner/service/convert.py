@@ -6,7 +6,7 @@ import dataclasses
 
 from planner.optimise import OptimiserWeights, SolverReport
 from planner.planning.context import HandContext
-from planner.planning.resolve import MAX_STEPS
+from planner.planning.resolve import MAX_IPOPT_STEPS, MAX_STEPS
 from planner.service.enums import PLANNER_FROM_PB, PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.errors import InvalidRequest
@@ -194,4 +194,6 @@ def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) 
         size_label_max=hand.size_label_range[1],
         max_steps=MAX_STEPS,
         max_runs=ctx.validation_settings.max_runs,
+        max_ipopt_steps=MAX_IPOPT_STEPS,
+        max_simulated_run_s=ctx.validation_settings.max_simulated_run_s,
     )

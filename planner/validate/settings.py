@@ -97,6 +97,16 @@ class ValidationSettings:
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
     max_runs: int = MAX_RUNS
+    # The most simulation one request may ask for: runs x simulated seconds per run (the protocol's
+    # phases, the trajectory and the grip-margin ramps). One worker's cost grows linearly with it:
+    # 16 runs of a 100-step plan (570 run-seconds) took 4.0 s and peaked at 480 MB
+    # (README.md, "Limits"), so a request is bounded to a few seconds and half a gigabyte.
+    max_simulated_run_s: float = 600.0
+
+    def run_seconds(self, last_time_s: float) -> float:
+        """Simulated seconds of one run whose last waypoint is commanded at ``last_time_s``."""
+        protocol_s = self.close_s + self.freeze_hold_s + self.damped_settle_s + self.settle_s
+        return protocol_s + float(last_time_s) + self.hold_s + self.margin_ramp_s * len(self.margin_directions)
 
     def displacement_limit_mm(self, opposition_width_mm: float) -> float:
         return max(self.displacement_bound_mm, self.displacement_bound_width_fraction * opposition_width_mm)
