@@ -1,6 +1,6 @@
 """Serve regrasp plans over gRPC.
 
-    python server.py --hand icub [--host 127.0.0.1] [--port 50051] [--workers 2] [--max-in-flight 16]
+    python server.py --hand icub [--host 127.0.0.1] [--port 50051] [--workers 2] [--max-in-flight 16] [--max-cheap-in-flight 16]
                      [--tls-cert CERT --tls-key KEY [--tls-client-ca CA]] [--reflection] [--log-json]
 """
 
@@ -49,9 +49,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--robots", type=Path, default=DEFAULT_ROBOTS_DIR)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="planning processes (0: in the server's threads)")
     parser.add_argument("--max-in-flight", type=int, default=16, help="requests admitted at once; more get RESOURCE_EXHAUSTED")
+    parser.add_argument(
+        "--max-cheap-in-flight", type=int, default=16,
+        help="LINEAR/JOINT_LINEAR plans without validation admitted at once, apart from --max-in-flight",
+    )
     parser.add_argument("--sim-threads", type=int, default=2, help="MuJoCo rollout threads per validation")
     parser.add_argument("--fast-lane", type=int, default=1, help="extra processes for LINEAR/JOINT_LINEAR plans without validation (0: none)")
     parser.add_argument("--grace-s", type=float, default=10.0, help="on SIGTERM, how long in-flight requests may run on")
+    parser.add_argument(
+        "--drain-s", type=float, default=1.0,
+        help="on SIGTERM, how long health says NOT_SERVING while calls are still taken, before the port closes (within --grace-s)",
+    )
     parser.add_argument("--log-json", action="store_true", help="everything the server logs as one JSON object per line")
     args = parser.parse_args(argv)
     if (args.tls_cert is None) != (args.tls_key is None):
@@ -85,7 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     tls = None if args.tls_cert is None else Tls.from_files(args.tls_cert, args.tls_key, args.tls_client_ca)
     ctx = load_context(args.hand, args.robots, args.models)
     pool = PlanningPool(
-        PoolConfig(ctx.hand.name, args.robots, args.models, args.workers, args.max_in_flight, args.sim_threads, args.fast_lane, args.log_json),
+        PoolConfig(
+            ctx.hand.name, args.robots, args.models, workers=args.workers, max_in_flight=args.max_in_flight,
+            max_cheap_in_flight=args.max_cheap_in_flight, sim_threads=args.sim_threads, fast_lane_workers=args.fast_lane,
+            log_json=args.log_json,
+        ),
         ctx,
         start=False,  # bind first: a busy port fails in a second, not after the workers load
     )
@@ -112,8 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.log_json:
         print(f"listening on port {running.port}", flush=True)
     stop.wait()
-    log.info("shutting down: health NOT_SERVING, draining in-flight requests (grace %.1f s)", args.grace_s)
-    running.stop(args.grace_s)
+    log.info(
+        "shutting down: health NOT_SERVING, the port open %.1f s more, in-flight requests cancelled at %.1f s",
+        min(args.drain_s, args.grace_s), args.grace_s,
+    )
+    running.stop(args.grace_s, drain_s=args.drain_s)
     log.info("stopped")
     return 0
 

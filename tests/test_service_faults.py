@@ -38,8 +38,8 @@ def plan_request(**fields) -> pb.PlanRegraspRequest:
 
 
 def heavy_request() -> pb.PlanRegraspRequest:
-    # OPTIMISED over 300 steps with 16 simulated runs: tens of seconds in one worker
-    return plan_request(planner=pb.OPTIMISED, steps=300, validate=True, runs=16)
+    # OPTIMISED over 100 steps with 16 simulated runs (within the cost limits): seconds in one worker
+    return plan_request(planner=pb.OPTIMISED, steps=100, validate=True, runs=16)
 
 
 def wait_until(condition, what: str, timeout_s: float = 60.0) -> None:
@@ -148,6 +148,166 @@ def test_the_client_retries_a_call_whose_worker_died(one_worker_server):
     assert not thread.is_alive()
     assert len(result["plan"].waypoints) == 101 and result["plan"].validation.runs == 3
     assert pool.pids(MAIN) != (victim,)
+
+
+# -- Deadlines and cancellation reach inside the work; cost limits -----------------------------------
+
+
+def test_a_long_optimisation_stops_at_its_deadline_and_frees_the_worker(one_worker_server):
+    pool = one_worker_server.pool
+    with grpc.insecure_channel(f"127.0.0.1:{one_worker_server.port}") as ch:
+        stub = pb_grpc.RegraspPlannerStub(ch)
+        with pytest.raises(grpc.RpcError) as info:
+            stub.PlanRegrasp(plan_request(planner=pb.OPTIMISED, steps=1000), timeout=1.0)
+        assert info.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+        # the worker gives the solve up at its next iteration and takes the next call
+        wait_until(lambda: not pool.busy_pids and pool.in_flight == 0, "the worker to drop the expired solve", timeout_s=20)
+        answer = stub.PlanRegrasp(plan_request(planner=pb.OPTIMISED), timeout=30)
+        assert len(answer.waypoints) == 11 and answer.solver.status != "cancelled"
+
+
+def test_a_storm_of_cancelled_requests_frees_every_slot_and_worker(ctx):
+    # no fast lane: the cheap plan afterwards needs the main worker the storm occupied
+    running = start_server(ctx, workers=1, max_in_flight=4, fast_lane_workers=0)
+    pool = running.pool
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{running.port}") as ch:
+            stub = pb_grpc.RegraspPlannerStub(ch)
+            storm = [stub.PlanRegrasp.future(heavy_request(), timeout=120) for _ in range(4)]
+            wait_until(lambda: pool.in_flight == 4 and pool.busy_pids, "the storm to fill every slot")
+            with pytest.raises(grpc.RpcError) as info:
+                stub.PlanRegrasp(heavy_request(), timeout=10)
+            assert info.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+            # cheap plans have slots of their own: admitted, and queued for the busy worker
+            cheap = stub.PlanRegrasp.future(plan_request(), timeout=60)
+            for call in storm:
+                call.cancel()
+            # each one's worker stops at its next check (one solver iteration or one rollout chunk)
+            assert len(cheap.result(timeout=20).waypoints) == 11
+            wait_until(lambda: pool.in_flight == 0 and not pool.busy_pids, "the cancelled calls to let go", timeout_s=20)
+            assert len(stub.PlanRegrasp(plan_request(), timeout=10).waypoints) == 11
+            assert all(call.cancelled() for call in storm)
+    finally:
+        running.stop(0)
+
+
+def test_cost_limits_are_described_and_refused_past_them_naming_the_field(stub):
+    described = stub.DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
+    assert described.max_ipopt_steps == 10 and described.max_simulated_run_s == 600
+    cases = {
+        "steps": plan_request(planner=pb.OPTIMISED, solver=pb.IPOPT, steps=described.max_ipopt_steps + 1),
+        # 16 runs of a 1000-step plan: about 16 x 306 s simulated
+        "runs": plan_request(steps=1000, validate=True, runs=16),
+    }
+    for field, request in cases.items():
+        with pytest.raises(grpc.RpcError) as info:
+            stub.PlanRegrasp(request, timeout=10)
+        assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert info.value.details().startswith(f"{field}:"), info.value.details()
+    # ValidateTrajectory counts its own times: 1001 waypoints 0.3 s apart, twice, is past the limit
+    plan = stub.PlanRegrasp(plan_request(steps=1000), timeout=10)
+    with pytest.raises(grpc.RpcError) as info:
+        stub.ValidateTrajectory(pb.ValidateTrajectoryRequest(
+            hand="icub", object=pb.ObjectSpec(configuration_id=2), waypoints=plan.waypoints, runs=2,
+        ), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("runs:")
+    assert "run-seconds" in info.value.details()
+    # at the limit's side: the IPOPT reference on its largest accepted plan still answers
+    answer = stub.PlanRegrasp(plan_request(planner=pb.OPTIMISED, solver=pb.IPOPT, steps=5), timeout=60)
+    assert answer.solver.method == "ipopt" and len(answer.waypoints) == 6
+
+
+# -- Workers die with the server; draining a client can see ------------------------------------------
+
+
+def _children(pid: int) -> set[int]:
+    """Processes whose parent is ``pid`` (from /proc: no psutil in the lock)."""
+    found = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry))
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _server_script(*flags: str) -> tuple[subprocess.Popen, int]:
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--port", str(port), "--log-json", *flags],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    return proc, port
+
+
+def test_workers_exit_when_the_server_is_killed():
+    proc, port = _server_script("--workers", "1", "--fast-lane", "1")
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
+            grpc.channel_ready_future(ch).result(timeout=120)
+            wait_until(lambda: health_status(ch) == SERVING, "the workers to load", timeout_s=120)
+            workers = _children(proc.pid)
+            assert len(workers) >= 2  # the main and the fast-lane worker
+            in_flight = pb_grpc.RegraspPlannerStub(ch).PlanRegrasp.future(heavy_request(), timeout=60)
+            time.sleep(0.5)  # a worker is computing when its server dies
+            proc.kill()
+            proc.wait(timeout=10)
+            wait_until(lambda: not any(_running(p) for p in workers), "the orphaned workers to exit", timeout_s=20)
+            assert in_flight.exception(timeout=30) is not None
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=30)
+
+
+def test_sigterm_says_not_serving_before_the_port_closes_then_cancels_at_grace_and_exits_zero():
+    grace_s, drain_s = 3.0, 1.0
+    proc, port = _server_script("--workers", "1", "--fast-lane", "0", "--grace-s", str(grace_s), "--drain-s", str(drain_s))
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
+            grpc.channel_ready_future(ch).result(timeout=120)
+            wait_until(lambda: health_status(ch) == SERVING, "the worker to load", timeout_s=120)
+            stub = pb_grpc.RegraspPlannerStub(ch)
+            quick = stub.PlanRegrasp.future(plan_request(), timeout=30)
+            assert len(quick.result().waypoints) == 11
+            # seconds of work each, queued on one worker: some still running when the grace period ends
+            long_calls = [stub.PlanRegrasp.future(heavy_request(), timeout=60) for _ in range(4)]
+            time.sleep(0.3)
+            proc.send_signal(signal.SIGTERM)
+            signalled = time.monotonic()
+            seen = []
+            while proc.poll() is None and time.monotonic() - signalled < 30:
+                try:
+                    seen.append(health_status(ch))
+                except grpc.RpcError as error:
+                    seen.append(error.code().name)
+                    break  # the port closed
+                time.sleep(0.05)
+            assert NOT_SERVING in seen, seen  # seen while the port was still open
+            codes = {call.exception(timeout=30).code() if call.exception(timeout=30) else grpc.StatusCode.OK for call in long_calls}
+            assert codes & {grpc.StatusCode.CANCELLED, grpc.StatusCode.UNAVAILABLE}, codes
+            assert codes <= {grpc.StatusCode.OK, grpc.StatusCode.CANCELLED, grpc.StatusCode.UNAVAILABLE}, codes
+        proc.wait(timeout=30)
+        exited_s = time.monotonic() - signalled
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        output, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, output
+    # a bound on a hang, far above the goal of grace + 2 s (planner.bench.load --faults measures it)
+    assert exited_s < grace_s + 10, exited_s
 
 
 # -- B: a busy port ---------------------------------------------------------------------------------

@@ -1,10 +1,12 @@
 """Whole requests run in a pool of worker processes, so planning and simulation use every core
 instead of queueing on one interpreter's GIL.
 
-The front process (gRPC threads) admits at most ``max_in_flight`` requests; one more is refused
-at once (Overloaded -> RESOURCE_EXHAUSTED) rather than queued without bound. Each admitted
-request holds a slot in a shared byte array through which the front tells the worker it was
-cancelled; the deadline travels with the request. The front supervises the workers: one that
+The front process (gRPC threads) admits at most ``max_in_flight`` requests, and cheap ones
+(is_cheap) in slots of their own, so a flood of heavy work cannot refuse them; one more is
+refused at once (Overloaded -> RESOURCE_EXHAUSTED) rather than queued without bound. Each
+admitted request holds a slot in a shared byte array through which the front tells the worker it
+was cancelled; the deadline travels with the request. A request cancelled or expired while it
+waits for a worker leaves the queue at once and never reaches one. The front supervises the workers: one that
 dies (killed, out of memory, a crash in native code) is replaced, and only the request it was
 running fails (Unavailable -> UNAVAILABLE). No grpc here.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import atexit
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import threading
@@ -26,7 +29,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
-from planner.errors import Overloaded, Unavailable
+from planner.errors import Cancelled, DeadlineExceeded, Overloaded, PlanningError, Unavailable
 from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
 from planner.service.logs import configure_logging
@@ -48,6 +51,7 @@ class PoolConfig:
     models_dir: Path
     workers: int = 2  # processes; 0 runs requests in the calling thread (debugging, tests)
     max_in_flight: int = 16  # admitted at once (running + queued for a worker)
+    max_cheap_in_flight: int = 16  # cheap requests (is_cheap) admitted at once, apart from max_in_flight
     # mujoco.rollout threads for a validation while at most one heavy request is in flight: an
     # idle server answers a validated plan in ~260 ms with 2 instead of ~350 ms with 1. Under load
     # every validation gets one thread, since the worker processes already use the cores
@@ -92,9 +96,27 @@ class RemoteTraceback(Exception):
         return "\n" + self.args[0]
 
 
+def _exit_with_the_front() -> None:
+    """Exit as soon as the front process is gone, whatever the worker is computing: a SIGKILLed
+    server must not leave workers finishing work nobody will read. The front's end of the spawn
+    pipe (multiprocessing's parent sentinel) closes when it dies; a thread waits on it. Not
+    prctl(PR_SET_PDEATHSIG): that fires when the spawning *thread* ends, and replacements are
+    spawned from short-lived reader threads."""
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="front-watch", daemon=True).start()
+
+
 def _worker_main(config: PoolConfig, flags, fast_lane: bool, conn) -> None:
     """A worker process: load the models, say ready, then run one task at a time from ``conn``
     and send back (ok, result or exception, traceback text) until told to stop (None)."""
+    _exit_with_the_front()
     # Ctrl-C in a terminal reaches the whole process group: the front decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     configure_logging(config.log_json)
@@ -147,23 +169,31 @@ def is_cheap(request: RegraspRequest | ValidateRequest) -> bool:
 class Admission:
     """One admitted request: its slot and whether it has finished (so a late cancel is ignored)."""
 
-    def __init__(self, pool: "PlanningPool", slot: int) -> None:
+    def __init__(self, pool: "PlanningPool", slot: int, cheap: bool) -> None:
         self._pool = pool
         self.slot = slot
+        self.cheap = cheap  # admitted in the cheap requests' slots
         self.heavy = False  # set by submit: counted in the pool's heavy requests until released
         self._done = False
         self._lock = threading.Lock()
 
     def cancel(self) -> None:
+        """The client cancelled: the worker stops at its next check; a queued request leaves the queue."""
         with self._lock:
-            if not self._done:
-                self._pool._flags[self.slot] = 1
+            if self._done:
+                return
+            self._pool._flags[self.slot] = 1
+        self._pool.withdraw(self.slot, Cancelled("cancelled by the client while waiting for a worker"))
+
+    def expire(self) -> None:
+        """The deadline passed: a request still queued leaves the queue (a running one stops itself)."""
+        self._pool.withdraw(self.slot, DeadlineExceeded("deadline passed while waiting for a worker"))
 
     def release(self) -> None:
         with self._lock:
             if not self._done:
                 self._done = True
-                self._pool._release(self.slot, self.heavy)
+                self._pool._release(self.slot, self.heavy, self.cheap)
 
 
 @dataclass
@@ -221,8 +251,9 @@ class PlanningPool:
     def __init__(self, config: PoolConfig, ctx: HandContext | None = None, start: bool = True) -> None:
         self.config = config
         self._mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
-        self._flags = self._mp.RawArray("b", config.max_in_flight)
+        self._flags = self._mp.RawArray("b", config.max_in_flight + config.max_cheap_in_flight)
         self._free = list(range(config.max_in_flight))
+        self._free_cheap = list(range(config.max_in_flight, config.max_in_flight + config.max_cheap_in_flight))
         self._heavy_in_flight = 0
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)  # a worker became ready or died
@@ -284,6 +315,7 @@ class PlanningPool:
         """The worker's messages, in one thread per worker, until its pipe closes."""
         try:
             worker.conn.recv()  # ("ready", pid) once its models are loaded
+            log.info("%s worker %d ready", worker.lane, worker.process.pid, extra={"fields": {"lane": worker.lane, "pid": worker.process.pid}})
             with self._changed:
                 worker.loaded = True
                 self._early_deaths[worker.lane] = 0
@@ -423,23 +455,46 @@ class PlanningPool:
 
     # -- requests ----------------------------------------------------------------------------
 
-    def admit(self) -> Admission:
+    def admit(self, cheap: bool = False) -> Admission:
+        """A slot for one request; ``cheap`` (is_cheap) ones have slots of their own."""
         with self._lock:
-            if not self._free:
-                raise Overloaded(f"server busy: {self.config.max_in_flight} requests in flight; retry later")
-            slot = self._free.pop()
+            free = self._free_cheap if cheap else self._free
+            if not free:
+                limit = self.config.max_cheap_in_flight if cheap else self.config.max_in_flight
+                raise Overloaded(f"server busy: {limit} {'cheap ' if cheap else ''}requests in flight; retry later")
+            slot = free.pop()
         self._flags[slot] = 0
-        return Admission(self, slot)
+        return Admission(self, slot, cheap)
 
-    def _release(self, slot: int, heavy: bool) -> None:
+    def _release(self, slot: int, heavy: bool, cheap: bool) -> None:
         with self._lock:
-            self._free.append(slot)
+            (self._free_cheap if cheap else self._free).append(slot)
             self._heavy_in_flight -= int(heavy)
+
+    def withdraw(self, slot: int, error: PlanningError) -> bool:
+        """Take the request of ``slot`` out of its queue if no worker has it yet, and fail it with
+        ``error``; False if it is running (or done)."""
+        with self._lock:
+            for queue in self._queues.values():
+                for task in queue:
+                    if task.slot == slot:
+                        queue.remove(task)
+                        break
+                else:
+                    continue
+                break
+            else:
+                return False
+        if not task.future.done():
+            task.future.set_exception(error)
+        return True
 
     @property
     def in_flight(self) -> int:
+        """Admitted requests not yet released, cheap ones included."""
         with self._lock:
-            return self.config.max_in_flight - len(self._free)
+            config = self.config
+            return config.max_in_flight + config.max_cheap_in_flight - len(self._free) - len(self._free_cheap)
 
     def submit(self, request: RegraspRequest | ValidateRequest, admission: Admission, deadline_monotonic_s: float | None) -> Future:
         """Run plan_regrasp or validate_trajectory (by the request's type) in a worker."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from concurrent import futures
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,9 @@ WATCH_STREAMS = 16
 # A reflection stream holds a thread for as long as its client keeps it open; these streams get
 # threads of their own, and one more is refused (RESOURCE_EXHAUSTED) rather than left waiting.
 REFLECTION_STREAMS = 2
+# After the calls have ended, how long a worker may take to notice its call was cancelled (one
+# solver iteration or one rollout chunk) before it is terminated.
+WORKER_STOP_S = 1.5
 
 
 class BindError(RuntimeError):
@@ -67,11 +71,16 @@ class RunningServer:
     pool: PlanningPool
     executors: tuple[futures.ThreadPoolExecutor, ...] = ()
 
-    def stop(self, grace_s: float | None) -> None:
-        """Health NOT_SERVING, refuse new calls, let in-flight ones finish within grace_s."""
+    def stop(self, grace_s: float | None, drain_s: float = 0.0) -> None:
+        """Drain so that clients can see it: health NOT_SERVING at once, and for drain_s (within
+        grace_s) calls are still taken, so a load balancer or client watching health moves away
+        first; then the port closes, in-flight calls finish or are cancelled at grace_s (their
+        workers stop at their next check, planner/planning/stop.py), and the workers exit."""
         self.health.enter_graceful_shutdown()
-        self.server.stop(grace_s).wait()
-        self.pool.shutdown()
+        if drain_s > 0:
+            time.sleep(drain_s if grace_s is None else min(drain_s, grace_s))
+        self.server.stop(None if grace_s is None else max(0.0, grace_s - drain_s)).wait()
+        self.pool.shutdown(timeout_s=WORKER_STOP_S)
         for executor in self.executors:
             executor.shutdown(wait=False, cancel_futures=True)
 
@@ -117,8 +126,9 @@ def create_server(
     """Bind ``address`` (port 0 picks a free one; BindError if it cannot be had: port sharing is
     off, so a second server on a busy port fails here); not started. ``pool`` runs the plans and
     drives health: NOT_SERVING while it has no worker that can take a request."""
-    max_in_flight = pool.config.max_in_flight
-    plans = futures.ThreadPoolExecutor(max_workers=max_in_flight + SPARE_PLAN_THREADS, thread_name_prefix="grpc-plan")
+    # a thread for every request the pool may admit (heavy and cheap), and spares that refuse the rest
+    admitted = pool.config.max_in_flight + pool.config.max_cheap_in_flight
+    plans = futures.ThreadPoolExecutor(max_workers=admitted + SPARE_PLAN_THREADS, thread_name_prefix="grpc-plan")
     light = futures.ThreadPoolExecutor(max_workers=LIGHT_THREADS, thread_name_prefix="grpc-light")
     executors = [plans, light]
     # No server-wide cap on concurrent RPCs (gRPC's would count health checks with the plans):

@@ -14,7 +14,7 @@ from planner.planning import HandContext
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
-from planner.service.pool import PlanningPool
+from planner.service.pool import PlanningPool, is_cheap
 from planner.service.status import status_for
 from planner.types import PlannerKind
 
@@ -78,12 +78,19 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
         remaining = context.time_remaining()
         budget_s = MAX_REQUEST_S if remaining is None else min(remaining, MAX_REQUEST_S)
         deadline = time.monotonic() + budget_s
-        admission = self._pool.admit()
+        admission = self._pool.admit(cheap=is_cheap(plan_request))
         try:
             context.add_callback(admission.cancel)
             future = self._pool.submit(plan_request, admission, deadline)
             try:
-                return future.result(timeout=budget_s + RESULT_SLACK_S)
+                return future.result(timeout=budget_s)
+            except FutureTimeout:
+                pass
+            # Past the deadline: a request still queued fails at once; a running one gets a
+            # moment for its worker's own answer (it stops at its next check).
+            admission.expire()
+            try:
+                return future.result(timeout=RESULT_SLACK_S)
             except FutureTimeout:
                 raise DeadlineExceeded("the request did not finish before the deadline") from None
         finally:
