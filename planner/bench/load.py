@@ -1,10 +1,13 @@
 """Load test over loopback: N concurrent clients for T seconds, mixed request kinds.
 
     python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1]
+    python -m planner.bench.load --faults [kill flood rss] [--seconds 15] [--rss-requests 10000]
 
 Starts server.py itself on a free loopback port for each --workers value (or uses --address),
 sends at most --max-requests, stops by itself, and prints latency p50/p95/p99, throughput and
 errors by status. Each client has its own channel, as separate robots or notebooks would.
+--faults runs the fault scenarios of planner/bench/faults.py instead (a worker killed mid-load,
+a flood of short deadlines, memory over many mixed requests).
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
+from planner.bench.faults import SCENARIOS as FAULT_SCENARIOS
+from planner.bench.faults import run as run_faults
 from planner.hands import REPO_ROOT
 from planner.service.client import HandDescription, RegraspClient, ServiceError
 from planner.service.ports import free_port
@@ -111,7 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mix", default="linear=1,joint_linear=1")
     parser.add_argument("--fast-lane", type=int, default=1, help="server's --fast-lane (0 to compare worker counts alone)")
     parser.add_argument("--sim-threads", type=int, default=2, help="server's --sim-threads")
+    parser.add_argument("--faults", nargs="*", choices=FAULT_SCENARIOS, help="fault scenarios (none named: all)")
+    parser.add_argument("--rss-requests", type=int, default=10000, help="--faults rss: requests sent")
     args = parser.parse_args(argv)
+    if args.faults is not None:
+        run_faults(args.faults or list(FAULT_SCENARIOS), args.hand, args.seconds, args.rss_requests)
+        return 0
     mix = {k: int(w) for k, w in (item.split("=") for item in args.mix.split(","))}
     unknown = set(mix) - set(KINDS)
     if unknown:

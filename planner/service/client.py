@@ -18,6 +18,11 @@ from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 # The messages the client returns, for callers' annotations.
 HandDescription = pb.HandDescription
 PlanRegraspResponse = pb.PlanRegraspResponse
+# Messages and enum values for callers that build a request themselves (RegraspClient.send).
+PlanRegraspRequest = pb.PlanRegraspRequest
+ObjectSpec = pb.ObjectSpec
+CustomObject = pb.CustomObject
+SHAPES = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
 
 # By planner name as PlannerKind spells it ("linear", "optimised", "joint_linear").
 PLANNERS = {kind.value: value for kind, value in PLANNER_TO_PB.items()}
@@ -118,4 +123,8 @@ class RegraspClient:
         )
         if size_offset is not None:
             request.size_offset = size_offset
+        return self._call(self._stub.PlanRegrasp, request, timeout_s)
+
+    def send(self, request: pb.PlanRegraspRequest, timeout_s: float | None = None) -> pb.PlanRegraspResponse:
+        """A request message built by the caller (custom objects, weights, timing). Raises ServiceError."""
         return self._call(self._stub.PlanRegrasp, request, timeout_s)
