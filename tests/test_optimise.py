@@ -7,12 +7,14 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from planner.errors import InvalidRequest
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import build_problem, build_qp, evaluate, least_squares, squared_jump_gradients
+from planner.optimise.sqp import QpPattern
 from planner.kinematics import FINGER_OBJECT
 from planner.planning.linear import synergy_line
 from planner.planning.metrics import plan_metrics
@@ -134,7 +136,7 @@ def test_least_squares_jacobian_matches_central_differences(requests):
         e = np.zeros_like(flat)
         e[j] = h
         fd = (residuals(flat + e) - residuals(flat - e)) / (2 * h)
-        np.testing.assert_allclose(ls.jacobian[:, j], fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(fd).max()))
+        np.testing.assert_allclose(ls.jacobian[:, [j]].toarray().ravel(), fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(fd).max()))
 
 
 def test_grip_residuals_and_their_jacobian_match_the_distances_and_central_differences(requests):
@@ -172,7 +174,7 @@ def test_grip_residuals_and_their_jacobian_match_the_distances_and_central_diffe
         e = np.zeros_like(flat)
         e[j] = h
         fd = (residuals(flat + e) - residuals(flat - e))[rows] / (2 * h)
-        np.testing.assert_allclose(ls.jacobian[rows, j], fd, rtol=1e-4, atol=1e-4 * max(1.0, np.abs(fd).max()))
+        np.testing.assert_allclose(ls.jacobian[rows][:, [j]].toarray().ravel(), fd, rtol=1e-4, atol=1e-4 * max(1.0, np.abs(fd).max()))
 
 
 def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requests):
@@ -182,6 +184,7 @@ def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requ
     ls = least_squares(problem, it)
     radius = 0.2
     qp = build_qp(problem, it, ls, radius)
+    P, A = qp.P.toarray(), qp.A.toarray()
     n, h = problem.n_variables, 1e-6
     residuals = _residual_function(problem, functions, terms)
 
@@ -204,24 +207,49 @@ def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requ
     scale = problem.cost_scale
     r = residuals(flat)
     # cost: ||r + J dz||² / scale  ->  P = 2 J'J / scale, q = 2 J'r / scale; slack cost w_max S sigma
-    np.testing.assert_allclose(qp.P[:n, :n], 2 * J_fd.T @ J_fd / scale, rtol=1e-4, atol=1e-6 * np.abs(qp.P).max())
+    np.testing.assert_allclose(P[:n, :n], 2 * J_fd.T @ J_fd / scale, rtol=1e-4, atol=1e-6 * np.abs(P).max())
     np.testing.assert_allclose(qp.q[:n], 2 * J_fd.T @ r / scale, rtol=1e-4, atol=1e-6 * np.abs(qp.q).max())
     assert qp.q[n] == pytest.approx(problem.weights.max_jump * problem.slack_scale_deg2 / scale)
     # rows: trust box (n) and slack >= 0, motor limits, then the squared-jump rows
-    np.testing.assert_array_equal(qp.A[:n, :n], np.eye(n))
+    np.testing.assert_array_equal(A[:n, :n], np.eye(n))
     np.testing.assert_array_equal(qp.l[:n], -radius)
     np.testing.assert_array_equal(qp.u[:n], radius)
     limits = slice(n + 1, n + 1 + q_fd.shape[0])
-    np.testing.assert_allclose(qp.A[limits, :n], q_fd, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(A[limits, :n], q_fd, rtol=1e-5, atol=1e-6)
     q_now = interior(flat)
     np.testing.assert_allclose(qp.l[limits], np.minimum(np.tile(problem.lower_deg, problem.n_interior) - q_now, 0))
     np.testing.assert_allclose(qp.u[limits], np.maximum(np.tile(problem.upper_deg, problem.n_interior) - q_now, 0))
     jumps = slice(limits.stop, limits.stop + problem.steps)
-    np.testing.assert_allclose(qp.A[jumps, :n], g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
-    np.testing.assert_allclose(qp.A[jumps, n], -problem.slack_scale_deg2)
+    np.testing.assert_allclose(A[jumps, :n], g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+    np.testing.assert_allclose(A[jumps, n], -problem.slack_scale_deg2)
     np.testing.assert_allclose(qp.u[jumps], -squared_jumps(flat))
     g, grad = squared_jump_gradients(it, ls)
-    np.testing.assert_allclose(grad, g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+    np.testing.assert_allclose(grad.toarray(), g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+
+
+@pytest.mark.parametrize("steps", [2, 3, 10, 40])
+def test_the_qp_lies_on_the_fixed_osqp_pattern_whose_size_grows_linearly_with_the_steps(requests, steps):
+    problem, functions, terms = _problem(dict(requests[1], steps=steps))
+    z = problem.z_line + 0.05 * np.sin(np.arange(problem.z_line.size)).reshape(problem.z_line.shape)
+    it = evaluate(problem, functions, terms, z)
+    ls = least_squares(problem, it)
+    pattern = QpPattern(problem)
+    # some zero multipliers: their curvature products store fewer entries than the pattern has
+    multipliers = np.where(np.arange(problem.steps) % 2 == 0, 3.0, 0.0)
+    qp = build_qp(problem, it, ls, 0.2, multipliers)
+    px, ax = pattern.values(qp)
+    np.testing.assert_array_equal(pattern.with_values(pattern.P, px).toarray(), np.triu(qp.P.toarray()))
+    np.testing.assert_array_equal(pattern.with_values(pattern.A, ax).toarray(), qp.A.toarray())
+    m, d, n_motors, n = problem.n_interior, problem.latent_dim, problem.n_motors, problem.n_variables
+    # P: the upper triangle of a block-tridiagonal matrix in the latent blocks
+    assert pattern.P.nnz == m * d * (d + 1) // 2 + (m - 1) * d * d
+    # A: the box (with the slack's), the limits through dq/dz, each jump on its two waypoints and the slack
+    assert pattern.A.nnz == (n + 1) + m * n_motors * d + 2 * m * d + problem.steps
+    assert ls.jacobian.nnz <= 2 * d * ls.residuals.size
+    if m >= 3:  # the first and last latent blocks are not neighbours: such an entry is refused
+        stray = qp.P + sp.csc_matrix(([1.0], ([0], [n - 1])), shape=qp.P.shape)
+        with pytest.raises(ValueError, match="outside the fixed sparsity pattern"):
+            pattern.values(qp._replace(P=stray))
 
 
 def test_batched_decoder_equals_the_numeric_and_symbolic_decoders_and_its_jacobian_the_differences(ctx):

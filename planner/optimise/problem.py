@@ -19,6 +19,12 @@ decoded ends. The collision thresholds d*_p are explained in ``collision_thresho
 All terms but the max are sums of squared residuals r(Z), so Gauss-Newton applies: the QP at an
 iterate minimises ||r + J dZ||² + w_max s over (dZ, s) with s >= g_i + grad g_i dZ (g_i the
 squared jumps), the limits linearised through dq/dz, and a box trust region on dZ.
+
+Every derivative is a scipy.sparse matrix with the problem's own structure, so memory and time
+per iteration grow linearly with N: a jump row touches two consecutive interior postures, a
+kinematic row one posture, a prior row one latent block, and dq/dz is block-diagonal. Hence
+J'J (and the squared jumps' curvature) is block-tridiagonal in the latent blocks, the pattern
+sqp.QpPattern fixes for OSQP.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+import scipy.sparse as sp
 
 from planner.anchor import end_offsets_deg, firmness_weights, interpolation_times
 from planner.hands import limit_excess_deg as hand_limit_excess_deg
@@ -131,11 +138,11 @@ class Residuals(NamedTuple):
     """
 
     values: np.ndarray  # (n_res,) weighted residuals; cost of term t = sum(values[segments[t]]²)
-    by_posture: np.ndarray  # (n_res, m * n_motors): d values / d vec(Q)
-    by_latent: np.ndarray  # (n_res, m * latent_dim): d values / d vec(Z)
+    by_posture: sp.csr_matrix  # (n_res, m * n_motors): d values / d vec(Q)
+    by_latent: sp.csr_matrix  # (n_res, m * latent_dim): d values / d vec(Z)
     segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, prior)
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    jumps_by_posture: np.ndarray  # (N * n_motors, m * n_motors): d vec(jumps) / d vec(Q), constant
+    jumps_by_posture: sp.csr_matrix  # (N * n_motors, m * n_motors): d vec(jumps) / d vec(Q), constant
     distances_mm: np.ndarray  # (m, n_pairs)
 
 
@@ -153,16 +160,20 @@ class Iterate(NamedTuple):
 
 class LeastSquares(NamedTuple):
     residuals: np.ndarray  # (n_res,) weighted
-    jacobian: np.ndarray  # (n_res, n_variables)
-    jump_jacobians: np.ndarray  # (N, n_motors, n_variables): d jump_i / d Z
+    jacobian: sp.csr_matrix  # (n_res, n_variables)
+    jump_jacobians: sp.csr_matrix  # (N * n_motors, n_variables): row i * n_motors + j = d jump_i[j] / d Z
 
 
 class QpMatrices(NamedTuple):
-    """min 1/2 x'Px + q'x  s.t.  l <= Ax <= u;  x = (dZ, s) (s only when the slack is used). Dense."""
+    """min 1/2 x'Px + q'x  s.t.  l <= Ax <= u;  x = (dZ, s) (s only when the slack is used).
 
-    P: np.ndarray
+    P (symmetric, both triangles) and A are sparse; their stored entries need not match
+    ``sqp.QpPattern``'s (products drop exact zeros), which reads them onto its fixed pattern.
+    """
+
+    P: sp.csc_matrix
     q: np.ndarray
-    A: np.ndarray
+    A: sp.csr_matrix
     l: np.ndarray
     u: np.ndarray
 
@@ -393,15 +404,68 @@ def kinematic_residuals(
     return residuals, jacobian, values.distances_mm
 
 
-def _jumps_by_posture(steps: int, n_motors: int) -> np.ndarray:
+class _Rows(NamedTuple):
+    """A CSR matrix's arrays without the matrix: the iterations assemble many small matrices,
+    and at the default 10 steps scipy's constructors and stacking cost more than the arithmetic,
+    so the pieces are joined as arrays and made a matrix once (_csr)."""
+
+    data: np.ndarray
+    indices: np.ndarray
+    indptr: np.ndarray
+
+
+def _csr(rows: _Rows | sp.csr_matrix, n_columns: int) -> sp.csr_matrix:
+    return sp.csr_matrix((rows.data, rows.indices, rows.indptr), shape=(len(rows.indptr) - 1, n_columns))
+
+
+def _row_stack(parts: list[_Rows | sp.csr_matrix]) -> _Rows:
+    """CSR rows one block under the other, every stored entry kept."""
+    indptr = [np.zeros(1, dtype=np.int32)]
+    offset = 0
+    for part in parts:
+        indptr.append(part.indptr[1:] + offset)
+        offset += int(part.indptr[-1])
+    return _Rows(
+        np.concatenate([part.data for part in parts]),
+        np.concatenate([part.indices for part in parts]).astype(np.int32, copy=False),
+        np.concatenate(indptr).astype(np.int32, copy=False),
+    )
+
+
+def _empty_rows(count: int) -> _Rows:
+    return _Rows(np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(count + 1, dtype=np.int32))
+
+
+def _diagonal_rows(values: np.ndarray) -> _Rows:
+    n = values.size
+    return _Rows(values, np.arange(n, dtype=np.int32), np.arange(n + 1, dtype=np.int32))
+
+
+def _block_diagonal_rows(blocks: np.ndarray) -> _Rows:
+    """(m, r, c) -> the rows of the (m r, m c) block-diagonal, every block entry stored (zeros
+    too, so the structure does not depend on the values)."""
+    m, r, c = blocks.shape
+    indices = np.broadcast_to(np.arange(m, dtype=np.int32)[:, None, None] * c + np.arange(c, dtype=np.int32), (m, r, c))
+    return _Rows(blocks.ravel(), indices.ravel(), np.arange(m * r + 1, dtype=np.int32) * c)
+
+
+def _block_diagonal(blocks: np.ndarray) -> sp.csr_matrix:
+    """(m, r, c) -> (m r, m c) block-diagonal (_block_diagonal_rows)."""
+    m, _, c = blocks.shape
+    return _csr(_block_diagonal_rows(blocks), m * c)
+
+
+def _jumps_by_posture_rows(steps: int, n_motors: int) -> _Rows:
     """d vec(jumps) / d vec(Q): interior waypoint k (waypoint k + 1) ends jump k and starts jump k + 1."""
     m = steps - 1
-    out = np.zeros((steps, n_motors, m, n_motors))
-    eye = np.eye(n_motors)
-    for k in range(m):
-        out[k, :, k] += eye
-        out[k + 1, :, k] -= eye
-    return out.reshape(steps * n_motors, m * n_motors)
+    jump = np.repeat(np.arange(steps, dtype=np.int32), n_motors)
+    column = jump * n_motors + np.tile(np.arange(n_motors, dtype=np.int32), steps)
+    # per row the previous waypoint's column (-1) before the next one's (+1): sorted CSR
+    keep = np.stack([jump >= 1, jump < m], axis=1)
+    indices = np.stack([column - n_motors, column], axis=1)[keep]
+    data = np.broadcast_to(np.array([-1.0, 1.0]), keep.shape)[keep]
+    indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=1))]).astype(np.int32)
+    return _Rows(data, indices, indptr)
 
 
 def residuals_at(
@@ -417,21 +481,17 @@ def residuals_at(
     interior = np.reshape(np.asarray(interior_deg, dtype=np.float64), (m, n_motors))
     latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
     jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
-    jumps_by_posture = _jumps_by_posture(problem.steps, n_motors)
+    jump_rows = _jumps_by_posture_rows(problem.steps, n_motors)
     kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, scratch)
     n_kin = kin_res.shape[1]
-    kin_by_posture = np.zeros((m, n_kin, m, n_motors))
-    for k in range(m):
-        kin_by_posture[k, :, k] = kin_jac[k]
     root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
     scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
     n_ap = len(problem.aperture_tips)
     rows_jump, rows_kin, rows_prior = problem.steps * n_motors, m * n_kin, m * d
     values = np.concatenate([root_j * jumps.ravel(), kin_res.ravel(), root_p * problem.prior_residual(latent).ravel()])
-    by_posture = np.vstack([
-        root_j * jumps_by_posture, kin_by_posture.reshape(rows_kin, m * n_motors), np.zeros((rows_prior, m * n_motors))
-    ])
-    by_latent = np.vstack([np.zeros((rows_jump + rows_kin, m * d)), root_p * np.diag(np.tile(1.0 / scale, m))])
+    weighted_jumps = _Rows(root_j * jump_rows.data, jump_rows.indices, jump_rows.indptr)
+    by_posture = _csr(_row_stack([weighted_jumps, _block_diagonal_rows(kin_jac), _empty_rows(rows_prior)]), m * n_motors)
+    by_latent = _csr(_row_stack([_empty_rows(rows_jump + rows_kin), _diagonal_rows(root_p * np.tile(1.0 / scale, m))]), m * d)
     # The kinematic rows interleave per waypoint: aperture (n_ap), penetration (n_pairs), grip (n_grip).
     kin_rows = np.arange(rows_kin).reshape(m, n_kin) + rows_jump
     n_pairs = problem.thresholds_mm.shape[1]
@@ -442,6 +502,7 @@ def residuals_at(
         "grip": kin_rows[:, n_ap + n_pairs :].ravel(),
         "prior": np.arange(rows_prior) + rows_jump + rows_kin,
     }
+    jumps_by_posture = _csr(jump_rows, m * n_motors)
     return Residuals(values, by_posture, by_latent, segments, jumps, jumps_by_posture, distances)
 
 
@@ -466,35 +527,33 @@ def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, flo
     return costs
 
 
-def _block_diagonal(blocks: np.ndarray) -> np.ndarray:
-    """(m, r, c) -> (m r, m c) block-diagonal."""
-    m, r, c = blocks.shape
-    out = np.zeros((m, r, m, c))
-    for k in range(m):
-        out[k, :, k] = blocks[k]
-    return out.reshape(m * r, m * c)
-
-
 def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
     """The weighted residuals r and their Jacobian J = dr/dZ: residuals_at chained through dq/dz."""
     dq_dz = _block_diagonal(it.dq_dz)  # (m n_motors, m latent_dim)
     res = it.residuals
-    jacobian = res.by_posture @ dq_dz + res.by_latent
-    jump_jacobians = (res.jumps_by_posture @ dq_dz).reshape(problem.steps, problem.n_motors, problem.n_variables)
+    jacobian = (res.by_posture @ dq_dz + res.by_latent).tocsr()
+    jump_jacobians = (res.jumps_by_posture @ dq_dz).tocsr()
     return LeastSquares(res.values, jacobian, jump_jacobians)
 
 
-def squared_jump_gradients(it: Iterate, ls: LeastSquares) -> tuple[np.ndarray, np.ndarray]:
-    """g_i = ||jump_i||² (N,) and d g_i / d Z (N, n_variables)."""
+def _rows_scaled(matrix: sp.csr_matrix, factors: np.ndarray) -> _Rows:
+    """diag(factors) @ matrix, keeping matrix's stored entries."""
+    return _Rows(matrix.data * np.repeat(factors, np.diff(matrix.indptr)), matrix.indices, matrix.indptr)
+
+
+def squared_jump_gradients(it: Iterate, ls: LeastSquares) -> tuple[np.ndarray, sp.csr_matrix]:
+    """g_i = ||jump_i||² (N,) and d g_i / d Z (N, n_variables, sparse: two latent blocks per row)."""
+    steps, n_motors = it.jumps_deg.shape
     g = np.sum(it.jumps_deg**2, axis=1)
-    grad = 2.0 * np.einsum("ij,ijn->in", it.jumps_deg, ls.jump_jacobians)
-    return g, grad
+    # row i sums jump i's motors
+    per_jump = _Rows(2.0 * it.jumps_deg.ravel(), np.arange(steps * n_motors), np.arange(steps + 1) * n_motors)
+    return g, (_csr(per_jump, steps * n_motors) @ ls.jump_jacobians).tocsr()
 
 
 def build_qp(
     problem: PathProblem, it: Iterate, ls: LeastSquares, radius: float, multipliers: np.ndarray | None = None
 ) -> QpMatrices:
-    """The trust-region QP at ``it`` (dense; ``QpPattern`` turns it into OSQP's CSC).
+    """The trust-region QP at ``it`` (sparse; ``QpPattern`` reads it onto OSQP's fixed CSC pattern).
 
     Scaled: x = (dZ, s / slack_scale_deg2) and the QP's cost is the model's divided by
     cost_scale, so OSQP's duals are the model's divided by cost_scale too.
@@ -504,46 +563,43 @@ def build_qp(
     which the max-jump slack would see a linear model and bounce between trust-region corners).
     Rows: trust region on dZ (n), [s >= 0 (1)], motor limits (m x n_motors), [jumps (N)].
     """
-    n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
+    n, n_motors, steps = problem.n_variables, problem.n_motors, problem.steps
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
     J, r = ls.jacobian, ls.residuals
-    P = np.zeros((nx, nx))
-    P[:n, :n] = 2.0 * J.T @ J
+    hessian = J.T @ J
     q = np.zeros(nx)
-    q[:n] = 2.0 * J.T @ r
+    q[:n] = 2.0 * (J.T @ r)
     S = problem.slack_scale_deg2
     rows_A, rows_l, rows_u = [], [], []
 
-    box = np.zeros((nx, nx))
-    box[:n, :n] = np.eye(n)
     lo_box, hi_box = np.full(nx, -radius), np.full(nx, radius)
     if slack:
-        box[n, n] = 1.0
         lo_box[n], hi_box[n] = 0.0, np.inf
-    rows_A.append(box), rows_l.append(lo_box), rows_u.append(hi_box)
+    rows_A.append(_diagonal_rows(np.ones(nx))), rows_l.append(lo_box), rows_u.append(hi_box)
 
-    limits = np.zeros((m * n_motors, nx))
     q_interior = it.positions_deg[1:-1]
-    for k in range(m):
-        limits[k * n_motors : (k + 1) * n_motors, k * d : (k + 1) * d] = it.dq_dz[k]
     # Never demand a correction a trust region might not allow, only forbid going further out:
     # a trial point may end up to limit_tolerance_deg past a bound through the linearisation.
-    rows_A.append(limits)
+    rows_A.append(_block_diagonal_rows(it.dq_dz))
     rows_l.append(np.minimum((problem.lower_deg - q_interior).ravel(), 0.0))
     rows_u.append(np.maximum((problem.upper_deg - q_interior).ravel(), 0.0))
 
     if slack:
         g, grad_g = squared_jump_gradients(it, ls)
-        jumps = np.zeros((problem.steps, nx))
-        jumps[:, :n] = grad_g
-        jumps[:, n] = -S
-        rows_A.append(jumps), rows_l.append(np.full(problem.steps, -np.inf)), rows_u.append(-g)
+        ends = grad_g.indptr[1:]  # the slack's column is the last, so its entry ends each row
+        rows_A.append(_Rows(np.insert(grad_g.data, ends, -S), np.insert(grad_g.indices, ends, n), grad_g.indptr + np.arange(steps + 1)))
+        rows_l.append(np.full(steps, -np.inf)), rows_u.append(-g)
         q[n] = problem.weights.max_jump * S
         if multipliers is not None:
             y = np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
-            P[:n, :n] += 2.0 * np.einsum("i,ijn,ijp->np", y, ls.jump_jacobians, ls.jump_jacobians)
-    return QpMatrices(P / problem.cost_scale, q / problem.cost_scale, np.vstack(rows_A), np.concatenate(rows_l), np.concatenate(rows_u))
+            weighted = _csr(_rows_scaled(ls.jump_jacobians, np.repeat(y, n_motors)), n)
+            hessian = hessian + ls.jump_jacobians.T @ weighted
+    # 2 (J'J + sum_i y_i A_i'A_i), with the slack's (empty) column and row when there is one
+    hessian = sp.csc_matrix(hessian)
+    indptr = np.concatenate([hessian.indptr, np.full(nx - n, hessian.indptr[-1])])
+    P = sp.csc_matrix((2.0 * hessian.data / problem.cost_scale, hessian.indices, indptr), shape=(nx, nx))
+    return QpMatrices(P, q / problem.cost_scale, _csr(_row_stack(rows_A), nx), np.concatenate(rows_l), np.concatenate(rows_u))
 
 
 def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.ndarray) -> float:
@@ -551,7 +607,7 @@ def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.nda
     predicted = ls.residuals + ls.jacobian @ step
     cost = float(predicted @ predicted)
     if problem.uses_slack:
-        jumps = it.jumps_deg + ls.jump_jacobians @ step
+        jumps = it.jumps_deg + (ls.jump_jacobians @ step).reshape(it.jumps_deg.shape)
         cost += problem.weights.max_jump * float(np.max(np.sum(jumps**2, axis=1)))
     return cost
 

@@ -92,9 +92,10 @@ class _PathFunctions(casadi.Callback):
         if key != self._cache_key:
             res = residuals_at(self._problem, self._terms, x[: self.n_postures], x[self.n_postures :], self._scratch)
             outputs = np.concatenate([res.values, res.jumps_deg.ravel()])
+            # dense: IPOPT is for small problems only, and the callback's sparsity is declared dense
             jacobian = np.block([
-                [res.by_posture, res.by_latent],
-                [res.jumps_by_posture, np.zeros((self.n_jumps, self.n_in - self.n_postures))],
+                [res.by_posture.toarray(), res.by_latent.toarray()],
+                [res.jumps_by_posture.toarray(), np.zeros((self.n_jumps, self.n_in - self.n_postures))],
             ])
             self._cache_key, self._cache = key, (outputs, jacobian)
             self.evaluations += 1

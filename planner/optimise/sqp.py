@@ -1,8 +1,9 @@
 """SQP / Gauss-Newton with a box trust region; each step one QP solved by OSQP.
 
-OSQP is set up once per request on a fixed sparsity pattern (dense P upper triangle, the block
-pattern of A) and each iteration only updates q, l, u and the values Px, Ax, so the
-factorisation's symbolic part is reused and the solve is warm-started from the previous step.
+OSQP is set up once per request on a fixed sparsity pattern (QpPattern: the upper triangle of
+P block-tridiagonal in the latent blocks, the block pattern of A) and each iteration only
+updates q, l, u and the values Px, Ax, so the factorisation's symbolic part is reused and the
+solve is warm-started from the previous step. Both patterns have O(N) entries.
 """
 
 from __future__ import annotations
@@ -32,36 +33,46 @@ USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURAT
 
 
 class QpPattern:
-    """The fixed CSC pattern of P (upper triangle) and A, and dense -> CSC value extraction."""
+    """The fixed CSC pattern of P (upper triangle) and A, and sparse -> pattern value extraction.
+
+    The pattern is the problem's structure, not any one QP's stored entries: scipy's products
+    drop exact zeros (a curvature multiplier of 0, an inactive hinge), and OSQP's update needs
+    Px/Ax in the setup pattern's CSC order every time.
+    """
 
     def __init__(self, problem: PathProblem) -> None:
-        n, d, m, n_motors = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors
+        n, d, m, n_motors, steps = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors, problem.steps
         slack = problem.uses_slack
         nx = n + (1 if slack else 0)
-        p_mask = np.triu(np.ones((nx, nx), dtype=bool))
-        box = np.eye(nx, dtype=bool)
-        limits = np.zeros((m * n_motors, nx), dtype=bool)
-        for k in range(m):
-            limits[k * n_motors : (k + 1) * n_motors, k * d : (k + 1) * d] = True
-        blocks = [box, limits]
+        column = np.arange(n)
+        # P: J'J couples each latent block with itself and its neighbours (a jump row touches two
+        # consecutive waypoints, every other row one: problem.py); upper triangle, the slack's
+        # column empty (its cost is linear).
+        first = np.maximum(column // d - 1, 0) * d
+        counts = np.concatenate([column - first + 1, np.zeros(nx - n, dtype=np.int64)])
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        rows = np.arange(indptr[-1]) - np.repeat(indptr[:-1] - np.concatenate([first, np.zeros(nx - n, dtype=np.int64)]), counts)
+        self.P = _pattern(rows, indptr, (nx, nx))
+        # A, column by column in row order: the box, the block's motor limits, then (with the
+        # slack) the two jumps that move its waypoint; the slack's column: its box row and every jump.
+        block = column // d
+        parts = [column[:, None], nx + block[:, None] * n_motors + np.arange(n_motors)]
+        first_jump = nx + m * n_motors
         if slack:
-            jumps = np.zeros((problem.steps, nx), dtype=bool)
-            for i in range(problem.steps):  # jump i joins waypoints i and i + 1 (interior k = i - 1, i)
-                for k in (i - 1, i):
-                    if 0 <= k < m:
-                        jumps[i, k * d : (k + 1) * d] = True
-                jumps[i, n] = True
-            blocks.append(jumps)
-        a_mask = np.vstack(blocks)
-        self.P = sp.csc_matrix(p_mask.astype(np.float64))
-        self.A = sp.csc_matrix(a_mask.astype(np.float64))
-        self._p_index = _csc_positions(self.P)
-        self._a_index = _csc_positions(self.A)
+            parts.append(first_jump + block[:, None] + np.arange(2))
+        per_column = np.hstack(parts)
+        rows = per_column.ravel()
+        counts = np.full(n, per_column.shape[1])
+        if slack:
+            rows = np.concatenate([rows, [n], first_jump + np.arange(steps)])
+            counts = np.concatenate([counts, [steps + 1]])
+        self.A = _pattern(rows, np.concatenate([[0], np.cumsum(counts)]), (first_jump + (steps if slack else 0), nx))
+        self._p_keys = _csc_keys(self.P)
+        self._a_keys = _csc_keys(self.A)
 
     def values(self, qp: QpMatrices) -> tuple[np.ndarray, np.ndarray]:
-        """(Px, Ax): the dense matrices read at the pattern's entries, in CSC order."""
-        return qp.P[self._p_index], qp.A[self._a_index]
-
+        """(Px, Ax): the QP's matrices read at the pattern's entries, in CSC order."""
+        return _read_onto(self._p_keys, qp.P, upper=True), _read_onto(self._a_keys, qp.A)
 
     @staticmethod
     def with_values(matrix: sp.csc_matrix, values: np.ndarray) -> sp.csc_matrix:
@@ -70,10 +81,41 @@ class QpPattern:
         return out
 
 
-def _csc_positions(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
-    matrix.sort_indices()
-    cols = np.repeat(np.arange(matrix.shape[1]), np.diff(matrix.indptr))
-    return matrix.indices.copy(), cols
+def _pattern(rows: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """A CSC pattern (ones) from its row indices, sorted within each column, and column pointers."""
+    pattern = sp.csc_matrix((np.ones(rows.size), rows.astype(np.int32), indptr.astype(np.int32)), shape=shape)
+    assert pattern.has_sorted_indices
+    return pattern
+
+
+def _csc_keys(matrix: sp.csc_matrix) -> np.ndarray:
+    """col * n_rows + row for each entry in CSC order: increasing, since the indices are sorted."""
+    cols = np.repeat(np.arange(matrix.shape[1], dtype=np.int64), np.diff(matrix.indptr))
+    return cols * matrix.shape[0] + matrix.indices
+
+
+def _read_onto(keys: np.ndarray, matrix: sp.spmatrix, upper: bool = False) -> np.ndarray:
+    """matrix's values at the pattern with CSC keys ``keys`` (0 where it stores nothing).
+
+    upper: read the upper triangle only (OSQP's P). A nonzero outside the pattern is a bug in
+    the pattern, and raises rather than being silently dropped.
+    """
+    if isinstance(matrix, (sp.csr_matrix, sp.csc_matrix)):  # their arrays, without a COO copy
+        major = np.repeat(np.arange(len(matrix.indptr) - 1), np.diff(matrix.indptr))
+        row, col = (major, matrix.indices) if matrix.format == "csr" else (matrix.indices, major)
+        data = matrix.data
+    else:
+        coo = sp.coo_matrix(matrix)
+        row, col, data = coo.row, coo.col, coo.data
+    if upper:
+        kept = row <= col
+        row, col, data = row[kept], col[kept], data[kept]
+    found = col.astype(np.int64) * matrix.shape[0] + row
+    position = np.minimum(np.searchsorted(keys, found), keys.size - 1)
+    inside = keys[position] == found
+    if not np.all(inside | (data == 0.0)):
+        raise ValueError("a QP entry lies outside the fixed sparsity pattern")
+    return np.bincount(position[inside], weights=data[inside], minlength=keys.size)
 
 
 @dataclass(frozen=True)
@@ -94,6 +136,7 @@ def solve_sqp(
     settings: OptimiserSettings,
     should_stop: Callable[[], bool] | None = None,
     scratch=None,
+    time_left_s: Callable[[], float | None] | None = None,
 ) -> SqpResult:
     """From the straight line, accept steps that decrease the true objective (so the result is
     never worse than the line) and adapt the trust radius by the ratio of actual to predicted
@@ -130,6 +173,11 @@ def solve_sqp(
         if iteration > 1:
             px, ax = pattern.values(qp)
             solver.update(q=qp.q, l=qp.l, u=qp.u, Px=px, Ax=ax)
+        left_s = time_left_s() if time_left_s is not None else None
+        if left_s is not None:
+            # One QP of a long plan can take a second (thousands of ADMM iterations): OSQP stops
+            # at the deadline itself (0 would mean no limit to it).
+            solver.update_settings(time_limit=max(left_s, 1e-3))
         result = solver.solve(raise_error=False)
         if result.info.status_val not in USABLE:
             status, message = "failed", f"OSQP {result.info.status} at iteration {iteration}"
