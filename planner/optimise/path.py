@@ -63,6 +63,7 @@ def optimise_path(
     target_grasp_type: str | None = None,
     should_stop: Callable[[], bool] | None = None,
     anchored: bool = True,
+    time_left_s: Callable[[], float | None] | None = None,
 ) -> OptimisedPath:
     """Latent waypoints z_1..z_{N-1} optimised from the straight line (Algorithm 1).
 
@@ -73,7 +74,8 @@ def optimise_path(
     problem.py: only decreasing steps are accepted, and a failed or non-improving solve returns
     the straight line with fell_back_to_linear = True. Deterministic for the same inputs.
     should_stop is polled once per iteration; when it returns True the best iterate so far is
-    returned with status "cancelled".
+    returned with status "cancelled". time_left_s (seconds to the caller's deadline, or None)
+    bounds each of the SQP's QP solves.
     """
     started = time.perf_counter()
     weights = weights.validated("weights")
@@ -99,7 +101,7 @@ def optimise_path(
     )
     extras: dict = {}
     if settings.method == "osqp":
-        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch)
+        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch, time_left_s)
         start, best, iterations = sqp.start, sqp.best, sqp.iterations
         status, converged, message = sqp.status, sqp.converged, sqp.message
         failed = status == "failed"

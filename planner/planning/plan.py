@@ -38,7 +38,7 @@ def plan_regrasp(
             r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
             weights=r.weights, settings=replace(OptimiserSettings(), method=r.solver),
             initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
-            anchored=r.anchored,
+            anchored=r.anchored, time_left_s=stop.time_left_s,
         )
         # a deadline or cancellation cut the solve short: answer that, not a half-optimised plan
         stop.raise_if_stopped("optimisation")

@@ -22,6 +22,10 @@ class StopSignal:
             return True
         return self.deadline_monotonic_s is not None and time.monotonic() >= self.deadline_monotonic_s
 
+    def time_left_s(self) -> float | None:
+        """Seconds to the deadline (negative once past); None without one."""
+        return None if self.deadline_monotonic_s is None else self.deadline_monotonic_s - time.monotonic()
+
     def raise_if_stopped(self, where: str) -> None:
         # The deadline first: gRPC also runs the call's cancel callbacks when the deadline
         # passes, so a cancelled flag after the deadline is the deadline's doing.
