@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from planner.service.client import PLANNERS, PlanRegraspResponse, RegraspClient, ServiceError, planner_name
 
@@ -65,6 +66,9 @@ def print_plan(response: PlanRegraspResponse, motor_names: list[str]) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--address", default="localhost:50051")
+    parser.add_argument("--tls-ca", type=Path, help="PEM CA that signed the server's certificate (a server with --tls-cert)")
+    parser.add_argument("--tls-cert", type=Path, help="PEM certificate of this client (mutual TLS), with --tls-key")
+    parser.add_argument("--tls-key", type=Path, help="PEM private key of --tls-cert")
     parser.add_argument("--hand", default="icub")
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan a regrasp and print the trajectory")
@@ -81,7 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("describe", help="print the hand's motors, objects and library grasps")
     args = parser.parse_args(argv)
 
-    with RegraspClient(args.address) as client:
+    if (args.tls_cert is None) != (args.tls_key is None) or (args.tls_cert is not None and args.tls_ca is None):
+        parser.error("--tls-cert and --tls-key go together, and need --tls-ca")
+    tls = {k: getattr(args, k).read_bytes() for k in ("tls_ca", "tls_cert", "tls_key") if getattr(args, k) is not None}
+    with RegraspClient(args.address, **tls) as client:
         try:
             description = client.describe(args.hand)
             if args.command == "describe":

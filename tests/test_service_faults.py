@@ -418,6 +418,23 @@ def test_mutual_tls_wants_a_client_certificate_signed_by_the_ca(tls_server, cert
         assert len(pb_grpc.RegraspPlannerStub(ch).PlanRegrasp(plan_request(), timeout=10).waypoints) == 11
 
 
+@pytest.mark.parametrize("tls_server", [True], indirect=True)
+def test_the_python_client_and_the_cli_speak_mutual_tls(tls_server, certificates):
+    address = f"127.0.0.1:{tls_server.port}"
+    with RegraspClient(address, tls_ca=certificates["ca.pem"], tls_cert=certificates["client.pem"], tls_key=certificates["client.key"]) as client:
+        assert len(client.plan("tripod", "palmar_pinch", 2).waypoints) == 11
+        assert client.health() == "SERVING"
+    with RegraspClient(address, tls_ca=certificates["ca.pem"]) as client:  # no client certificate
+        assert client.health(timeout_s=5) == "UNAVAILABLE"
+    d = certificates["dir"]
+    out = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "--address", address, "--tls-ca", str(d / "ca.pem"),
+         "--tls-cert", str(d / "client.pem"), "--tls-key", str(d / "client.key"), "describe"],
+        capture_output=True, text=True, timeout=60, cwd=REPO_ROOT,
+    )
+    assert out.returncode == 0 and "motor thumb_oppose" in out.stdout, out.stdout + out.stderr
+
+
 def test_server_script_with_tls_reflection_and_json_logs(certificates):
     """server.py's TLS and --reflection flags reach the server, and --log-json writes only JSON,
     a request line with a hostile hand string included."""

@@ -9,6 +9,8 @@ request lines) on a free port and prints what a user would ask of it:
 - flood: clients sending validated OPTIMISED plans with a 0.25 s deadline, and one client
   sending cheap LINEAR plans; the cheap plans' latency before and during the flood, and how long
   after the flood a heavy request is answered again.
+- drain: SIGTERM (--grace-s 3, --drain-s 1) with heavy calls queued: how long health said
+  NOT_SERVING before the port closed, what the calls got, and when the process exited.
 - rss: the resident memory of the server and its workers over many mixed requests (custom
   objects of new sizes included, so that every cache fills): after a warm-up and at the end.
 """
@@ -42,7 +44,7 @@ from planner.service.client import (
 )
 from planner.service.ports import free_port
 
-SCENARIOS = ("kill", "flood", "rss")
+SCENARIOS = ("kill", "flood", "rss", "drain")
 FLOOD_CLIENTS = 24  # more than the 16 heavy slots: some are refused at admission
 
 
@@ -347,7 +349,7 @@ def scenario_rss(hand: str, total: int, warm_up: int) -> None:
         total_warm, total_end = sum(warm[p] for p in shared), sum(end[p] for p in shared)
         print(f"rss: 2 main workers + 1 fast lane, 4 clients, {total} requests ({', '.join(sorted(set(kinds)))}) in {wall_s:.0f} s: {dict(codes)}")
         for pid in shared:
-            role = "server" if pid == server.proc.pid else "worker"
+            role = "server" if pid == server.proc.pid else "child"
             print(f"  {role} {pid}: {warm[pid]:.0f} MB after {warm_up} requests -> {end[pid]:.0f} MB after {total} ({100 * (end[pid] / warm[pid] - 1):+.1f}%)")
         for code, example in sorted(examples.items()):
             print(f"  e.g. {code}: {example}")
@@ -358,11 +360,53 @@ def scenario_rss(hand: str, total: int, warm_up: int) -> None:
         server.stop()
 
 
+def scenario_drain(hand: str, grace_s: float = 3.0, drain_s: float = 1.0) -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", hand, "--port", str(port), "--workers", "1",
+         "--grace-s", str(grace_s), "--drain-s", str(drain_s), "--log-json"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    address = f"127.0.0.1:{port}"
+    try:
+        with RegraspClient(address, timeout_s=60) as client:
+            client.wait_ready(300)
+            client.describe(hand, timeout_s=10)
+            requests = Requests(client, hand)
+            outcomes: list[Outcome] = []
+            calls = threading.Thread(target=lambda: outcomes.extend(
+                drive(address, requests, 4, ["optimised_validate"], lambda n: n >= 4, timeout_s=60)
+            ))
+            calls.start()
+            time.sleep(0.5)
+            proc.send_signal(signal.SIGTERM)
+            signalled = time.monotonic()
+            not_serving_s = closed_s = None
+            while closed_s is None and time.monotonic() - signalled < 30:
+                status = client.health(timeout_s=1)
+                if status == "NOT_SERVING" and not_serving_s is None:
+                    not_serving_s = time.monotonic() - signalled
+                if status not in ("SERVING", "NOT_SERVING"):
+                    closed_s = time.monotonic() - signalled
+                time.sleep(0.01)
+            calls.join()
+        proc.wait(timeout=60)
+        exited_s = time.monotonic() - signalled
+        print(f"drain: SIGTERM with 4 validated OPTIMISED calls (100 steps, 3 runs) on 1 worker, --grace-s {grace_s:g} --drain-s {drain_s:g}")
+        print(f"  health NOT_SERVING {not_serving_s:.2f} s after the signal; the port closed at {closed_s:.2f} s")
+        print(f"  the calls got: {dict(Counter(o.code for o in outcomes))}; exit code {proc.returncode} at {exited_s:.2f} s (goal: within grace + 2 s = {grace_s + 2:g} s)")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def run(scenarios: list[str], hand: str, seconds: float, rss_requests: int) -> None:
     for name in scenarios:
         if name == "kill":
             scenario_kill(hand, seconds)
         elif name == "flood":
             scenario_flood(hand, seconds)
+        elif name == "drain":
+            scenario_drain(hand)
         else:
             scenario_rss(hand, rss_requests, max(1, rss_requests // 10))

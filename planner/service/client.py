@@ -10,6 +10,7 @@ import json
 from collections.abc import Sequence
 
 import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from planner.service.enums import PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
@@ -63,9 +64,27 @@ def grasp_spec(grasp: str | Sequence[float]) -> pb.GraspSpec:
 
 
 class RegraspClient:
-    def __init__(self, address: str = "localhost:50051", timeout_s: float = 30.0) -> None:
-        self._channel = grpc.insecure_channel(address, options=[("grpc.service_config", RETRY_UNAVAILABLE)])
+    """``tls_ca``: PEM CA certificates to trust (a server started with --tls-cert); with
+    ``tls_cert`` and ``tls_key`` too, this client's own certificate (mutual TLS, --tls-client-ca)."""
+
+    def __init__(
+        self,
+        address: str = "localhost:50051",
+        timeout_s: float = 30.0,
+        tls_ca: bytes | None = None,
+        tls_cert: bytes | None = None,
+        tls_key: bytes | None = None,
+    ) -> None:
+        options = [("grpc.service_config", RETRY_UNAVAILABLE)]
+        if tls_ca is None and (tls_cert is not None or tls_key is not None):
+            raise ValueError("a client certificate needs tls_ca, the CA that signed the server's")
+        if tls_ca is None:
+            self._channel = grpc.insecure_channel(address, options=options)
+        else:
+            credentials = grpc.ssl_channel_credentials(root_certificates=tls_ca, private_key=tls_key, certificate_chain=tls_cert)
+            self._channel = grpc.secure_channel(address, credentials, options=options)
         self._stub = pb_grpc.RegraspPlannerStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
         self._timeout_s = timeout_s
 
     def __enter__(self) -> "RegraspClient":
@@ -89,6 +108,16 @@ class RegraspClient:
             return method(request, timeout=self._timeout_s if timeout_s is None else timeout_s)
         except grpc.RpcError as error:
             raise ServiceError(error.code().name, error.details() or "") from None
+
+    def health(self, timeout_s: float | None = None) -> str:
+        """The server's health for the planner service: "SERVING", "NOT_SERVING", or the gRPC
+        status name of a failed check (e.g. "UNAVAILABLE" once the port is closed)."""
+        request = health_pb2.HealthCheckRequest(service=pb.DESCRIPTOR.services_by_name["RegraspPlanner"].full_name)
+        try:
+            response = self._health.Check(request, timeout=self._timeout_s if timeout_s is None else timeout_s)
+        except grpc.RpcError as error:
+            return error.code().name
+        return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
 
     def describe(self, hand: str = "icub", timeout_s: float | None = None) -> pb.HandDescription:
         return self._call(self._stub.DescribeHand, pb.DescribeHandRequest(hand=hand), timeout_s)

@@ -40,6 +40,9 @@ log = logging.getLogger("regrasp.pool")
 # The lanes: MAIN workers run any request, FAST ones the cheap requests (is_cheap).
 MAIN, FAST = "main", "fast"
 
+# Scheduling niceness of the main workers (the front and the fast lane keep 0): see _worker_main.
+MAIN_WORKER_NICENESS = 10
+
 # What a worker can be asked to do, by request type: the pure functions of planner.planning.
 JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
 
@@ -117,6 +120,10 @@ def _worker_main(config: PoolConfig, flags, fast_lane: bool, conn) -> None:
     """A worker process: load the models, say ready, then run one task at a time from ``conn``
     and send back (ok, result or exception, traceback text) until told to stop (None)."""
     _exit_with_the_front()
+    if not fast_lane:
+        # Heavy requests are batch work: on a saturated machine the scheduler serves the front
+        # (admission, refusals) and the fast lane first, so cheap plans stay fast under a flood.
+        os.nice(MAIN_WORKER_NICENESS)
     # Ctrl-C in a terminal reaches the whole process group: the front decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     configure_logging(config.log_json)
