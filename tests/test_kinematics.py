@@ -217,3 +217,20 @@ def test_shapes_accept_a_homogeneous_placement_and_other_primitives(kinematics: 
     box_mm = kinematics.min_distance_to_shape_mm(lower_deg, coal.Box(0.02, 0.02, 0.02), placement)
     cylinder_mm = kinematics.min_distance_to_shape_mm(lower_deg, coal.Cylinder(0.01, 0.02), placement)
     assert 0.0 < box_mm < cylinder_mm
+
+
+def test_placements_are_cached_on_their_exact_inputs(ctx):
+    from planner.kinematics import grasp_placement
+
+    hand = ctx.hand
+    obj = hand.configurations[2]
+    held = np.asarray(ctx.library.lookup(2, "tripod", "x").positions_deg)
+    args = (hand.kinematics, hand.fingers.thumb, obj)
+    first = grasp_placement.place_object(*args, held, hand.preshape_deg(held))
+    assert grasp_placement.place_object(*args, held.copy(), hand.preshape_deg(held)) is first
+    # what the cache returns is what a fresh search finds
+    fresh = grasp_placement._place_object(*args, held, hand.preshape_deg(held))
+    assert np.array_equal(fresh.pose.homogeneous, first.pose.homogeneous) and fresh.opposing == first.opposing
+    closer = held + 2.0
+    assert grasp_placement.place_object(*args, closer, hand.preshape_deg(closer)) is not first
+    assert len(grasp_placement._placements) <= grasp_placement.MAX_PLACEMENTS

@@ -20,6 +20,8 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +121,15 @@ def _thumb_and_closest(capsules: _Capsules, thumb_index: int, others: tuple[str,
     return tip, closest, ends
 
 
+# Placements kept, least recently used dropped first. A placement costs 3-7 ms (a bisection along
+# the closing path and a search of turns and shifts, Pinocchio and coal at each candidate), and
+# the same grasp is placed again and again: library grasps recur across requests, and a
+# validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
+MAX_PLACEMENTS = 256
+_placements: "OrderedDict[tuple, tuple[HandKinematics, GraspPlacement]]" = OrderedDict()
+_placements_lock = threading.Lock()
+
+
 def place_object(
     kinematics: HandKinematics,
     thumb: str,
@@ -127,9 +138,26 @@ def place_object(
     open_deg: npt.ArrayLike,
 ) -> GraspPlacement:
     """The object's pose for the held posture (motors, deg), closing from ``open_deg`` (the
-    pre-shape). ``thumb``: the hand's thumb (Hand.fingers.thumb)."""
+    pre-shape). ``thumb``: the hand's thumb (Hand.fingers.thumb). Deterministic, so cached on
+    its exact inputs (MAX_PLACEMENTS)."""
     held = np.asarray(held_deg, dtype=np.float64)
     opened = np.asarray(open_deg, dtype=np.float64)
+    key = (id(kinematics), thumb, shape_key(obj), opposition_width_mm(obj), held.tobytes(), opened.tobytes())
+    with _placements_lock:
+        found = _placements.get(key)
+        if found is not None and found[0] is kinematics:
+            _placements.move_to_end(key)
+            return found[1]
+    placement = _place_object(kinematics, thumb, obj, held, opened)
+    with _placements_lock:
+        # the kinematics object is kept with the entry: its id cannot be reused while cached
+        _placements[key] = (kinematics, placement)
+        while len(_placements) > MAX_PLACEMENTS:
+            _placements.popitem(last=False)
+    return placement
+
+
+def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray) -> GraspPlacement:
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
     thumb_index = kinematics.fingertip_names.index(thumb)
