@@ -196,7 +196,9 @@ class DistanceQuery:
                     active_pairs = n_finger_pairs
             pin.computeDistances(self.geometry, geometry_data)
             results = geometry_data.distanceResults
-            dist[k, :active_pairs] = [results[p].min_distance for p in range(active_pairs)]
+            # iterating the result vector is a quarter cheaper than indexing it (Python proxies
+            # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
+            dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
             if gradient_below_mm is None:
                 continue
             joint_jacobians: dict[int, np.ndarray] = {}

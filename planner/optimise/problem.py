@@ -47,6 +47,7 @@ from planner.optimise.decoder import DecodedBatch, DecoderFunctions
 from planner.types import ObjectConfig
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
+DENSE_PRODUCT_MAX_VARIABLES = 64  # latent variables up to which build_qp forms J'J densely (32 steps)
 
 
 @dataclass(frozen=True, eq=False)
@@ -567,7 +568,14 @@ def build_qp(
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
     J, r = ls.jacobian, ls.residuals
-    hessian = J.T @ J
+    # Below DENSE_PRODUCT_MAX_VARIABLES scipy's per-call overhead is most of a sparse J'J
+    # (0.48 against 0.2 ms a QP at 10 steps); above, the dense product grows as N^2 rows x columns.
+    dense = n <= DENSE_PRODUCT_MAX_VARIABLES
+    if dense:
+        J_dense = J.toarray()
+        hessian = J_dense.T @ J_dense
+    else:
+        hessian = J.T @ J
     q = np.zeros(nx)
     q[:n] = 2.0 * (J.T @ r)
     S = problem.slack_scale_deg2
@@ -593,8 +601,12 @@ def build_qp(
         q[n] = problem.weights.max_jump * S
         if multipliers is not None:
             y = np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
-            weighted = _csr(_rows_scaled(ls.jump_jacobians, np.repeat(y, n_motors)), n)
-            hessian = hessian + ls.jump_jacobians.T @ weighted
+            if dense:
+                A_dense = ls.jump_jacobians.toarray()
+                hessian = hessian + A_dense.T @ (np.repeat(y, n_motors)[:, None] * A_dense)
+            else:
+                weighted = _csr(_rows_scaled(ls.jump_jacobians, np.repeat(y, n_motors)), n)
+                hessian = hessian + ls.jump_jacobians.T @ weighted
     # 2 (J'J + sum_i y_i A_i'A_i), with the slack's (empty) column and row when there is one
     hessian = sp.csc_matrix(hessian)
     indptr = np.concatenate([hessian.indptr, np.full(nx - n, hessian.indptr[-1])])
