@@ -23,7 +23,16 @@ from planner.data import load_grasp_data, resolve_data_dir
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
-from planner.optimise.problem import build_problem, min_distances_mm
+from planner.optimise.problem import (
+    build_problem,
+    build_qp,
+    interior_postures,
+    kinematic_residuals,
+    least_squares,
+    min_distances_mm,
+    residuals_at,
+)
+from planner.optimise.sqp import QpPattern
 from planner.planning import load_context
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
@@ -45,6 +54,45 @@ def _row(name: str, values: dict[str, np.ndarray]) -> str:
         f"{med('aperture'):8.2f} {float(np.mean(values['aperture'])):8.2f} {med('min_object'):9.2f} "
         f"{med('min_finger'):9.2f} {np.percentile(values['ms'], 50):8.2f} {np.percentile(values['ms'], 95):8.2f}"
     )
+
+
+PHASES = ("decode", "kinematics", "distances", "assembly", "qp")
+
+
+def _best_ms(call, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - started)
+    return min(times) * 1e3
+
+
+def phase_times_ms(problem, functions, terms) -> dict[str, float]:
+    """What one SQP iteration spends, by phase, timed at the straight line (best of 5): the
+    decoder (CasADi), Pinocchio's fingertips and Jacobians, coal's distances and their
+    gradients, and the sparse assembly of the residuals, J and the QP (the QP's own solve time
+    comes from the solver's runs)."""
+    scratch = terms.scratch()
+    z = problem.z_line
+    interior = interior_postures(problem, functions, z).positions_deg
+    tips = (problem.thumb_tip, *problem.aperture_tips)
+    decode = _best_ms(lambda: interior_postures(problem, functions, z))
+    kinematics = _best_ms(lambda: terms.evaluate(interior, distances=False, scratch=scratch, tips=tips))
+    with_distances = _best_ms(lambda: kinematic_residuals(problem, terms, interior, scratch))
+    residuals = _best_ms(lambda: residuals_at(problem, terms, interior, z, scratch))
+    pattern = QpPattern(problem)
+    it = problem.line
+
+    def linearise() -> None:
+        pattern.values(build_qp(problem, it, least_squares(problem, it), 1.0))
+
+    return {
+        "decode": decode,
+        "kinematics": kinematics,
+        "distances": max(with_distances - kinematics, 0.0),
+        "assembly": max(residuals - with_distances, 0.0) + _best_ms(linearise),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     ratios = {"max_jump": [], "aperture": []}
     statuses: dict[str, int] = {}
     never_worse = 0
+    phases: dict[str, list[float]] = {k: [] for k in (*PHASES, "iteration")}
     for pair in pairs:
         obj = hand.configurations[pair.configuration_id]
         enc, dec = conditions(hand, pair)
@@ -98,6 +147,11 @@ def main(argv: list[str] | None = None) -> int:
             pair.initial_type, pair.target_type,
         )
         report = optimised.report
+        for k, v in phase_times_ms(problem, functions, terms).items():
+            phases[k].append(v)
+        iterations = max(report.iterations, 1)
+        phases["qp"].append(optimised.extras.get("qp_ms", 0.0) / iterations)
+        phases["iteration"].append(report.solve_ms / iterations)
         statuses[report.status] = statuses.get(report.status, 0) + 1
         never_worse += report.cost_after["total"] <= report.cost_before["total"] + 1e-9
         metrics = {}
@@ -137,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
         f"aperture {np.median(ratios['aperture']):.3f}"
     )
     print(f"OPTIMISED p50 {np.percentile(opt['ms'], 50):.2f} ms (goal <= 20 ms); statuses {statuses}; never worse than the line on {never_worse}/{len(pairs)}")
+    parts = ", ".join(f"{k} {np.median(phases[k]):.2f}" for k in PHASES)
+    print(
+        f"one SQP iteration, median over pairs (ms): {parts}; sum {sum(np.median(phases[k]) for k in PHASES):.2f}; "
+        f"measured solve_ms / iterations {np.median(phases['iteration']):.2f} (it includes the set-up: placement, line, OSQP setup)"
+    )
 
     if not args.no_ipopt:
         subset = pairs[:6] if args.quick else pairs

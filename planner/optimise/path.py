@@ -105,7 +105,7 @@ def optimise_path(
         start, best, iterations = sqp.start, sqp.best, sqp.iterations
         status, converged, message = sqp.status, sqp.converged, sqp.message
         failed = status == "failed"
-        extras["accepted_steps"] = sqp.accepted_steps
+        extras.update(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3)
     else:
         ipopt = solve_ipopt(problem, functions, terms, settings, should_stop, scratch)
         start, best, iterations = ipopt.start, ipopt.best, ipopt.iterations

@@ -8,6 +8,7 @@ solve is warm-started from the previous step. Both patterns have O(N) entries.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -127,6 +128,7 @@ class SqpResult:
     accepted_steps: int
     converged: bool
     message: str = ""
+    qp_s: float = 0.0  # OSQP's update and solve calls, summed (the bench's per-iteration breakdown)
 
 
 def solve_sqp(
@@ -165,11 +167,13 @@ def solve_sqp(
     status, converged, message = "max_iterations", False, ""
     accepted = 0
     iteration = 0
+    qp_s = 0.0
     for iteration in range(1, settings.max_iterations + 1):
         if should_stop is not None and should_stop():
             status, message = "cancelled", f"stopped by the caller before iteration {iteration}"
             iteration -= 1
             break
+        qp_started = time.perf_counter()
         if iteration > 1:
             px, ax = pattern.values(qp)
             solver.update(q=qp.q, l=qp.l, u=qp.u, Px=px, Ax=ax)
@@ -179,6 +183,7 @@ def solve_sqp(
             # at the deadline itself (0 would mean no limit to it).
             solver.update_settings(time_limit=max(left_s, 1e-3))
         result = solver.solve(raise_error=False)
+        qp_s += time.perf_counter() - qp_started
         if result.info.status_val not in USABLE:
             status, message = "failed", f"OSQP {result.info.status} at iteration {iteration}"
             break
@@ -212,4 +217,4 @@ def solve_sqp(
                 message = "no decreasing step inside the smallest trust region"
                 break
         qp = build_qp(problem, current, ls, radius, multipliers)
-    return SqpResult(current, start, status, iteration, accepted, converged, message)
+    return SqpResult(current, start, status, iteration, accepted, converged, message, qp_s)
