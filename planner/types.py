@@ -127,6 +127,7 @@ class RegraspRequest:
     solver: str = "osqp"  # OPTIMISED: "osqp" (SQP) or "ipopt" (the reference)
     step_s: float | None = None  # s between consecutive waypoints; None -> the context's ValidationSettings.step_s
     decoded_ends: bool = False  # True: paper 000's unanchored plan (waypoints 0 and N decoded)
+    repair: bool = False  # with validate: a plan that drops the object is replanned (planner/planning/repair.py)
 
 
 @dataclass(frozen=True)
@@ -176,3 +177,4 @@ class RegraspPlan:
     solver: SolverReport | None = None  # OPTIMISED only
     plan_ms: float = 0.0
     validation: ValidationReport | None = None
+    repair_attempts: tuple = ()  # RepairAttempt per candidate tried (planner/planning/repair.py); () without repair

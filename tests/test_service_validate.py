@@ -231,3 +231,38 @@ def test_a_custom_object_the_validator_cannot_simulate_is_invalid_and_says_the_r
         hand="icub", initial=requests[0].initial, target=requests[0].target, object=custom,
     ), timeout=30)
     assert len(plan.waypoints) == 11
+
+
+# -- plan-validate-repair ------------------------------------------------------------------------
+
+
+def test_repair_lists_every_attempt_and_answers_the_best_one(stub, ctx):
+    # the target opens every flexion motor: no candidate can keep the object, so every one is tried
+    hand = ctx.hand
+    opened = [m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, ctx.library.lookup(2, "palmar_pinch", "x").positions_deg)]
+    request = plan_request(planner=pb.OPTIMISED, runs=2, repair=True)
+    request.target.CopyFrom(pb.GraspSpec(joints=pb.JointPositions(positions_deg=opened)))
+    answer = stub.PlanRegrasp(request, timeout=120)
+    attempts = list(answer.repair_attempts)
+    changes = [a.change for a in attempts]
+    assert changes[0] == "as requested" and len(changes) == len(set(changes)) >= 4, changes
+    assert {"grip weight 5", "grip weight 50"} <= set(changes) and any(c.startswith("size offset") for c in changes)
+    assert all(a.runs == 2 and a.held_runs < a.runs and a.failed_rule for a in attempts)
+    (chosen,) = [a for a in attempts if a.chosen]
+    assert chosen.held_runs == answer.validation.held_runs == max(a.held_runs for a in attempts)
+    assert math.isclose(chosen.size_offset, answer.decode_condition.size_label - answer.encode_condition.size_label, abs_tol=1e-9)
+    slower = [a for a in attempts if a.change.startswith("step_s")]
+    assert slower and slower[0].step_s == pytest.approx(1.5 * 0.3)
+
+
+def test_a_plan_that_holds_needs_no_repair_and_repair_needs_validate(stub):
+    answer = stub.PlanRegrasp(plan_request(planner=pb.LINEAR, runs=1, repair=True), timeout=60)
+    assert (len(answer.repair_attempts) == 0) == answer.validation.success
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(plan_request(validate=False, repair=True), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("repair:")
+    # the cost limit counts every attempt a repair may make
+    with pytest.raises(grpc.RpcError) as info:
+        stub.PlanRegrasp(plan_request(steps=100, runs=16, repair=True), timeout=10)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("runs:")
+    assert len(stub.PlanRegrasp(plan_request(steps=100, runs=16), timeout=60).waypoints) == 101

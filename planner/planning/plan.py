@@ -9,7 +9,8 @@ from planner.optimise import OptimiserSettings, optimise_path
 from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
-from planner.planning.resolve import resolve, resolve_validation
+from planner.planning.repair import repair
+from planner.planning.resolve import STEP_S_RANGE, ResolvedRequest, resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
 from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, frozen_array
 from planner.validate.report import ValidationReport
@@ -26,6 +27,19 @@ def plan_regrasp(
     started = time.perf_counter()
     stop.raise_if_stopped("request checks")
     r = resolve(request, ctx)
+
+    def plan_resolved(resolved: ResolvedRequest) -> RegraspPlan:
+        return _plan(resolved, ctx, stop, sim_threads)
+
+    plan = plan_resolved(r)
+    if r.repair and not plan.validation.success:
+        plan = repair(plan, r, ctx, stop, plan_resolved, STEP_S_RANGE)
+    return replace(plan, plan_ms=(time.perf_counter() - started) * 1e3)
+
+
+def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: int | None) -> RegraspPlan:
+    """One plan of a resolved request, validated when it asks for that."""
+    started = time.perf_counter()
     shapes = ctx.hand.shapes
     solver = None
     if r.planner == PlannerKind.JOINT_LINEAR:

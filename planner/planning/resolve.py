@@ -16,6 +16,7 @@ from planner.errors import InvalidRequest, quoted
 from planner.optimise import OptimiserWeights
 from planner.optimise.config import METHODS
 from planner.planning.context import HandContext
+from planner.planning.repair import MAX_ATTEMPTS
 from planner.types import (
     Condition,
     ConfigurationRef,
@@ -62,6 +63,7 @@ class ResolvedRequest:
     solver: str
     times_s: np.ndarray  # when each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)
     anchored: bool  # the plan's ends are the requested postures (not the decoded ones)
+    repair: bool  # a validated plan that drops the object is replanned (planner/planning/repair.py)
     initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
     target_type: str | None
 
@@ -158,7 +160,8 @@ def check_runs(runs: int, ctx: HandContext) -> int:
 
 
 def check_simulation_cost(runs: int, times_s: np.ndarray, ctx: HandContext, field: str) -> None:
-    """Refuse a validation that would simulate more than the settings' max_simulated_run_s."""
+    """Refuse a validation that would simulate more than the settings' max_simulated_run_s
+    (``runs``: every run the request may simulate, a repair's candidates' included)."""
     settings = ctx.validation_settings
     per_run_s = settings.run_seconds(float(times_s[-1]))
     if runs * per_run_s > settings.max_simulated_run_s:
@@ -269,9 +272,11 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
                 "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (its memory grows as steps^4); use OSQP"
             )
     runs = check_runs(request.runs, ctx)
+    if request.repair and not request.validate:
+        raise InvalidRequest("repair", "repairs what validation finds: set validate too")
     times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
     if request.validate:
-        check_simulation_cost(runs, times_s, ctx, "runs")
+        check_simulation_cost(runs * (MAX_ATTEMPTS if request.repair else 1), times_s, ctx, "runs")
     return ResolvedRequest(
         planner=request.planner,
         model=model,
@@ -288,6 +293,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         solver=request.solver,
         times_s=times_s,
         anchored=not request.decoded_ends,
+        repair=request.repair,
         initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
         target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
     )

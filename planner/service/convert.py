@@ -75,6 +75,7 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         solver=SOLVER_FROM_PB.get(msg.solver, str(msg.solver)),
         step_s=msg.step_s if msg.HasField("step_s") else None,
         decoded_ends=msg.decoded_ends,
+        repair=msg.repair,
     )
 
 
@@ -161,6 +162,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
         plan_ms=plan.plan_ms,
         validation=None if plan.validation is None else validation_to_pb(plan.validation),
         solver=None if plan.solver is None else solver_to_pb(plan.solver),
+        repair_attempts=[_message(pb.RepairAttempt, a, planner=PLANNER_TO_PB[a.planner]) for a in plan.repair_attempts],
     )
 
 

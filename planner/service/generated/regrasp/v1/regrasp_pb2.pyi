@@ -75,7 +75,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends", "repair")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -91,6 +91,7 @@ class PlanRegraspRequest(_message.Message):
     SOLVER_FIELD_NUMBER: _ClassVar[int]
     STEP_S_FIELD_NUMBER: _ClassVar[int]
     DECODED_ENDS_FIELD_NUMBER: _ClassVar[int]
+    REPAIR_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -106,7 +107,8 @@ class PlanRegraspRequest(_message.Message):
     solver: Solver
     step_s: float
     decoded_ends: bool
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ...) -> None: ...
+    repair: bool
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ..., repair: _Optional[bool] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
@@ -203,7 +205,7 @@ class Condition(_message.Message):
     def __init__(self, size_label: _Optional[float] = ..., shape: _Optional[_Union[Shape, str]] = ...) -> None: ...
 
 class PlanRegraspResponse(_message.Message):
-    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation", "solver")
+    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation", "solver", "repair_attempts")
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
     PLANNER_FIELD_NUMBER: _ClassVar[int]
@@ -213,6 +215,7 @@ class PlanRegraspResponse(_message.Message):
     PLAN_MS_FIELD_NUMBER: _ClassVar[int]
     VALIDATION_FIELD_NUMBER: _ClassVar[int]
     SOLVER_FIELD_NUMBER: _ClassVar[int]
+    REPAIR_ATTEMPTS_FIELD_NUMBER: _ClassVar[int]
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
     metrics: PlanMetrics
     planner: Planner
@@ -222,7 +225,32 @@ class PlanRegraspResponse(_message.Message):
     plan_ms: float
     validation: ValidationReport
     solver: SolverReport
-    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ...) -> None: ...
+    repair_attempts: _containers.RepeatedCompositeFieldContainer[RepairAttempt]
+    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ..., repair_attempts: _Optional[_Iterable[_Union[RepairAttempt, _Mapping]]] = ...) -> None: ...
+
+class RepairAttempt(_message.Message):
+    __slots__ = ("change", "planner", "size_offset", "grip_weight", "step_s", "held_runs", "runs", "failed_rule", "grip_margin_n", "chosen")
+    CHANGE_FIELD_NUMBER: _ClassVar[int]
+    PLANNER_FIELD_NUMBER: _ClassVar[int]
+    SIZE_OFFSET_FIELD_NUMBER: _ClassVar[int]
+    GRIP_WEIGHT_FIELD_NUMBER: _ClassVar[int]
+    STEP_S_FIELD_NUMBER: _ClassVar[int]
+    HELD_RUNS_FIELD_NUMBER: _ClassVar[int]
+    RUNS_FIELD_NUMBER: _ClassVar[int]
+    FAILED_RULE_FIELD_NUMBER: _ClassVar[int]
+    GRIP_MARGIN_N_FIELD_NUMBER: _ClassVar[int]
+    CHOSEN_FIELD_NUMBER: _ClassVar[int]
+    change: str
+    planner: Planner
+    size_offset: float
+    grip_weight: float
+    step_s: float
+    held_runs: int
+    runs: int
+    failed_rule: str
+    grip_margin_n: float
+    chosen: bool
+    def __init__(self, change: _Optional[str] = ..., planner: _Optional[_Union[Planner, str]] = ..., size_offset: _Optional[float] = ..., grip_weight: _Optional[float] = ..., step_s: _Optional[float] = ..., held_runs: _Optional[int] = ..., runs: _Optional[int] = ..., failed_rule: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., chosen: _Optional[bool] = ...) -> None: ...
 
 class WaypointContact(_message.Message):
     __slots__ = ("step", "fingers_in_contact", "n_contacts", "normal_force_n", "displacement_mm", "rotation_deg", "max_displacement_mm", "time_s")

@@ -1,0 +1,122 @@
+"""Plan-validate-repair: a validated plan that drops the object is replanned with other
+candidates, each validated, and the best one answered, with every attempt's verdict.
+
+The candidates are what the simulator rewards (README.md, "Measured numbers"): a firmer grip
+(the size offset lowered further, for a conditional model), the grip term of OPTIMISED switched
+on (the holding fingers kept near the object), the optimiser for a straight-line plan, and a
+slower execution (the same waypoints over more time). They are tried in that order, cheapest
+first, until one holds every run or the request's time is nearly spent; the answer is the first
+that held every run, else the one with the most held runs (then the larger grip margin).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from planner.optimise import OptimiserWeights
+from planner.planning.context import HandContext
+from planner.planning.stop import StopSignal
+from planner.types import PlannerKind, RegraspPlan
+
+# The candidates' changes, relative to the request.
+FIRMER_OFFSETS = (-0.25, -0.5)  # added to the request's size offset
+GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
+SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
+# The most attempts one request can make (the one as requested included): the cost limits count it.
+MAX_ATTEMPTS = 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
+# A candidate is started only while at least this many times the first attempt's duration is
+# left before the deadline: its answer would otherwise come too late to be of use.
+TIME_MARGIN = 1.5
+
+
+@dataclass(frozen=True)
+class RepairAttempt:
+    """One candidate tried, with its verdict."""
+
+    change: str  # what differs from the request ("as requested", "size offset -0.75", ...)
+    planner: PlannerKind
+    size_offset: float
+    grip_weight: float
+    step_s: float
+    held_runs: int
+    runs: int
+    failed_rule: str  # of the run that failed earliest; "" when every run held
+    grip_margin_n: float
+    chosen: bool = False
+
+
+def _attempt(change: str, plan: RegraspPlan, resolved, chosen: bool = False) -> RepairAttempt:
+    validation = plan.validation
+    weights = resolved.weights if resolved.weights is not None else OptimiserWeights()
+    return RepairAttempt(
+        change=change,
+        planner=plan.planner,
+        size_offset=plan.decode_condition.size_label - plan.condition.size_label,
+        grip_weight=weights.grip if plan.planner == PlannerKind.OPTIMISED else 0.0,
+        step_s=float(resolved.times_s[1] - resolved.times_s[0]) if len(resolved.times_s) > 1 else 0.0,
+        held_runs=validation.held_runs,
+        runs=validation.runs,
+        failed_rule=validation.failed_rule,
+        grip_margin_n=validation.grip_margin_n,
+        chosen=chosen,
+    )
+
+
+def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) -> list[tuple[str, object]]:
+    """(change, resolved request) per candidate, in the order they are tried."""
+    out: list[tuple[str, object]] = []
+    conditional = resolved.planner != PlannerKind.JOINT_LINEAR and ctx.synergies[resolved.model].conditional
+    lo, hi = ctx.hand.size_label_range
+    offset = resolved.decode_condition.size_label - resolved.condition.size_label
+    if conditional:
+        for extra in FIRMER_OFFSETS:
+            label = resolved.decode_condition.size_label + extra
+            if lo <= label <= hi:
+                shifted = resolved.condition.shifted(offset + extra)
+                out.append((f"size offset {offset + extra:+.2f}", dataclasses.replace(resolved, decode_condition=shifted)))
+    if resolved.planner == PlannerKind.OPTIMISED:
+        weights = resolved.weights if resolved.weights is not None else OptimiserWeights()
+        for grip in GRIP_WEIGHTS:
+            if grip > weights.grip:
+                out.append((f"grip weight {grip:g}", dataclasses.replace(resolved, weights=dataclasses.replace(weights, grip=grip))))
+    elif resolved.model in ctx.synergies:
+        out.append(("OPTIMISED instead", dataclasses.replace(
+            resolved, planner=PlannerKind.OPTIMISED, weights=OptimiserWeights(), solver="osqp",
+            decode_condition=resolved.decode_condition if ctx.synergies[resolved.model].conditional else resolved.condition,
+        )))
+    if len(resolved.times_s) > 1:
+        step_s = float(resolved.times_s[1] - resolved.times_s[0])
+        slower = min(step_s * SLOWER_FACTOR, step_s_range[1])
+        if slower > step_s:
+            out.append((f"step_s {slower:g} s", dataclasses.replace(resolved, times_s=resolved.times_s * (slower / step_s))))
+    return out
+
+
+def repair(
+    first: RegraspPlan,
+    resolved,
+    ctx: HandContext,
+    stop: StopSignal,
+    plan_resolved: Callable[[object], RegraspPlan],
+    step_s_range: tuple[float, float],
+) -> RegraspPlan:
+    """``first``: the plan as requested, validated and not held by every run. ``plan_resolved``
+    plans and validates a resolved request (plan.py). Returns the chosen plan with
+    ``repair_attempts`` listing every attempt, the chosen one marked."""
+    tried: list[tuple[str, RegraspPlan, object]] = [("as requested", first, resolved)]
+    first_s = max(first.plan_ms / 1e3, 1e-3)
+    for change, candidate in candidates(resolved, ctx, step_s_range):
+        left_s = stop.time_left_s()
+        if left_s is not None and left_s < TIME_MARGIN * first_s:
+            break
+        stop.raise_if_stopped("repair")
+        plan = plan_resolved(candidate)
+        tried.append((change, plan, candidate))
+        if plan.validation.success:
+            break
+    best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
+    attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
+    chosen = tried[best][1]
+    return dataclasses.replace(chosen, repair_attempts=attempts)
