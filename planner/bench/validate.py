@@ -13,7 +13,7 @@
 5. paper 000's protocol from the real start: for each training configuration 5 random pairs of
    its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
    held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
-   size_offset 0 and -0.5, JOINT_LINEAR and OPTIMISED.
+   size_offset 0 and -0.5, JOINT_LINEAR, OPTIMISED and OPTIMISED with repair (planner/planning/repair.py).
 """
 
 from __future__ import annotations
@@ -148,15 +148,16 @@ def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs:
     validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, pair_seed)
     variants = (
-        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0),
-        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5),
-        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0),
-        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5),
+        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0, False),
+        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5, False),
+        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0, False),
+        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False),
+        ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True),
     )
     print(f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed})")
-    for label, planner, offset in variants:
+    for label, planner, offset, repair in variants:
         held_runs = total_runs = all_held = mixed = 0
-        margins, rules = [], defaultdict(int)
+        margins, rules, plan_ms, chosen = [], defaultdict(int), [], defaultdict(int)
         for k, pair in enumerate(pairs):
             request = RegraspRequest(
                 validator.hand.name,
@@ -169,8 +170,13 @@ def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs:
                 validate=True,
                 runs=runs,
                 seed=k,
+                repair=repair,
             )
-            report = plan_regrasp(request, ctx).validation
+            plan = plan_regrasp(request, ctx)
+            report = plan.validation
+            plan_ms.append(plan.plan_ms)
+            for attempt in plan.repair_attempts:
+                chosen[attempt.change] += attempt.chosen
             held_runs += report.held_runs
             total_runs += report.runs
             all_held += report.success
@@ -183,7 +189,10 @@ def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs:
             f"  {label:<24} held runs {held_runs}/{total_runs} = {held_runs / total_runs:.1%}; held in every run "
             f"{all_held}/{len(pairs)}; mixed outcomes {mixed}/{len(pairs)}; median grip margin {np.median(margins):.2f} N "
             f"(dropped = 0); failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1]))
+            + f"; plan + validation p50 {np.percentile(plan_ms, 50):.0f} ms, p95 {np.percentile(plan_ms, 95):.0f} ms"
         )
+        if repair:
+            print(f"    repaired plans chosen by change: {dict(chosen)}")
 
 
 def main(argv: list[str] | None = None) -> int:
