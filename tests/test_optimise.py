@@ -426,3 +426,17 @@ def test_one_step_has_nothing_to_optimise(requests):
     result = optimise_path(**request)
     assert result.positions_deg.shape[0] == 2
     assert result.report.cost_after == result.report.cost_before
+
+
+def test_ipopt_stops_when_asked_and_the_cached_solver_serves_the_next_request(requests):
+    calls = []
+
+    def stop_after_three() -> bool:
+        calls.append(1)
+        return len(calls) > 3
+
+    stopped = optimise_path(**requests[2], settings=OptimiserSettings(method="ipopt"), should_stop=stop_after_three)
+    assert stopped.report.status == "cancelled" and stopped.report.iterations <= 4
+    # the stop belonged to that request only: the same (cached) IPOPT runs the next one to the end
+    again = optimise_path(**requests[2], settings=OptimiserSettings(method="ipopt"))
+    assert again.report.status == "converged" and again.report.iterations > stopped.report.iterations

@@ -193,7 +193,7 @@ def test_a_storm_of_cancelled_requests_frees_every_slot_and_worker(ctx):
 
 def test_cost_limits_are_described_and_refused_past_them_naming_the_field(stub):
     described = stub.DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
-    assert described.max_ipopt_steps == 10 and described.max_simulated_run_s == 600
+    assert described.max_ipopt_steps == 300 and described.max_simulated_run_s == 600
     cases = {
         "steps": plan_request(planner=pb.OPTIMISED, solver=pb.IPOPT, steps=described.max_ipopt_steps + 1),
         # 16 runs of a 1000-step plan: about 16 x 306 s simulated

@@ -1,9 +1,11 @@
 """The OPTIMISED planner: latent waypoints optimised with CasADi (decoder) + Pinocchio/coal
-(fingertips, distances) + OSQP (SQP steps); CasADi's IPOPT as the reference solver.
+(fingertips, distances) + OSQP (SQP steps); the same NLP written symbolically in CasADi and
+solved by IPOPT as the reference (solver "ipopt").
 
-Layout: config (weights, settings, report), decoder (cached CasADi Functions), terms (Pinocchio
-and coal evaluated numerically), problem (build, evaluate, linearise into QP matrices: no
-solver), sqp (the OSQP loop), reference (IPOPT), path (optimise_path).
+Layout: config (weights, settings, report), decoder (cached CasADi Functions), problem (build,
+evaluate with Pinocchio/coal, linearise into QP matrices: no solver), sqp (the OSQP loop),
+symbolic (the NLP as a CasADi graph: kinematics from the Pinocchio tree, analytic distances,
+IPOPT / sqpmethod), path (optimise_path).
 """
 
 from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport

@@ -80,7 +80,7 @@ class OptimiserSettings:
     they are filled by for_hand, which optimise_path calls; set, they override the hand's.
     """
 
-    method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": CasADi nlpsol reference
+    method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": the symbolic NLP (symbolic.py) by IPOPT
     max_iterations: int = 25  # SQP iterations (QPs solved, accepted or rejected steps)
     trust_radius: float = 0.3  # initial trust-region half width, latent units
     min_trust_radius: float = 1e-4  # below this the SQP stops (converged: no step helps)

@@ -16,7 +16,7 @@ from planner.kinematics.placement import object_shape, shape_key
 from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.problem import Iterate, build_problem, min_distances_mm
-from planner.optimise.reference import solve_ipopt
+from planner.optimise.symbolic import SolverChoice, solve_symbolic
 from planner.optimise.sqp import solve_sqp
 from planner.synergy.exported import ExportedCVAE
 from planner.types import ObjectConfig, frozen_array
@@ -107,13 +107,15 @@ def optimise_path(
         failed = status == "failed"
         extras.update(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3)
     else:
-        ipopt = solve_ipopt(problem, functions, terms, settings, should_stop, scratch)
+        # the symbolic NLP (planner/optimise/symbolic.py), built once per structure and cached
+        choice = SolverChoice("ipopt", max_iterations=settings.ipopt_max_iterations, tolerance=settings.ipopt_tolerance)
+        ipopt = solve_symbolic(problem, functions, terms, choice, scratch, settings, should_stop)
         start, best, iterations = ipopt.start, ipopt.best, ipopt.iterations
         converged = ipopt.success
         failed = not ipopt.success and not ipopt.cancelled
         status = "cancelled" if ipopt.cancelled else ("converged" if ipopt.success else "failed")
         message = f"IPOPT {ipopt.status}"
-        extras.update(ipopt_ms=ipopt.ipopt_ms, callback_evaluations=ipopt.callback_evaluations)
+        extras.update(ipopt_ms=ipopt.solve_ms, build_ms=ipopt.build_ms)
 
     improved = best.costs["total"] < start.costs["total"]
     fell_back = False

@@ -132,8 +132,9 @@ class PathProblem:
 class Residuals(NamedTuple):
     """Every least-squares term, weighted, as a function of the interior postures and latents.
 
-    The one definition of the objective's sum-of-squares part: the SQP chains it through the
-    decoder Jacobians (least_squares), IPOPT composes it with the symbolic decoder (reference.py).
+    The objective's sum-of-squares part as the SQP evaluates it (Pinocchio/coal), chained through
+    the decoder Jacobians (least_squares). symbolic.py writes the same terms as a CasADi graph
+    for IPOPT; tests/test_symbolic.py holds the two equal at the straight line.
     Variables: vec(Q) the interior postures waypoint-major (m * n_motors), vec(Z) the interior
     latents waypoint-major (m * latent_dim).
     """

@@ -40,10 +40,11 @@ DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
 STEP_S_RANGE = (0.05, 5.0)
 MIN_TIME_GAP_S = 0.01  # between consecutive given times: five simulator steps
 MAX_TIME_S = 600.0  # the last given time
-# IPOPT, the reference solver, differentiates the Pinocchio/coal terms through a dense CasADi
-# callback whose memory grows as about steps^4: peak RSS 270 MB at 5 steps, 1.5 GB at 10, 5.3 GB
-# at 15, 13 GB at 20, std::bad_alloc at 50 (README.md, "Limits"). Past this it is refused.
-MAX_IPOPT_STEPS = 10
+# IPOPT, the reference solver, on the symbolic NLP (planner/optimise/symbolic.py): its memory is
+# bounded (peak RSS 148 MB at 10 steps, 168 MB at 300, 219 MB at 1000), but one of its
+# iterations takes about 0.3 s at 300 steps and 1.4 s at 1000, and a deadline is honoured only
+# between iterations. Past this it is refused.
+MAX_IPOPT_STEPS = 300
 
 
 @dataclass(frozen=True)
@@ -269,7 +270,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
             raise InvalidRequest("solver", f"unknown solver {quoted(request.solver)}; valid: {', '.join(METHODS)}")
         if request.solver == "ipopt" and steps > MAX_IPOPT_STEPS:
             raise InvalidRequest(
-                "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (its memory grows as steps^4); use OSQP"
+                "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (one iteration takes seconds beyond); use OSQP"
             )
     runs = check_runs(request.runs, ctx)
     if request.repair and not request.validate:
