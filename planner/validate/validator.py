@@ -9,6 +9,7 @@ of them per call) with the GIL released.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 import time
 from collections import OrderedDict
@@ -37,6 +38,19 @@ from planner.validate.protocol import (
     schedule,
 )
 from planner.validate.report import RunReport, ValidationReport, WaypointContact
+
+_mujoco_log = logging.getLogger("regrasp.mujoco")
+
+
+def _log_mujoco_warning(message: str) -> None:
+    # MuJoCo writes its warnings to stdout and MUJOCO_LOG.TXT, which would break a server's
+    # JSON-only logs (--log-json). Nearly all come from an object already dropped and tumbling
+    # away ("simulation is unstable"), a run whose verdict already says so (rule "diverged" or an
+    # earlier failure): debug level.
+    _mujoco_log.debug("%s", message.strip())
+
+
+mujoco.set_mju_user_warning(_log_mujoco_warning)
 from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, perturbed_model
 from planner.validate.settings import GRAVITY_M_S2, RULES, ValidationSettings, load_materials
 
