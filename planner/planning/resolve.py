@@ -160,15 +160,17 @@ def check_runs(runs: int, ctx: HandContext) -> int:
     return runs or DEFAULT_RUNS
 
 
-def check_simulation_cost(runs: int, times_s: np.ndarray, ctx: HandContext, field: str) -> None:
+def check_simulation_cost(runs: int, times_s: np.ndarray, ctx: HandContext, field: str, attempts: int = 1) -> None:
     """Refuse a validation that would simulate more than the settings' max_simulated_run_s
-    (``runs``: every run the request may simulate, a repair's candidates' included)."""
+    (``attempts``: validations the request may run, a repair's candidates included)."""
     settings = ctx.validation_settings
     per_run_s = settings.run_seconds(float(times_s[-1]))
-    if runs * per_run_s > settings.max_simulated_run_s:
+    total_s = attempts * runs * per_run_s
+    if total_s > settings.max_simulated_run_s:
+        times = f"{attempts} attempts x " if attempts > 1 else ""
         raise InvalidRequest(
             field,
-            f"{runs} runs x {per_run_s:.1f} s simulated each = {runs * per_run_s:.0f} run-seconds, more than "
+            f"{times}{runs} runs x {per_run_s:.1f} s simulated each = {total_s:.0f} run-seconds, more than "
             f"the {settings.max_simulated_run_s:g} one request may ask for: fewer runs, fewer steps or a shorter step_s",
         )
 
@@ -277,7 +279,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         raise InvalidRequest("repair", "repairs what validation finds: set validate too")
     times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
     if request.validate:
-        check_simulation_cost(runs * (MAX_ATTEMPTS if request.repair else 1), times_s, ctx, "runs")
+        check_simulation_cost(runs, times_s, ctx, "runs", MAX_ATTEMPTS if request.repair else 1)
     return ResolvedRequest(
         planner=request.planner,
         model=model,
