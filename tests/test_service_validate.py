@@ -266,3 +266,13 @@ def test_a_plan_that_holds_needs_no_repair_and_repair_needs_validate(stub):
         stub.PlanRegrasp(plan_request(steps=100, runs=16, repair=True), timeout=10)
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("runs:")
     assert len(stub.PlanRegrasp(plan_request(steps=100, runs=16), timeout=60).waypoints) == 101
+
+
+def test_repair_tries_nothing_when_the_grasp_held_now_does_not_hold_by_itself(stub, ctx):
+    hand = ctx.hand
+    opened = [m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, ctx.library.lookup(2, "tripod", "x").positions_deg)]
+    request = plan_request(runs=2, repair=True)
+    request.initial.CopyFrom(pb.GraspSpec(joints=pb.JointPositions(positions_deg=opened)))
+    answer = stub.PlanRegrasp(request, timeout=60)
+    assert [(a.change, a.failed_rule, a.chosen) for a in answer.repair_attempts] == [("as requested", "settle", True)]
+    assert answer.validation.held_runs == 0

@@ -6,7 +6,9 @@ The candidates are what the simulator rewards (README.md, "Measured numbers"): a
 on (the holding fingers kept near the object), the optimiser for a straight-line plan, and a
 slower execution (the same waypoints over more time). They are tried in that order, cheapest
 first, until one holds every run or the request's time is nearly spent; the answer is the first
-that held every run, else the one with the most held runs (then the larger grip margin).
+that held every run, else the one with the most held runs (then the larger grip margin). When
+every run lost the object before the plan began (the grasp held now does not hold by itself),
+nothing is tried: no plan can repair that.
 """
 
 from __future__ import annotations
@@ -107,7 +109,10 @@ def repair(
     ``repair_attempts`` listing every attempt, the chosen one marked."""
     tried: list[tuple[str, RegraspPlan, object]] = [("as requested", first, resolved)]
     first_s = max(first.plan_ms / 1e3, 1e-3)
-    for change, candidate in candidates(resolved, ctx, step_s_range):
+    # Every run lost the object before the plan started (rule "settle": the grasp held now does
+    # not hold by itself): the candidates change the plan, not that grasp, so none is tried.
+    hopeless = all(run.held or run.failed_rule == "settle" for run in first.validation.run_reports)
+    for change, candidate in [] if hopeless else candidates(resolved, ctx, step_s_range):
         left_s = stop.time_left_s()
         if left_s is not None and left_s < TIME_MARGIN * first_s:
             break
