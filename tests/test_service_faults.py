@@ -18,6 +18,7 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from planner.bench.faults import child_pids
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, REPO_ROOT
 from planner.service.client import RegraspClient
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
@@ -220,21 +221,6 @@ def test_cost_limits_are_described_and_refused_past_them_naming_the_field(stub):
 # -- Workers die with the server; draining a client can see ------------------------------------------
 
 
-def _children(pid: int) -> set[int]:
-    """Processes whose parent is ``pid`` (from /proc: no psutil in the lock)."""
-    found = set()
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                found.add(int(entry))
-    return found
-
-
 def _running(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -258,7 +244,7 @@ def test_workers_exit_when_the_server_is_killed():
         with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
             grpc.channel_ready_future(ch).result(timeout=120)
             wait_until(lambda: health_status(ch) == SERVING, "the workers to load", timeout_s=120)
-            workers = _children(proc.pid)
+            workers = child_pids(proc.pid)
             assert len(workers) >= 2  # the main and the fast-lane worker
             in_flight = pb_grpc.RegraspPlannerStub(ch).PlanRegrasp.future(heavy_request(), timeout=60)
             time.sleep(0.5)  # a worker is computing when its server dies

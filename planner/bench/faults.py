@@ -58,11 +58,11 @@ class Server:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     @classmethod
-    def start(cls, hand: str, workers: int, fast_lane: int = 1, max_in_flight: int = 16) -> "Server":
+    def start(cls, hand: str, workers: int, fast_lane: int = 1, max_in_flight: int = 16, *flags: str) -> "Server":
         port = free_port()
         proc = subprocess.Popen(
             [sys.executable, str(REPO_ROOT / "server.py"), "--hand", hand, "--host", "127.0.0.1", "--port", str(port),
-             "--workers", str(workers), "--fast-lane", str(fast_lane), "--max-in-flight", str(max_in_flight), "--log-json"],
+             "--workers", str(workers), "--fast-lane", str(fast_lane), "--max-in-flight", str(max_in_flight), "--log-json", *flags],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         server = cls(proc, port)
@@ -98,7 +98,7 @@ class Server:
 
     def rss_mb(self) -> dict[int, float]:
         """VmRSS of the server and each of its child processes, MB."""
-        pids = [self.proc.pid, *_children(self.proc.pid)]
+        pids = [self.proc.pid, *child_pids(self.proc.pid)]
         return {pid: rss for pid in pids if (rss := _rss_mb(pid)) is not None}
 
     def stop(self) -> None:
@@ -110,7 +110,8 @@ class Server:
             self.proc.wait()
 
 
-def _children(pid: int) -> list[int]:
+def child_pids(pid: int) -> list[int]:
+    """Processes whose parent is ``pid``, from /proc (no psutil in the lock)."""
     found = []
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -134,7 +135,8 @@ def _rss_mb(pid: int) -> float | None:
     return None
 
 
-def _library_pairs(description: HandDescription) -> list[tuple[int, str, str]]:
+def library_pairs(description: HandDescription) -> list[tuple[int, str, str]]:
+    """(configuration id, initial, target) library grasps on the training configurations, in a fixed order."""
     pairs = []
     for o in description.objects:
         if o.in_training and len(o.library_grasps) >= 2:
@@ -150,7 +152,7 @@ class Requests:
     def __init__(self, client: RegraspClient, hand: str) -> None:
         description = client.describe(hand, timeout_s=10)
         self.hand = description.hand
-        self.pairs = _library_pairs(description)
+        self.pairs = library_pairs(description)
         # joint postures for custom objects: the ends of one library plan
         configuration, initial, target = self.pairs[0]
         plan = client.plan(initial, target, configuration, hand=self.hand, steps=1, timeout_s=30)
@@ -361,17 +363,10 @@ def scenario_rss(hand: str, total: int, warm_up: int) -> None:
 
 
 def scenario_drain(hand: str, grace_s: float = 3.0, drain_s: float = 1.0) -> None:
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", hand, "--port", str(port), "--workers", "1",
-         "--grace-s", str(grace_s), "--drain-s", str(drain_s), "--log-json"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    address = f"127.0.0.1:{port}"
+    server = Server.start(hand, 1, 1, 16, "--grace-s", str(grace_s), "--drain-s", str(drain_s))
+    proc, address = server.proc, server.address
     try:
         with RegraspClient(address, timeout_s=60) as client:
-            client.wait_ready(300)
-            client.describe(hand, timeout_s=10)
             requests = Requests(client, hand)
             outcomes: list[Outcome] = []
             calls = threading.Thread(target=lambda: outcomes.extend(

@@ -22,9 +22,10 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from planner.bench.faults import SCENARIOS as FAULT_SCENARIOS
+from planner.bench.faults import library_pairs
 from planner.bench.faults import run as run_faults
 from planner.hands import REPO_ROOT
-from planner.service.client import HandDescription, RegraspClient, ServiceError
+from planner.service.client import RegraspClient, ServiceError
 from planner.service.ports import free_port
 
 KINDS = {
@@ -36,24 +37,13 @@ KINDS = {
 }
 
 
-def _pairs(description: HandDescription) -> list[tuple[int, str, str]]:
-    """(configuration id, initial, target) library grasps on the training configurations, in a fixed order."""
-    pairs = []
-    for o in description.objects:
-        if o.in_training and len(o.library_grasps) >= 2:
-            grasps = list(o.library_grasps)
-            for a, b in zip(grasps, grasps[1:] + grasps[:1]):
-                pairs.append((o.id, a, b))
-    return pairs
-
-
 def run_load(
     address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str
 ) -> dict:
     with RegraspClient(address) as probe:
         probe.wait_ready(60)
         description = probe.describe(hand, timeout_s=10)
-    base = _pairs(description)
+    base = library_pairs(description)
     schedule = [k for k, w in mix.items() for _ in range(w)]
     latencies: dict[str, list[float]] = defaultdict(list)
     statuses: Counter = Counter()

@@ -126,7 +126,7 @@ def _thumb_and_closest(capsules: _Capsules, thumb_index: int, others: tuple[str,
 # the same grasp is placed again and again: library grasps recur across requests, and a
 # validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
 MAX_PLACEMENTS = 256
-_placements: "OrderedDict[tuple, tuple[HandKinematics, GraspPlacement]]" = OrderedDict()
+_placements: "OrderedDict[tuple, GraspPlacement]" = OrderedDict()
 _placements_lock = threading.Lock()
 
 
@@ -142,16 +142,16 @@ def place_object(
     its exact inputs (MAX_PLACEMENTS)."""
     held = np.asarray(held_deg, dtype=np.float64)
     opened = np.asarray(open_deg, dtype=np.float64)
-    key = (id(kinematics), thumb, shape_key(obj), opposition_width_mm(obj), held.tobytes(), opened.tobytes())
+    # HandKinematics hashes by identity: an entry is of that very hand
+    key = (kinematics, thumb, shape_key(obj), held.tobytes(), opened.tobytes())
     with _placements_lock:
         found = _placements.get(key)
-        if found is not None and found[0] is kinematics:
+        if found is not None:
             _placements.move_to_end(key)
-            return found[1]
+            return found
     placement = _place_object(kinematics, thumb, obj, held, opened)
     with _placements_lock:
-        # the kinematics object is kept with the entry: its id cannot be reused while cached
-        _placements[key] = (kinematics, placement)
+        _placements[key] = placement
         while len(_placements) > MAX_PLACEMENTS:
             _placements.popitem(last=False)
     return placement

@@ -482,16 +482,11 @@ class PlanningPool:
         """Take the request of ``slot`` out of its queue if no worker has it yet, and fail it with
         ``error``; False if it is running (or done)."""
         with self._lock:
-            for queue in self._queues.values():
-                for task in queue:
-                    if task.slot == slot:
-                        queue.remove(task)
-                        break
-                else:
-                    continue
-                break
-            else:
+            found = next(((q, t) for q in self._queues.values() for t in q if t.slot == slot), None)
+            if found is None:
                 return False
+            queue, task = found
+            queue.remove(task)
         if not task.future.done():
             task.future.set_exception(error)
         return True
