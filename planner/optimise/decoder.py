@@ -68,19 +68,24 @@ class DecoderFunctions:
                 self._mapped[m] = function
             return function
 
+    def decode_graph(self, z: casadi.MX, c: casadi.MX) -> casadi.MX:
+        """Q (n_motors, m) for Z (latent_dim, m) under one condition c (condition_dim, 1), as an MX
+        graph: an MLP synergy's dense layers on the whole batch, any other's decoder mapped."""
+        m = int(z.shape[1])
+        if self._mlp is None:
+            return self.decode.map(m)(z, casadi.repmat(c, 1, m))
+        h = casadi.vertcat(z, casadi.repmat(c, 1, m)) if self._conditional else z
+        last = len(self._mlp.weights) - 1
+        for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
+            h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
+            if k < last:
+                h = casadi.tanh(h)
+        return h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
+
     def _build_batch(self, m: int) -> casadi.Function:
         z = casadi.MX.sym("z", self.latent_dim, m)
         c = casadi.MX.sym("c", self.condition_dim)
-        if self._mlp is None:
-            q = self.decode.map(m)(z, casadi.repmat(c, 1, m))
-        else:
-            h = casadi.vertcat(z, casadi.repmat(c, 1, m)) if self._conditional else z
-            last = len(self._mlp.weights) - 1
-            for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
-                h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
-                if k < last:
-                    h = casadi.tanh(h)
-            q = h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
+        q = self.decode_graph(z, c)
         derivatives = []
         for j in range(self.latent_dim):
             seed = np.zeros((self.latent_dim, m))

@@ -49,7 +49,7 @@ built once and reused across requests:
   nlpsol per (hand, decoder, steps, pair set, object kind, fade or not, solver), cached. At the
   straight line the symbolic total equals problem.line.costs["total"] to 1e-15 (balls, no
   object), 3e-11 (boxes: coal's tolerance) and 1e-5 (cylinders: coal's history, above).
-* Derivatives: the decoder is a batched MX graph of dense layers (_decode_batch), the per-waypoint
+* Derivatives: the decoder is the SQP's own batched MX graph (DecoderFunctions.decode_graph), the per-waypoint
   kinematics and distances an SX function mapped over the waypoints, so memory grows with the
   steps only through the map (about 30-60 MB above the loaded process at 10 to 50 steps, 95 MB
   at 1000, against the callback reference's 1.5 GB at 10). IPOPT gets the exact Hessian assembled from the problem's
@@ -57,8 +57,7 @@ built once and reused across requests:
   the time per iteration). sqpmethod: see SolverChoice.
 
 Not here: an analytic capsule-cylinder distance (above); sqpmethod with the structured Hessian
-(it takes CasADi's); DecoderFunctions has no public accessor for its MLP weights, which
-_decode_batch reads from its private fields (other synergies map their CasADi decoder instead).
+(it takes CasADi's).
 """
 
 from __future__ import annotations
@@ -580,41 +579,11 @@ def _layout(s: NlpStructure) -> _Layout:
     return layout
 
 
-def _decode_batch(functions: DecoderFunctions, latents: casadi.MX, condition: casadi.MX) -> casadi.MX:
-    """q (n_motors, m) for latents (latent_dim, m) under one condition, as an MX graph.
-
-    MLP synergies: dense layers on the whole batch (one matrix product per layer, the condition's
-    columns of the first layer applied once): IPOPT's Hessian of the scalar SX decoder was most
-    of each iteration's time (73k instructions per waypoint and condition against a few dense
-    products here). Other synergies (GPLVMs): their own CasADi decoder mapped over the waypoints.
-    """
-    m = int(latents.shape[1])
-    mlp = getattr(functions, "_mlp", None)  # DecoderFunctions keeps the MLP's weights for its batched graph
-    if mlp is None:
-        return functions.decode.map(m)(latents, casadi.repmat(condition, 1, m))
-    d = functions.latent_dim
-    conditional = bool(getattr(functions, "_conditional", True))
-    last = len(mlp.weights) - 1
-    h = latents
-    for k, (w, b) in enumerate(zip(mlp.weights, mlp.biases)):
-        w = np.asarray(w, dtype=np.float64)
-        shift = casadi.DM(np.asarray(b, dtype=np.float64))
-        if k == 0 and conditional:
-            shift = shift + casadi.mtimes(casadi.DM(w[:, d:]), condition)
-            w = w[:, :d]
-        h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(shift, 1, m)
-        if k < last:
-            h = casadi.tanh(h)
-    std = casadi.DM(np.asarray(getattr(functions, "_std_deg"), dtype=np.float64))
-    mean = casadi.DM(np.asarray(getattr(functions, "_mean_deg"), dtype=np.float64))
-    return h * casadi.repmat(std, 1, m) + casadi.repmat(mean, 1, m)
-
-
 def _postures(s: NlpStructure, functions: DecoderFunctions, latents: casadi.MX, v: dict[str, casadi.MX]) -> casadi.MX:
     """The interior postures (n_motors, m): problem.interior_postures on the symbols."""
-    q = _decode_batch(functions, latents, v["firm_condition"])
+    q = functions.decode_graph(latents, v["firm_condition"])
     if s.fade:
-        plain = _decode_batch(functions, latents, v["plain_condition"])
+        plain = functions.decode_graph(latents, v["plain_condition"])
         q = plain + casadi.repmat(v["fade"], s.n_motors, 1) * (q - plain)
     return q + v["offsets_deg"]
 
