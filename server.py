@@ -1,6 +1,6 @@
 """Serve regrasp plans over gRPC.
 
-    python server.py --hand icub [--host 127.0.0.1] [--port 50051] [--workers 2] [--max-in-flight 16] [--max-cheap-in-flight 16]
+    python server.py --hand icub [--hand shadow ...] [--host 127.0.0.1] [--port 50051] [--workers 2] [--max-in-flight 16] [--max-cheap-in-flight 16]
                      [--tls-cert CERT --tls-key KEY [--tls-client-ca CA]] [--reflection] [--log-json]
 """
 
@@ -38,7 +38,7 @@ def grpc_address(host: str, port: int) -> str:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The flags, checked: a host beyond loopback needs TLS (exits 2 with the reason otherwise)."""
     parser = argparse.ArgumentParser(description="Regrasp planner gRPC server")
-    parser.add_argument("--hand", default="icub")
+    parser.add_argument("--hand", action="append", dest="hands", metavar="HAND", help="a hand to serve (robots/HAND); repeat for several; default icub")
     parser.add_argument("--port", type=int, default=50051)
     parser.add_argument("--host", default="127.0.0.1", help="interface to listen on; any but loopback needs --tls-cert/--tls-key")
     parser.add_argument("--tls-cert", type=Path, help="PEM certificate chain of the server")
@@ -62,6 +62,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--log-json", action="store_true", help="everything the server logs as one JSON object per line")
     args = parser.parse_args(argv)
+    args.hands = tuple(dict.fromkeys(args.hands or ["icub"]))
     if (args.tls_cert is None) != (args.tls_key is None):
         parser.error("--tls-cert and --tls-key go together")
     if args.tls_client_ca is not None and args.tls_cert is None:
@@ -86,24 +87,24 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.log_json)
     log = logging.getLogger("regrasp.server")
     # Imported after the logging is set up: importing grpc starts its C core.
-    from planner.planning import load_context
+    from planner.planning import load_hands
     from planner.service.pool import PlanningPool, PoolConfig
     from planner.service.server import BindError, Tls, create_server
 
     tls = None if args.tls_cert is None else Tls.from_files(args.tls_cert, args.tls_key, args.tls_client_ca)
-    ctx = load_context(args.hand, args.robots, args.models)
+    hands = load_hands(args.hands, args.robots, args.models)
     pool = PlanningPool(
         PoolConfig(
-            ctx.hand.name, args.robots, args.models, workers=args.workers, max_in_flight=args.max_in_flight,
+            hands.names, args.robots, args.models, workers=args.workers, max_in_flight=args.max_in_flight,
             max_cheap_in_flight=args.max_cheap_in_flight, sim_threads=args.sim_threads, fast_lane_workers=args.fast_lane,
             log_json=args.log_json,
         ),
-        ctx,
+        hands,
         start=False,  # bind first: a busy port fails in a second, not after the workers load
     )
     address = grpc_address(args.host, args.port)
     try:
-        running = create_server(ctx, pool, address, log_json=args.log_json, tls=tls, reflection_on=args.reflection)
+        running = create_server(hands, pool, address, log_json=args.log_json, tls=tls, reflection_on=args.reflection)
     except BindError as error:
         log.error("%s", error)
         return 1
@@ -117,8 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     running.server.start()
     log.info(
-        "serving hand=%s address=%s port=%d tls=%s mutual_tls=%s reflection=%s workers=%d max_in_flight=%d",
-        ctx.hand.name, address, running.port, tls is not None, args.tls_client_ca is not None, args.reflection,
+        "serving hands=%s address=%s port=%d tls=%s mutual_tls=%s reflection=%s workers=%d max_in_flight=%d",
+        ",".join(hands.names), address, running.port, tls is not None, args.tls_client_ca is not None, args.reflection,
         args.workers, args.max_in_flight,
     )
     if not args.log_json:

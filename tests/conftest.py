@@ -60,11 +60,14 @@ def ctx():
 def server_address(ctx):
     """The real server with its pool of 2 worker processes, as server.py runs it."""
     from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
+    from planner.planning import ServedHands
     from planner.service.pool import PlanningPool, PoolConfig
     from planner.service.server import create_server
 
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=2, max_in_flight=8), ctx)
-    running = create_server(ctx, pool, "127.0.0.1:0")
+    served = ServedHands.of(ctx)
+
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=2, max_in_flight=8), served)
+    running = create_server(served, pool, "127.0.0.1:0")
     running.server.start()
     yield f"127.0.0.1:{running.port}"
     running.stop(0)

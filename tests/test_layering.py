@@ -73,7 +73,7 @@ def test_the_fast_lane_worker_starts_and_plans_without_mujoco():
         "from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR\n"
         "from planner.service import pool\n"
         "from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest\n"
-        "pool._init_worker(pool.PoolConfig('icub', DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR), bytearray(1), True)\n"
+        "pool._init_worker(pool.PoolConfig(('icub',), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR), bytearray(1), True)\n"
         "for kind in (PlannerKind.LINEAR, PlannerKind.JOINT_LINEAR):\n"
         "    request = RegraspRequest('icub', LibraryGrasp('tripod'), LibraryGrasp('palmar_pinch'), ConfigurationRef(2), kind)\n"
         "    assert pool.is_cheap(request)\n"

@@ -247,11 +247,14 @@ def test_reflection_is_off_unless_asked_for(channel):
 
 def test_reflection_lists_the_service_when_turned_on(ctx):
     from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
+    from planner.planning import ServedHands
     from planner.service.pool import PlanningPool, PoolConfig
     from planner.service.server import create_server
 
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=0, max_in_flight=2), ctx)
-    running = create_server(ctx, pool, "127.0.0.1:0", reflection_on=True)
+    served = ServedHands.of(ctx)
+
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=0, max_in_flight=2), served)
+    running = create_server(served, pool, "127.0.0.1:0", reflection_on=True)
     running.server.start()
     try:
         with grpc.insecure_channel(f"127.0.0.1:{running.port}") as ch:

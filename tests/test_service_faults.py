@@ -23,6 +23,7 @@ from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, REPO_ROOT
 from planner.service.client import RegraspClient
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.planning import ServedHands
 from planner.service.pool import FAST, MAIN, PlanningPool, PoolConfig
 from planner.service.ports import free_port
 from planner.service.server import REFLECTION_STREAMS, Tls, create_server
@@ -56,9 +57,10 @@ def health_status(channel: grpc.Channel) -> int:
 
 
 def start_server(ctx, **pool_fields):
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, **pool_fields), ctx)
+    served = ServedHands.of(ctx)
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, **pool_fields), served)
     try:
-        running = create_server(ctx, pool, "127.0.0.1:0")
+        running = create_server(served, pool, "127.0.0.1:0")
     except BaseException:
         pool.shutdown()
         raise
@@ -372,8 +374,9 @@ def tls_server(ctx, certificates, request):
     """A server with TLS (mutual when the test is parametrised with True), planning in its threads."""
     mutual = getattr(request, "param", False)
     tls = Tls(certificates["server.pem"], certificates["server.key"], certificates["ca.pem"] if mutual else None)
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=0, max_in_flight=2), ctx)
-    running = create_server(ctx, pool, "127.0.0.1:0", tls=tls)
+    served = ServedHands.of(ctx)
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=0, max_in_flight=2), served)
+    running = create_server(served, pool, "127.0.0.1:0", tls=tls)
     running.server.start()
     yield running
     running.stop(0)
@@ -466,8 +469,9 @@ def test_server_script_with_tls_reflection_and_json_logs(certificates):
 
 
 def test_health_and_describe_answer_during_a_burst_of_plans_and_open_reflection_streams(ctx):
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=2, fast_lane_workers=0), ctx)
-    running = create_server(ctx, pool, "127.0.0.1:0", reflection_on=True)
+    served = ServedHands.of(ctx)
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=2, fast_lane_workers=0), served)
+    running = create_server(served, pool, "127.0.0.1:0", reflection_on=True)
     running.server.start()
     from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, REPO_ROOT
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.planning import ServedHands
 from planner.service.pool import PlanningPool, PoolConfig
 from planner.service.ports import free_port
 from planner.service.server import create_server
@@ -41,8 +42,9 @@ def health_status(channel: grpc.Channel) -> int:
 @pytest.fixture()
 def small_server(ctx):
     """One worker process and room for two requests in flight."""
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=2), ctx)
-    running = create_server(ctx, pool, "127.0.0.1:0")
+    served = ServedHands.of(ctx)
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=2), served)
+    running = create_server(served, pool, "127.0.0.1:0")
     running.server.start()
     yield running
     running.stop(0)
@@ -234,7 +236,9 @@ def test_cheap_plans_take_the_fast_lane_process(ctx):
     from planner.service.pool import is_cheap
     from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
 
-    pool = PlanningPool(PoolConfig("icub", DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=4, fast_lane_workers=1), ctx)
+    served = ServedHands.of(ctx)
+
+    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=1, max_in_flight=4, fast_lane_workers=1), served)
     try:
         assert len(pool.worker_pids) == 2
         cheap = RegraspRequest("icub", LibraryGrasp("tripod"), LibraryGrasp("palmar_pinch"), ConfigurationRef(2))

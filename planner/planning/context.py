@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from planner.errors import ModelNotFound
+from planner.errors import InvalidRequest, ModelNotFound, quoted
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
 from planner.library import GraspLibrary
 from planner.synergy.exported import SYNERGY_NAMES, Synergy, load_synergy
@@ -65,3 +65,43 @@ def load_context(
     # Parse the kinematic model now, not inside the first request.
     _ = hand.kinematics
     return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir, validator_threads=validator_threads)
+
+
+@dataclass(frozen=True, eq=False)
+class ServedHands:
+    """The hands one server plans for, each with its own context; every request names its hand."""
+
+    contexts: tuple[HandContext, ...]  # in the order given at start-up (server.py --hand ...)
+
+    def __post_init__(self) -> None:
+        if not self.contexts:
+            raise ValueError("contexts: a server serves at least one hand")
+        names = [c.hand.name for c in self.contexts]
+        if len(set(names)) != len(names):
+            raise ValueError(f"contexts: a hand served twice in {names}")
+
+    @classmethod
+    def of(cls, *contexts: HandContext) -> "ServedHands":
+        return cls(tuple(contexts))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.hand.name for c in self.contexts)
+
+    def get(self, name: str, field: str = "hand") -> HandContext:
+        """The context of hand ``name``; InvalidRequest naming ``field`` and the served hands else."""
+        for ctx in self.contexts:
+            if ctx.hand.name == name:
+                return ctx
+        raise InvalidRequest(field, f"unknown hand {quoted(name)}; this server serves: {', '.join(self.names)}")
+
+
+def load_hands(
+    hand_names: tuple[str, ...],
+    robots_dir: Path = DEFAULT_ROBOTS_DIR,
+    models_dir: Path = DEFAULT_MODELS_DIR,
+    validator_threads: int = 2,
+) -> ServedHands:
+    """Every named hand's context (load_context), duplicates dropped, order kept."""
+    unique = tuple(dict.fromkeys(hand_names))
+    return ServedHands(tuple(load_context(n, robots_dir, models_dir, validator_threads) for n in unique))

@@ -233,7 +233,7 @@ def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: Ha
 def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     hand = ctx.hand
     if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {hand.name!r}")
+        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; planning here is for the {hand.name!r} hand")
     if request.steps < 0 or request.steps > MAX_STEPS:
         raise InvalidRequest("steps", f"{request.steps} is outside [0, {MAX_STEPS}] (0 means {DEFAULT_STEPS})")
     steps = request.steps or DEFAULT_STEPS
@@ -315,7 +315,7 @@ class ResolvedValidation:
 def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
     hand = ctx.hand
     if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {hand.name!r}")
+        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; planning here is for the {hand.name!r} hand")
     obj = resolve_object(request.object, ctx)
     check_simulatable(request.object, obj, ctx)
     if not request.waypoints:

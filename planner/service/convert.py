@@ -166,7 +166,9 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
     )
 
 
-def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) -> pb.HandDescription:
+def hand_description_to_pb(
+    ctx: HandContext, planners: tuple[PlannerKind, ...], served_hands: tuple[str, ...]
+) -> pb.HandDescription:
     hand = ctx.hand
     return pb.HandDescription(
         hand=hand.name,
@@ -198,4 +200,5 @@ def hand_description_to_pb(ctx: HandContext, planners: tuple[PlannerKind, ...]) 
         max_runs=ctx.validation_settings.max_runs,
         max_ipopt_steps=MAX_IPOPT_STEPS,
         max_simulated_run_s=ctx.validation_settings.max_simulated_run_s,
+        served_hands=list(served_hands),
     )

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from planner.errors import Cancelled, DeadlineExceeded, Overloaded, PlanningError, Unavailable
-from planner.planning import HandContext, load_context, plan_regrasp, validate_trajectory
+from planner.planning import HandContext, ServedHands, load_hands, plan_regrasp, validate_trajectory
 from planner.planning.stop import StopSignal
 from planner.service.logs import configure_logging
 from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest, ValidateRequest
@@ -49,7 +49,7 @@ JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
 
 @dataclass(frozen=True)
 class PoolConfig:
-    hand: str
+    hands: tuple[str, ...]  # every worker loads each of these hands; a request picks its own
     robots_dir: Path
     models_dir: Path
     workers: int = 2  # processes; 0 runs requests in the calling thread (debugging, tests)
@@ -68,15 +68,16 @@ class PoolConfig:
 
 # Per-process state of a worker, set once when it starts (_worker_main): the loaded models and
 # the shared flags cannot travel with each task.
-_worker_ctx: HandContext | None = None
+_worker_hands: ServedHands | None = None
 _worker_flags = None
 
 
 def _init_worker(config: PoolConfig, flags, fast_lane: bool) -> None:
-    global _worker_ctx, _worker_flags
-    _worker_ctx = load_context(config.hand, config.robots_dir, config.models_dir, validator_threads=1)
+    global _worker_hands, _worker_flags
+    _worker_hands = load_hands(config.hands, config.robots_dir, config.models_dir, validator_threads=1)
     _worker_flags = flags
-    _warm_up_planners(_worker_ctx, fast_lane)
+    for ctx in _worker_hands.contexts:
+        _warm_up_planners(ctx, fast_lane)
 
 
 def _warm_up_planners(ctx: HandContext, fast_lane: bool = False) -> None:
@@ -157,7 +158,7 @@ def _run_in_worker(
 ):
     flags = _worker_flags
     stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
-    return JOBS[type(request)](request, _worker_ctx, stop, sim_threads)
+    return JOBS[type(request)](request, _worker_hands.get(request.hand), stop, sim_threads)
 
 
 CHEAP_MAX_STEPS = 100
@@ -255,7 +256,7 @@ class PlanningPool:
     no worker, cheap requests run in the main lane. ``serving`` is False only while the main lane
     has no worker that can take a request; listeners hear each change (the server's health)."""
 
-    def __init__(self, config: PoolConfig, ctx: HandContext | None = None, start: bool = True) -> None:
+    def __init__(self, config: PoolConfig, served: ServedHands | None = None, start: bool = True) -> None:
         self.config = config
         self._mp = multiprocessing.get_context("spawn")  # never fork a process that runs gRPC threads
         self._flags = self._mp.RawArray("b", config.max_in_flight + config.max_cheap_in_flight)
@@ -272,11 +273,11 @@ class PlanningPool:
         self._started = False
         self._closed = False
         self._start_error: str | None = None
-        self._local_ctx = ctx
+        self._local_hands = served  # workers == 0: requests run on these contexts in the caller's thread
         # At interpreter exit multiprocessing terminates the workers: not a death to repair.
         atexit.register(_close_at_exit, weakref.ref(self))
-        if config.workers == 0 and self._local_ctx is None:
-            self._local_ctx = load_context(config.hand, config.robots_dir, config.models_dir)
+        if config.workers == 0 and self._local_hands is None:
+            self._local_hands = load_hands(config.hands, config.robots_dir, config.models_dir)
         if start:
             self.start()
 
@@ -512,7 +513,7 @@ class PlanningPool:
             flags, slot = self._flags, admission.slot
             stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
             try:
-                future.set_result(JOBS[type(request)](request, self._local_ctx, stop, sim_threads))
+                future.set_result(JOBS[type(request)](request, self._local_hands.get(request.hand), stop, sim_threads))
             except BaseException as error:  # handed to the caller through the future, as a worker's is
                 future.set_exception(error)
             return future

@@ -12,7 +12,7 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2_grpc
 
-from planner.planning import HandContext
+from planner.planning import ServedHands
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 from planner.service.pool import PlanningPool
@@ -116,7 +116,7 @@ def _bounded_streams(behavior, streams: int, what: str):
 
 
 def create_server(
-    ctx: HandContext,
+    hands: ServedHands,
     pool: PlanningPool,
     address: str = "127.0.0.1:50051",
     log_json: bool = False,
@@ -141,7 +141,7 @@ def create_server(
             ("grpc.so_reuseport", 0),
         ],
     )
-    servicer = RegraspPlannerServicer(ctx, pool, RequestLog(log_json))
+    servicer = RegraspPlannerServicer(hands, pool, RequestLog(log_json))
     # add_..._to_server reads each rpc off the servicer: this one's DescribeHand runs on `light`.
     servicer.DescribeHand = _on_threads(servicer.DescribeHand, light)
     pb_grpc.add_RegraspPlannerServicer_to_server(servicer, server)

@@ -9,8 +9,8 @@ from concurrent.futures import TimeoutError as FutureTimeout
 
 import grpc
 
-from planner.errors import MAX_QUOTED_CHARS, DeadlineExceeded, InvalidRequest, PlanningError, clipped, quoted
-from planner.planning import HandContext
+from planner.errors import MAX_QUOTED_CHARS, DeadlineExceeded, InvalidRequest, PlanningError, clipped
+from planner.planning import ServedHands
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
@@ -68,8 +68,8 @@ def _planner_name(value: int) -> str:
 
 
 class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
-    def __init__(self, ctx: HandContext, pool: PlanningPool, request_log: RequestLog | None = None) -> None:
-        self._ctx = ctx
+    def __init__(self, hands: ServedHands, pool: PlanningPool, request_log: RequestLog | None = None) -> None:
+        self._hands = hands
         self._pool = pool
         self._log = request_log or RequestLog(as_json=False)
 
@@ -100,7 +100,10 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
         started = time.perf_counter()
         code = grpc.StatusCode.OK
         try:
-            return convert_out(self._run(convert_in(request), context))
+            plan_request = convert_in(request)
+            # An unknown hand is answered here, without taking a slot or a worker.
+            self._hands.get(plan_request.hand)
+            return convert_out(self._run(plan_request, context))
         except PlanningError as error:
             code = status_for(error)
             context.abort(code, _details(error))
@@ -126,10 +129,11 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
         started = time.perf_counter()
         code = grpc.StatusCode.OK
         try:
-            if request.hand != self._ctx.hand.name:
-                error = InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; this server plans for {self._ctx.hand.name!r}")
+            try:
+                ctx = self._hands.get(request.hand)
+            except InvalidRequest as error:
                 code = status_for(error)
                 context.abort(code, _details(error))
-            return convert.hand_description_to_pb(self._ctx, SERVED_PLANNERS)
+            return convert.hand_description_to_pb(ctx, SERVED_PLANNERS, self._hands.names)
         finally:
             self._log.emit(rpc="DescribeHand", hand=request.hand, status=code.name, ms=round((time.perf_counter() - started) * 1e3, 2))
