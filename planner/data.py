@@ -39,11 +39,15 @@ class GraspData:
 
 
 def resolve_data_dir(hand_name: str, given: str | os.PathLike | None = None) -> Path:
-    """The flag wins, then $REGRASP_DATA_DIR, then ../shared/data/<hand> beside the repo."""
+    """The flag wins, then $REGRASP_DATA_DIR, then ../shared/data/<hand> beside the repo. The flag
+    or the variable names either one hand's folder (grasps.npy in it) or the data root that holds
+    a folder per hand (<root>/<hand>/grasps.npy), so one setting serves every hand."""
     candidates = [given, os.environ.get(DATA_DIR_ENV), REPO_ROOT.parent / "shared" / "data" / hand_name]
     for candidate in candidates:
         if candidate:
             path = Path(candidate)
+            if (path / hand_name / "grasps.npy").is_file():
+                return path / hand_name
             if (path / "grasps.npy").is_file():
                 return path
             if candidate is not candidates[-1]:
