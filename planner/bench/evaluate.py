@@ -107,7 +107,8 @@ def run_regrasp_task(task: RegraspTask) -> dict:
 
 
 def size_sweep(hand: str, models_dir: str, n_points: int, sizes: Sequence[float], seed: int = 0) -> np.ndarray:
-    """Paper 000 Figs. 11-12: thumb-index fingertip distance (mm) of CVAE grasps decoded from
+    """Paper 000 Figs. 11-12: thumb to opposing-finger fingertip distance (mm, the aperture metric;
+    thumb-index on the iCub) of CVAE grasps decoded from
     random latent points and object shapes at each size label; shape (n_points, len(sizes))."""
     ctx = _context(hand, models_dir)
     cvae = ctx.synergies["cvae"]
