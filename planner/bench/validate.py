@@ -202,11 +202,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats, every 10th grasp, 1 pair per configuration")
     parser.add_argument("--pair-seed", type=int, default=PAIR_SEED, help="draw of the paper-protocol pairs")
     parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
+    parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     validator = ctx.validator  # 2 rollout threads, as built by load_context
+    if args.static_only:
+        bench_static(hand, data, validator, 10 if args.quick else 1)
+        return 0
     if not args.pairs_only:
         bench_timing(hand, data, 5 if args.quick else 20)
         bench_concurrency(hand, data)

@@ -16,6 +16,12 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    offset from the axis are searched: the candidate that least overlaps the palm and the fingers
    that do not oppose while the thumb and an opposing finger still reach it at the held posture.
    Which way a box's other sides lie is the grasp's choice, not a convention of objects.toml.
+5. Where that leaves the thumb or every opposing finger more than CONTACT_TOLERANCE_MM off the
+   surface, or any part of the hand deeper than that inside it (the opposition axis through two
+   points is only a first guess: other capsules of the thumb may reach the object first), the
+   pose and the place on the closing path are refined together by least squares on coal's
+   signed distances (scipy.optimize.least_squares): the thumb's and the nearest opposing
+   finger's distances to zero, every part's penetration to nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+from scipy.optimize import least_squares
 
 from planner.kinematics.model import HandKinematics
 from planner.kinematics.placement import frame_along, object_shape, shape_key
@@ -41,6 +48,23 @@ N_SHIFT_DIRECTIONS = 8
 SHIFT_PENALTY_PER_MM = 0.05  # prefers the smaller shift when two candidates overlap alike
 N_TURNS = 12  # turns about the opposition axis tried, 15 degrees apart over a half turn
 REACH_PENALTY = 10.0  # per mm the thumb or the nearest opposing finger falls short of the object, held
+# A placement is accepted as found when the thumb and an opposing finger are this close to the
+# surface and nothing is deeper inside it, mm (the contact test of the validation issue).
+CONTACT_TOLERANCE_MM = 2.0
+# The refinement (step 5): overlap allowed before a part is penalised (mm; below the tolerance, so
+# the solution lands inside it), the penalty's weight against the contact residuals, how far the
+# object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
+# finite-difference step (coal's GJK answers are noisy at 1e-3 mm on cylinders: 1e-2 relative
+# steps see through it) and the evaluations allowed (~0.35 ms each; 40 find what 200 find on
+# the iCub training grasps: 253 of 330 within the tolerance).
+REFINE_OVERLAP_MM = 0.5
+REFINE_PENETRATION_WEIGHT = 3.0
+REFINE_MAX_SHIFT_MM = 50.0
+REFINE_MAX_TURN_RAD = 1.0
+REFINE_SHIFT_WEIGHT_PER_MM = 0.02
+REFINE_TURN_WEIGHT_PER_RAD = 2.0
+REFINE_DIFF_STEP = 1e-2
+REFINE_MAX_EVALUATIONS = 40
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,15 +239,71 @@ def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, hel
     scored = [(cost(r, centre), k) for k, r in enumerate(rotations)]
     centre_cost, k = min(scored)
     rotation = rotations[k]
-    if centre_cost == 0.0:  # nothing in the way and both reach it: no shift can do better
-        return GraspPlacement(pin.SE3(rotation, centre), opposing, spanning)
-    best, best_cost = centre, np.inf
-    angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
-    for shift_mm in SHIFTS_MM:
-        for angle in angles if shift_mm else angles[:1]:
-            direction = rotation[:, 1] * np.cos(angle) + rotation[:, 2] * np.sin(angle)
-            candidate = centre + direction * shift_mm * 1e-3
-            candidate_cost = cost(rotation, candidate) + SHIFT_PENALTY_PER_MM * shift_mm
-            if candidate_cost < best_cost - 1e-9:
-                best, best_cost = candidate, candidate_cost
-    return GraspPlacement(pin.SE3(rotation, best), opposing, spanning)
+    best = centre
+    if centre_cost > 0.0:  # something in the way or out of reach: try shifts off the axis
+        best_cost = np.inf
+        angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
+        for shift_mm in SHIFTS_MM:
+            for angle in angles if shift_mm else angles[:1]:
+                direction = rotation[:, 1] * np.cos(angle) + rotation[:, 2] * np.sin(angle)
+                candidate = centre + direction * shift_mm * 1e-3
+                candidate_cost = cost(rotation, candidate) + SHIFT_PENALTY_PER_MM * shift_mm
+                if candidate_cost < best_cost - 1e-9:
+                    best, best_cost = candidate, candidate_cost
+    guess = GraspPlacement(pin.SE3(rotation, best), opposing, spanning)
+    contact = _ContactResiduals(query, scratch, labels, thumb, opposing, in_body, held, opened)
+    if contact.found(guess):
+        return guess
+    return contact.refine(guess)
+
+
+class _ContactResiduals:
+    """Signed distances (coal, mm) of the thumb, the nearest opposing finger and every part to
+    the object, for a placement and a place on the closing path."""
+
+    def __init__(self, query, scratch, labels, thumb: str, opposing: tuple[str, ...], in_body, held, opened) -> None:
+        self._query, self._scratch, self._in_body = query, scratch, in_body
+        self._held, self._opened = held, opened
+        labels = np.asarray(labels)
+        self._thumb = labels == thumb
+        self._opposing = [labels == f for f in opposing]
+
+    def distances_mm(self, pose: pin.SE3, fraction: float) -> np.ndarray:
+        posture = self._opened + fraction * (self._held - self._opened)
+        shape_pose = pose * self._in_body
+        return self._query.evaluate(
+            posture[None], [shape_pose], scratch=self._scratch, tips=(), tip_jacobians=False
+        ).distances_mm[0]
+
+    def _contact_mm(self, d: np.ndarray) -> tuple[float, float]:
+        return float(d[self._thumb].min()), min(float(d[m].min()) for m in self._opposing)
+
+    def found(self, placement: GraspPlacement) -> bool:
+        d = self.distances_mm(placement.pose, placement.span_fraction)
+        thumb_mm, opposer_mm = self._contact_mm(d)
+        return max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and float(d.min()) >= -CONTACT_TOLERANCE_MM
+
+    def refine(self, guess: GraspPlacement) -> GraspPlacement:
+        """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
+        better of the two by the same residuals (the refinement may find nothing better)."""
+
+        def pose_of(x: np.ndarray) -> pin.SE3:
+            return guess.pose * pin.exp6(pin.Motion(x[1:4] * 1e-3, x[4:7]))
+
+        def residuals(x: np.ndarray) -> np.ndarray:
+            d = self.distances_mm(pose_of(x), float(x[0]))
+            thumb_mm, opposer_mm = self._contact_mm(d)
+            penetration = REFINE_PENETRATION_WEIGHT * np.maximum(0.0, -(d + REFINE_OVERLAP_MM))
+            return np.concatenate(
+                [[thumb_mm, opposer_mm], penetration, REFINE_SHIFT_WEIGHT_PER_MM * x[1:4], REFINE_TURN_WEIGHT_PER_RAD * x[4:7]]
+            )
+
+        x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
+        solution = least_squares(
+            residuals, x0, bounds=([0.0, -shift, -shift, -shift, -turn, -turn, -turn], [1.0, shift, shift, shift, turn, turn, turn]),
+            diff_step=REFINE_DIFF_STEP, max_nfev=REFINE_MAX_EVALUATIONS,
+        )
+        if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
+            return guess
+        return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
