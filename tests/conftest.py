@@ -57,16 +57,23 @@ def ctx():
 
 
 @pytest.fixture(scope="session")
-def server_address(ctx):
-    """The real server with its pool of 2 worker processes, as server.py runs it."""
+def shadow_ctx():
+    from planner.planning import load_context
+
+    return load_context("shadow")
+
+
+@pytest.fixture(scope="session")
+def server_address(ctx, shadow_ctx):
+    """The real server with its pool of 2 worker processes, as server.py runs it, serving both
+    hands (server.py --hand icub --hand shadow)."""
     from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
     from planner.planning import ServedHands
     from planner.service.pool import PlanningPool, PoolConfig
     from planner.service.server import create_server
 
-    served = ServedHands.of(ctx)
-
-    pool = PlanningPool(PoolConfig(("icub",), DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=2, max_in_flight=8), served)
+    served = ServedHands.of(ctx, shadow_ctx)
+    pool = PlanningPool(PoolConfig(served.names, DEFAULT_ROBOTS_DIR, DEFAULT_MODELS_DIR, workers=2, max_in_flight=8), served)
     running = create_server(served, pool, "127.0.0.1:0")
     running.server.start()
     yield f"127.0.0.1:{running.port}"

@@ -138,7 +138,7 @@ TRIPOD_DEG = [24.6, 44.9, 22.6, 9.6, 1.0, 57.6, 6.2, 83.8, 20.9]
 @pytest.mark.parametrize(
     "request_, field",
     [
-        (good_request(hand="shadow"), "hand"),
+        (good_request(hand="allegro"), "hand"),
         (good_request(hand=""), "hand"),
         (pb.PlanRegraspRequest(hand="icub", target=PINCH, object=pb.ObjectSpec(configuration_id=2)), "initial"),
         (pb.PlanRegraspRequest(hand="icub", initial=TRIPOD, object=pb.ObjectSpec(configuration_id=2)), "target"),
@@ -218,7 +218,7 @@ def test_library_grasp_missing_on_that_object_lists_the_recorded_ones(stub, ctx)
 
 def test_describe_unknown_hand_is_invalid(stub):
     with pytest.raises(grpc.RpcError) as info:
-        stub.DescribeHand(pb.DescribeHandRequest(hand="shadow"), timeout=10)
+        stub.DescribeHand(pb.DescribeHandRequest(hand="allegro"), timeout=10)
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("hand:")
 
 
