@@ -5,6 +5,8 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 PORT ?= 50051
+# The hands `make serve` serves and `make train` trains (robots/<hand>/, models/<hand>/).
+HANDS ?= icub shadow
 LOCK := requirements.lock
 # The CPU build of torch: on these machines pip finds it on local disk (pip.conf's find-links).
 # Without the pin a resolver takes a multi-GB CUDA build from the index.
@@ -23,7 +25,7 @@ $(VENV)/.installed: $(LOCK) pyproject.toml
 	touch $@
 
 serve: $(VENV)/.installed
-	$(PY) server.py --hand icub --port $(PORT)
+	$(PY) server.py $(addprefix --hand ,$(HANDS)) --port $(PORT)
 
 # The default run: everything but the tests marked `slow` (the comparison report's end to end run).
 test: $(VENV)/.installed
@@ -34,7 +36,7 @@ test-slow: $(VENV)/.installed
 	$(PY) -m pytest -q -m slow
 
 train: $(VENV)/.installed
-	$(PY) -m planner.train --hand icub
+	for hand in $(HANDS); do $(PY) -m planner.train --hand $$hand || exit 1; done
 
 bench: $(VENV)/.installed
 	$(PY) -m planner.bench.speed

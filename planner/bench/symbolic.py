@@ -100,13 +100,13 @@ def _rss_mb() -> tuple[float, float]:
     return current, peak
 
 
-def memory_probe(steps: int, configuration_id: int, data: str | None) -> dict:
+def memory_probe(hand_name: str, steps: int, configuration_id: int, data: str | None) -> dict:
     """RSS (MB) once the request is built, and after building the NLP and solving it with IPOPT.
 
     The peak is a process-wide high-water mark, so loading (all synergies) can dominate it; the
     growth of the current RSS across the symbolic build and solve is the NLP's own footprint.
     """
-    ctx = load_context("icub")
+    ctx = load_context(hand_name)
     hand = ctx.hand
     grasps = load_grasp_data(hand, resolve_data_dir(hand.name, data))
     pair = next(p for p in paper_pairs(hand, grasps, 1, 0) if p.configuration_id == configuration_id)
@@ -121,13 +121,13 @@ def memory_probe(steps: int, configuration_id: int, data: str | None) -> dict:
     )
 
 
-def _memory_table(steps_list: list[int], data: str | None) -> None:
+def _memory_table(hand_name: str, steps_list: list[int], data: str | None) -> None:
     print("\nRSS of a fresh process per (object kind, steps): request built -> NLP built and solved by IPOPT")
     print(f"{'shape':<9} {'steps':>5} {'beforeMB':>9} {'afterMB':>8} {'growthMB':>9} {'peakMB':>7} "
           f"{'build ms':>9} {'solve ms':>9}  status")
     for configuration_id in MEMORY_CONFIGURATIONS:
         for steps in steps_list:
-            command = [sys.executable, "-m", "planner.bench.symbolic", "--memory-probe", str(steps),
+            command = [sys.executable, "-m", "planner.bench.symbolic", "--hand", hand_name, "--memory-probe", str(steps),
                        "--configuration", str(configuration_id)]
             if data:
                 command += ["--data", data]
@@ -144,6 +144,7 @@ def _memory_table(steps_list: list[int], data: str | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--hand", default="icub")
     parser.add_argument("--data", default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--pairs", type=int, default=2, help="pairs per training configuration")
@@ -156,10 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--configuration", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.memory_probe is not None:
-        print(json.dumps(memory_probe(args.memory_probe, args.configuration, args.data)))
+        print(json.dumps(memory_probe(args.hand, args.memory_probe, args.configuration, args.data)))
         return 0
 
-    ctx = load_context("icub")
+    ctx = load_context(args.hand)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     weights, settings = OptimiserWeights(), OptimiserSettings().for_hand(hand)
@@ -227,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
           f"per-pair ratio median {np.median(ipopt_ms / np.array(ours_ms)):.1f}x")
     print("builds (graph + nlpsol, once per structure), ms: " + ", ".join(f"{m}/{k} {ms:.0f}" for (m, k), ms in builds.items()))
     if not args.no_memory and args.memory_steps:
-        _memory_table(args.memory_steps, args.data)
+        _memory_table(args.hand, args.memory_steps, args.data)
     return 0
 
 
