@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pair-seed", type=int, default=PAIR_SEED, help="draw of the paper-protocol pairs")
     parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
+    parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
     hand = ctx.hand
@@ -216,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_concurrency(hand, data)
         bench_static(hand, data, validator, 10 if args.quick else 1)
         bench_timestep(hand, data, validator, 10 if args.quick else 3)
-    bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed)
+    if not args.no_pairs:
+        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed)
     return 0
 
 
