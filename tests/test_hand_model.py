@@ -20,6 +20,7 @@ from planner.hands import fingers_from_toml, load_hand, motors_from_toml
 from planner.kinematics import Coupling
 
 from tests.conftest import ICUB_DIR, REPO_ROOT, TOLERANCE_M
+from tests.geometry_checks import assert_pinocchio_places_the_collision_geoms_as_mujoco
 
 
 @pytest.fixture(scope="module")
@@ -168,25 +169,7 @@ def test_pinocchio_reads_the_same_collision_capsules_as_mujoco(mj_model: mujoco.
 
     rng = np.random.default_rng(3)
     q = rng.uniform(0.0, 1.2, size=model.nq)
-    data = mujoco.MjData(mj_model)
-    for name in model.names[1:]:
-        data.qpos[mj_model.joint(name).qposadr[0]] = q[model.joints[model.getJointId(name)].idx_q]
-    mujoco.mj_kinematics(mj_model, data)
-    pin_data, geom_data = model.createData(), pin.GeometryData(geometry)
-    pin.updateGeometryPlacements(model, pin_data, geometry, geom_data, q)
-
-    for k, g in enumerate(collision):
-        placement = geom_data.oMg[k]
-        shape = geometry.geometryObjects[k].geometry
-        np.testing.assert_allclose(placement.translation, data.geom_xpos[g], atol=1e-9)
-        if mj_model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            # A capsule is symmetric about its axis, so only the axis (local z) must agree.
-            axis_mj = data.geom_xmat[g].reshape(3, 3)[:, 2]
-            assert abs(float(placement.rotation[:, 2] @ axis_mj)) == pytest.approx(1.0, abs=1e-9)
-            assert (shape.radius, shape.halfLength) == pytest.approx(tuple(mj_model.geom_size[g][:2]))
-        else:
-            np.testing.assert_allclose(placement.rotation, data.geom_xmat[g].reshape(3, 3), atol=1e-9)
-            np.testing.assert_allclose(shape.halfSide, mj_model.geom_size[g])
+    assert_pinocchio_places_the_collision_geoms_as_mujoco(mj_model, model, geometry, collision, q)
 
 
 def test_hand_holds_a_recorded_posture_for_one_second_without_warnings(

@@ -264,11 +264,11 @@ def test_reflection_lists_the_service_when_turned_on(ctx):
     assert "regrasp.v1.RegraspPlanner" in names and "grpc.health.v1.Health" in names
 
 
-def test_server_script_serves_and_exits_cleanly_on_sigterm(tmp_path):
-    """server.py as a user runs it: a real process, a real port, SIGTERM -> exit 0."""
+def test_server_script_serves_two_hands_and_exits_cleanly_on_sigterm(tmp_path):
+    """server.py as a user runs it (make serve): a real process, a real port, both hands, SIGTERM -> exit 0."""
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--port", str(port), "--host", "127.0.0.1"],
+        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--hand", "shadow", "--port", str(port), "--host", "127.0.0.1"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
@@ -278,25 +278,29 @@ def test_server_script_serves_and_exits_cleanly_on_sigterm(tmp_path):
 
             stub = regrasp_pb2_grpc.RegraspPlannerStub(ch)
             assert len(stub.PlanRegrasp(good_request(), timeout=10).waypoints) == 11
+            shadow = stub.PlanRegrasp(good_request(hand="shadow"), timeout=10)
+            assert len(shadow.waypoints[0].positions_deg) == 21
+            assert list(stub.DescribeHand(pb.DescribeHandRequest(hand="shadow"), timeout=10).served_hands) == ["icub", "shadow"]
         proc.send_signal(signal.SIGTERM)
         output, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, output
-    # one key=value line per request: exactly the one plan above, as sent (planner and steps
+    assert "serving hands=icub,shadow" in output, output
+    # one key=value line per request: exactly the two plans above, as sent (planner and steps
     # left unset), answered OK
     requests = [
         dict(field.split("=", 1) for field in line.split(" regrasp.service ", 1)[1].split())
         for line in output.splitlines()
         if " regrasp.service " in line and "rpc=PlanRegrasp" in line
     ]
-    assert len(requests) == 1, output
-    logged = requests[0]
-    assert {k: logged[k] for k in ("hand", "planner", "model", "steps", "validate", "status")} == {
-        "hand": "icub", "planner": "PLANNER_UNSPECIFIED", "model": "cvae", "steps": "0", "validate": "False", "status": "OK",
-    }, output
-    assert float(logged["ms"]) > 0
+    assert [r["hand"] for r in requests] == ["icub", "shadow"], output
+    for logged in requests:
+        assert {k: logged[k] for k in ("planner", "model", "steps", "validate", "status")} == {
+            "planner": "PLANNER_UNSPECIFIED", "model": "cvae", "steps": "0", "validate": "False", "status": "OK",
+        }, output
+        assert float(logged["ms"]) > 0
     assert any(line.endswith("regrasp.server stopped") for line in output.splitlines()), output  # drained, not killed
 
 

@@ -1,14 +1,11 @@
 """One server, two hands (server.py --hand icub --hand shadow): every request names its hand.
 
-Through the session's real server (tests/conftest.py serves both hands) and, once, server.py
-itself started with two --hand flags.
+Through the session's real server (tests/conftest.py serves both hands); server.py itself with
+two --hand flags is tests/test_service.py's server-script test.
 """
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import grpc
@@ -16,9 +13,7 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from planner.hands import REPO_ROOT
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
-from planner.service.ports import free_port
 
 SHADOW_BALL = 2  # medium ball: tripod and palmar pinch recorded on the Shadow hand too
 
@@ -124,29 +119,3 @@ def test_interleaved_requests_for_both_hands_get_each_hand_its_own_plan(stub):
         answers = list(pool.map(lambda r: stub.PlanRegrasp(r, timeout=60), requests))
     for request, answer in zip(requests, answers):
         np.testing.assert_allclose(np.array([w.positions_deg for w in answer.waypoints]), alone[request.hand], atol=1e-6)
-
-
-def test_server_script_serves_two_hands(tmp_path):
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--hand", "shadow", "--port", str(port),
-         "--host", "127.0.0.1", "--workers", "1", "--fast-lane", "0"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    try:
-        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
-            grpc.channel_ready_future(ch).result(timeout=120)
-            from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc
-
-            stub = regrasp_pb2_grpc.RegraspPlannerStub(ch)
-            for hand, motors in (("icub", 9), ("shadow", 21)):
-                assert list(stub.DescribeHand(pb.DescribeHandRequest(hand=hand), timeout=10).served_hands) == ["icub", "shadow"]
-                plan = stub.PlanRegrasp(shadow_request(hand=hand), timeout=30)
-                assert len(plan.waypoints[0].positions_deg) == motors
-        proc.send_signal(signal.SIGTERM)
-        output, _ = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, output
-    assert "serving hands=icub,shadow" in output, output

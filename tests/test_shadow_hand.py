@@ -19,6 +19,7 @@ from planner.hands import load_hand
 from planner.kinematics import Coupling
 
 from tests.conftest import REPO_ROOT, TOLERANCE_M
+from tests.geometry_checks import assert_pinocchio_places_the_collision_geoms_as_mujoco
 
 SHADOW_DIR = REPO_ROOT / "robots" / "shadow"
 MOTORS = [f"{f}J{k}" for f in ("FF", "MF", "RF", "LF") for k in (1, 2, 3, 4)] + [f"THJ{k}" for k in (1, 2, 3, 4, 5)]
@@ -267,28 +268,12 @@ def test_pinocchio_reads_the_same_collision_geoms_as_mujoco(mj_model: mujoco.MjM
     assert all(mj_model.geom_contype[g] == 0 for g in collision if mj_model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX)
 
     rng = np.random.default_rng(3)
-    data = mujoco.MjData(mj_model)
     for _ in range(5):
         q = np.empty(model.nq)
         for name in model.names[1:]:
             low, high = mj_model.joint(name).range
-            value = rng.uniform(low, high)
-            q[model.joints[model.getJointId(name)].idx_q] = value
-            data.qpos[mj_model.joint(name).qposadr[0]] = value
-        mujoco.mj_kinematics(mj_model, data)
-        pin_data, geom_data = model.createData(), pin.GeometryData(geometry)
-        pin.updateGeometryPlacements(model, pin_data, geometry, geom_data, q)
-        for k, g in enumerate(collision):
-            placement = geom_data.oMg[k]
-            shape = geometry.geometryObjects[k].geometry
-            np.testing.assert_allclose(placement.translation, data.geom_xpos[g], atol=1e-9)
-            if mj_model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                axis_mj = data.geom_xmat[g].reshape(3, 3)[:, 2]
-                assert abs(float(placement.rotation[:, 2] @ axis_mj)) == pytest.approx(1.0, abs=1e-9)
-                assert (shape.radius, shape.halfLength) == pytest.approx(tuple(mj_model.geom_size[g][:2]))
-            else:
-                np.testing.assert_allclose(placement.rotation, data.geom_xmat[g].reshape(3, 3), atol=1e-9)
-                np.testing.assert_allclose(shape.halfSide, mj_model.geom_size[g])
+            q[model.joints[model.getJointId(name)].idx_q] = rng.uniform(low, high)
+        assert_pinocchio_places_the_collision_geoms_as_mujoco(mj_model, model, geometry, collision, q)
 
 
 def test_collision_geoms_keep_openai_sizes(mj_model: mujoco.MjModel):
