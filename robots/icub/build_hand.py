@@ -22,9 +22,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
-import numpy.typing as npt
+
+from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, fmt, fmt_vec, quat_wxyz, sub
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class Finger:
     name: str
     base_rows: tuple[tuple[float, float, float, float], ...]  # H0 as published: 3 rows of 4
     links: tuple[DHLink, ...]
-    collision_bit: int  # this finger's contype bit (see collision_classes)
+    collision_bit: int  # this finger's contype bit (planner.mjcf_writer.collision_masks)
 
 
 @dataclass(frozen=True)
@@ -54,20 +54,6 @@ class Geometry:
     palm_centre_m: tuple[float, float, float]
     palm_half_size_m: tuple[float, float, float]
     site_radius_m: float
-
-
-@dataclass(frozen=True)
-class Dynamics:
-    """Joint, actuator and solver settings of the prototype (simulation_notes.md)."""
-
-    kp_nm_per_rad: float
-    damping_nms_per_rad: float
-    armature_kgm2: float
-    force_limit_nm: float
-    timestep_s: float
-    condim: int
-    solref: tuple[float, float]
-    solimp: tuple[float, float, float]
 
 
 HALF_PI = math.pi / 2
@@ -178,19 +164,6 @@ DYNAMICS = Dynamics(
     solimp=(0.95, 0.99, 0.001),
 )
 
-OBJECT_BIT = 0  # bit of MuJoCo's default contype/conaffinity = 1: objects and the world
-
-
-def fmt(x: float) -> str:
-    """Nine significant digits: sub-nanometre, sub-nanoradian, and stable across platforms."""
-    s = f"{x:.9g}"
-    return "0" if s in ("-0", "0") else s
-
-
-def fmt_vec(values: npt.ArrayLike) -> str:
-    return " ".join(fmt(float(v)) for v in np.asarray(values, dtype=np.float64).ravel())
-
-
 def rot_x(angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -199,15 +172,6 @@ def rot_x(angle_rad: float) -> np.ndarray:
 def rot_z(angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), MuJoCo's order, of a rotation matrix (mujoco.mju_mat2Quat)."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rotation, dtype=np.float64).ravel())
-    # One sign convention (w >= 0) so the file does not flip between equivalent quaternions.
-    q = q if q[0] >= 0 else -q
-    return q / np.linalg.norm(q)
 
 
 def base_transform(finger: Finger) -> tuple[np.ndarray, np.ndarray]:
@@ -244,95 +208,24 @@ def joint_ranges_deg(hand_toml: dict) -> dict[str, tuple[float, float]]:
     return ranges
 
 
-def collision_masks(finger: Finger, fingers: Sequence[Finger]) -> tuple[int, int]:
-    """contype/conaffinity of one finger's geoms.
-
-    MuJoCo collides two geoms when (contype1 & conaffinity2) or (contype2 & conaffinity1).
-    A finger's contype is its own bit; its conaffinity holds the object bit and every other
-    finger's bit. So a finger touches objects (contype 1, MuJoCo's default) and other fingers,
-    but never itself: neighbouring links overlap at their shared joint by construction.
-    """
-    others = sum(1 << f.collision_bit for f in fingers if f.name != finger.name)
-    return 1 << finger.collision_bit, (1 << OBJECT_BIT) | others
-
-
-def sub(parent: ET.Element, tag: str, **attributes: str) -> ET.Element:
-    return ET.SubElement(parent, tag, attributes)
-
-
-def add_defaults(
-    root: ET.Element,
-    fingers: Sequence[Finger],
-    ranges_deg: dict[str, tuple[float, float]],
-    geometry: Geometry,
-    dynamics: Dynamics,
-) -> None:
-    # One class per chain joint sets the joint range and its actuator's ctrlrange together, as
-    # MuJoCo Menagerie does, so the two cannot disagree.
-    default = sub(root, "default")
-    hand = sub(default, "default", **{"class": "icub_hand"})
-    sub(
-        hand,
-        "joint",
-        type="hinge",
-        axis="0 0 1",
-        damping=fmt(dynamics.damping_nms_per_rad),
-        armature=fmt(dynamics.armature_kgm2),
+def hand_defaults(fingers: Sequence[Finger], ranges_deg: dict[str, tuple[float, float]], geometry: Geometry) -> HandDefaults:
+    radius = fmt(geometry.capsule_radius_m)
+    return HandDefaults(
+        hand_class="icub_hand",
+        joint={"type": "hinge", "axis": "0 0 1"},
+        site_radius_m=geometry.site_radius_m,
+        collision_shape={"type": "capsule", "size": radius},
+        collision_rgba="0.8 0.6 0.4 0.5",
+        palm_shape={"type": "box"},
+        visual_shape={"type": "capsule", "size": radius},
+        finger_bits=[(f.name, f.collision_bit) for f in fingers],
+        joint_ranges_rad=[
+            (link.joint, ranges_deg[link.joint][0] * math.pi / 180, ranges_deg[link.joint][1] * math.pi / 180)
+            for finger in fingers
+            for link in finger.links
+            if link.joint is not None
+        ],
     )
-    sub(
-        hand,
-        "position",
-        kp=fmt(dynamics.kp_nm_per_rad),
-        forcerange=fmt_vec([-dynamics.force_limit_nm, dynamics.force_limit_nm]),
-    )
-    sub(hand, "site", type="sphere", size=fmt(geometry.site_radius_m), group="4", rgba="1 0.3 0.3 1")
-
-    # Group 3 holds collision geometry (hidden in the viewer by default, Menagerie's convention;
-    # Pinocchio's MJCF parser also reads group > 2 as collision-only).
-    collision = sub(hand, "default", **{"class": "collision"})
-    sub(
-        collision,
-        "geom",
-        type="capsule",
-        size=fmt(geometry.capsule_radius_m),
-        group="3",
-        condim=str(dynamics.condim),
-        solref=fmt_vec(dynamics.solref),
-        solimp=fmt_vec(dynamics.solimp),
-        rgba="0.8 0.6 0.4 0.5",
-    )
-    # The palm only meets objects: its box encloses the finger bases and the metacarpal
-    # capsules, so palm-finger contacts would be permanent and meaningless.
-    palm = sub(collision, "default", **{"class": "collision_palm"})
-    sub(palm, "geom", type="box", contype="0", conaffinity=str(1 << OBJECT_BIT))
-    for finger in fingers:
-        contype, conaffinity = collision_masks(finger, fingers)
-        cls = sub(collision, "default", **{"class": f"collision_{finger.name}"})
-        sub(cls, "geom", contype=str(contype), conaffinity=str(conaffinity))
-
-    # Visual copies of the same shapes, massless and contact-free, in group 2 (shown).
-    visual = sub(hand, "default", **{"class": "visual"})
-    sub(
-        visual,
-        "geom",
-        type="capsule",
-        size=fmt(geometry.capsule_radius_m),
-        group="2",
-        contype="0",
-        conaffinity="0",
-        density="0",
-        rgba="0.85 0.85 0.82 1",
-    )
-
-    for finger in fingers:
-        for link in finger.links:
-            if link.joint is None:
-                continue
-            low, high = ranges_deg[link.joint]
-            cls = sub(hand, "default", **{"class": link.joint})
-            span = fmt_vec([low * math.pi / 180, high * math.pi / 180])
-            sub(cls, "joint", range=span)
-            sub(cls, "position", ctrlrange=span)
 
 
 def add_link_shape(body: ET.Element, finger: Finger, tip_m: np.ndarray) -> None:
@@ -392,7 +285,7 @@ def build_mjcf(
         cone="elliptic",
         impratio="10",
     )
-    add_defaults(root, fingers, joint_ranges_deg(hand_toml), geometry, dynamics)
+    add_defaults(root, hand_defaults(fingers, joint_ranges_deg(hand_toml), geometry), dynamics)
 
     worldbody = sub(root, "worldbody")
     # The palm is the only top-level body (Pinocchio parses only the first) and carries no

@@ -28,7 +28,6 @@ import argparse
 import hashlib
 import importlib.metadata
 import importlib.util
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,26 +35,13 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-import numpy.typing as npt
+
+from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, fmt, fmt_vec, quat_to_matrix, quat_wxyz, sub
 
 PACKAGE = "gymnasium_robotics"
 DISTRIBUTION = "gymnasium-robotics"
 PACKAGE_VERSION = "1.4.2"
 PREFIX = "robot0:"
-
-
-@dataclass(frozen=True)
-class Dynamics:
-    """Joint, actuator and solver settings (README.md, "Dynamics", gives each one's reason)."""
-
-    kp_nm_per_rad: float
-    damping_nms_per_rad: float
-    armature_kgm2: float
-    force_limit_nm: float
-    timestep_s: float
-    condim: int
-    solref: tuple[float, float]
-    solimp: tuple[float, float, float]
 
 
 # kp and the force limit are the iCub's (1 N m/rad, 0.25 N m) doubled: the Shadow's phalanges
@@ -78,7 +64,6 @@ DYNAMICS = Dynamics(
 )
 
 SITE_RADIUS_M = 0.002
-OBJECT_BIT = 0  # MuJoCo's default contype/conaffinity 1: objects and the world
 
 # OpenAI's two-letter finger prefix -> (our finger name, its collision bit). The finger name is
 # the fingertip site's prefix (<finger>_tip), the planner's name of the finger. "first" is
@@ -118,35 +103,8 @@ def package_dir() -> Path:
     return Path(spec.submodule_search_locations[0])
 
 
-def fmt(x: float) -> str:
-    """Nine significant digits: sub-nanometre, sub-nanoradian, and stable across platforms."""
-    s = f"{x:.9g}"
-    return "0" if s in ("-0", "0") else s
-
-
-def fmt_vec(values: npt.ArrayLike) -> str:
-    return " ".join(fmt(float(v)) for v in np.asarray(values, dtype=np.float64).ravel())
-
-
 def vec(text: str | None, default: Sequence[float]) -> np.ndarray:
     return np.array([float(v) for v in text.split()] if text else default, dtype=np.float64)
-
-
-def quat_to_matrix(q: npt.ArrayLike) -> np.ndarray:
-    """Rotation matrix of a quaternion (w, x, y, z), normalised first (mujoco.mju_quat2Mat)."""
-    unit = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    matrix = np.empty(9)
-    mujoco.mju_quat2Mat(matrix, unit)
-    return matrix.reshape(3, 3)
-
-
-def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), MuJoCo's order, of a rotation matrix (mujoco.mju_mat2Quat)."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rotation, dtype=np.float64).ravel())
-    # One sign convention (w >= 0) so the file does not flip between equivalent quaternions.
-    q = q if q[0] >= 0 else -q
-    return q / np.linalg.norm(q)
 
 
 def orientation(element: ET.Element) -> np.ndarray:
@@ -162,9 +120,9 @@ def orientation(element: ET.Element) -> np.ndarray:
         return quat_to_matrix(vec(element.get("quat"), ()))
     if attrs == ["axisangle"]:
         x, y, z, angle = vec(element.get("axisangle"), ())
-        axis = np.array([x, y, z]) / np.linalg.norm([x, y, z])
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+        q = np.empty(4)
+        mujoco.mju_axisAngle2Quat(q, np.array([x, y, z]) / np.linalg.norm([x, y, z]), angle)
+        return quat_to_matrix(q)
     raise ValueError(f"{element.tag} {element.get('name')}: orientation {attrs} not handled")
 
 
@@ -178,22 +136,6 @@ def shadow_joint_name(openai_name: str) -> str:
     """OpenAI's robot0:FFJ0 -> Shadow's FFJ1 (OpenAI numbers each finger's joints one below)."""
     name = strip(openai_name)
     return f"{name[:3]}{int(name[3:]) + 1}"
-
-
-def sub(parent: ET.Element, tag: str, **attributes: str) -> ET.Element:
-    return ET.SubElement(parent, tag, attributes)
-
-
-def collision_masks(bit: int) -> tuple[int, int]:
-    """contype/conaffinity of one finger's geoms.
-
-    MuJoCo collides two geoms when (contype1 & conaffinity2) or (contype2 & conaffinity1).
-    A finger's contype is its own bit; its conaffinity holds the object bit and every other
-    finger's bit: it touches objects and the other fingers, never itself (neighbouring links
-    overlap at their shared joint) and not the palm, whose boxes enclose the finger bases.
-    """
-    others = sum(1 << b for _, b in FINGERS.values() if b != bit)
-    return 1 << bit, (1 << OBJECT_BIT) | others
 
 
 @dataclass
@@ -217,48 +159,24 @@ def read_source(folder: Path) -> Source:
     return Source(palms[0], hashlib.sha256(data).hexdigest())
 
 
-def add_defaults(root: ET.Element, joints: Sequence[ET.Element], dynamics: Dynamics) -> None:
-    default = sub(root, "default")
-    hand = sub(default, "default", **{"class": "shadow_hand"})
-    sub(hand, "joint", type="hinge", damping=fmt(dynamics.damping_nms_per_rad), armature=fmt(dynamics.armature_kgm2))
-    sub(
-        hand,
-        "position",
-        kp=fmt(dynamics.kp_nm_per_rad),
-        forcerange=fmt_vec([-dynamics.force_limit_nm, dynamics.force_limit_nm]),
-    )
-    sub(hand, "site", type="sphere", size=fmt(SITE_RADIUS_M), group="4", rgba="1 0.3 0.3 1")
-    # Group 3 holds collision geometry (hidden in the viewer by default, Menagerie's convention;
-    # Pinocchio's MJCF parser also reads group > 2 as collision-only).
-    collision = sub(hand, "default", **{"class": "collision"})
-    sub(
-        collision,
-        "geom",
-        group="3",
-        condim=str(dynamics.condim),
-        solref=fmt_vec(dynamics.solref),
-        solimp=fmt_vec(dynamics.solimp),
-        rgba="0.4 0.5 0.6 0.5",
-    )
-    # The palm only meets objects: its boxes enclose the finger bases and the thumb base.
-    palm = sub(collision, "default", **{"class": "collision_palm"})
-    sub(palm, "geom", contype="0", conaffinity=str(1 << OBJECT_BIT))
-    for prefix in ("th", *FINGER_ORDER[:-1]):
-        finger, bit = FINGERS[prefix]
-        contype, conaffinity = collision_masks(bit)
-        cls = sub(collision, "default", **{"class": f"collision_{finger}"})
-        sub(cls, "geom", contype=str(contype), conaffinity=str(conaffinity))
-    # Visual copies of the same shapes, massless and contact-free, in group 2 (shown).
-    visual = sub(hand, "default", **{"class": "visual"})
-    sub(visual, "geom", group="2", contype="0", conaffinity="0", density="0", rgba="0.85 0.85 0.82 1")
-    # One class per joint sets its range and its actuator's ctrlrange together, as MuJoCo
-    # Menagerie does, so the two cannot disagree. The ranges are OpenAI's, as published (radians).
+def hand_defaults(joints: Sequence[ET.Element]) -> HandDefaults:
+    """The <default> tree's Shadow parts: shapes are set per geom (capsules and boxes), the joint
+    axes per joint; the ranges are OpenAI's, as published (radians)."""
+    ranges = []
     for joint in joints:
-        name = shadow_joint_name(joint.get("name"))
-        span = fmt_vec(vec(joint.get("range"), ()))
-        cls = sub(hand, "default", **{"class": name})
-        sub(cls, "joint", range=span)
-        sub(cls, "position", ctrlrange=span)
+        low, high = vec(joint.get("range"), ())
+        ranges.append((shadow_joint_name(joint.get("name")), float(low), float(high)))
+    return HandDefaults(
+        hand_class="shadow_hand",
+        joint={"type": "hinge"},
+        site_radius_m=SITE_RADIUS_M,
+        collision_shape={},
+        collision_rgba="0.4 0.5 0.6 0.5",
+        palm_shape={},
+        visual_shape={},
+        finger_bits=[FINGERS[prefix] for prefix in ("th", *FINGER_ORDER[:-1])],
+        joint_ranges_rad=ranges,
+    )
 
 
 def add_geom(body: ET.Element, geom: ET.Element, cls: str, name: str | None, rotation: np.ndarray, offset: np.ndarray) -> None:
@@ -369,7 +287,7 @@ def build_mjcf(source: Source, dynamics: Dynamics) -> str:
     sub(root, "compiler", angle="radian", autolimits="true")
     sub(root, "option", timestep=fmt(dynamics.timestep_s), integrator="implicitfast", cone="elliptic", impratio="10")
     joints = source.joints()
-    add_defaults(root, joints, dynamics)
+    add_defaults(root, hand_defaults(joints), dynamics)
 
     worldbody = sub(root, "worldbody")
     # The palm is the only top-level body (Pinocchio parses only the first), fixed (no wrist
