@@ -22,13 +22,14 @@ import argparse
 import dataclasses
 import time
 from collections import defaultdict
+from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
 from planner.bench.pairs import PAIR_SEED, paper_pairs
-from planner.hands import Hand
+from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
 from planner.validate import Validator
@@ -144,7 +145,9 @@ def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: in
     )
 
 
-def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED) -> None:
+def bench_pairs(
+    ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED, without_repair: bool = False
+) -> None:
     validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, pair_seed)
     variants = (
@@ -154,7 +157,12 @@ def bench_pairs(ctx: HandContext, data: GraspData, per_configuration: int, runs:
         ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False),
         ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True),
     )
-    print(f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed})")
+    if without_repair:
+        variants = tuple(v for v in variants if not v[3])
+    print(
+        f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed}, "
+        f"models {ctx.models_dir / ctx.hand.name})"
+    )
     for label, planner, offset, repair in variants:
         held_runs = total_runs = all_held = mixed = 0
         margins, rules, plan_ms, chosen = [], defaultdict(int), [], defaultdict(int)
@@ -204,8 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
     parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
+    parser.add_argument("--no-repair", action="store_true", help="the pairs without the repair variant")
+    parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR, help="models/<hand>/ below this (a model seed's own)")
     args = parser.parse_args(argv)
-    ctx = load_context(args.hand)
+    ctx = load_context(args.hand, models_dir=args.models)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     validator = ctx.validator  # 2 rollout threads, as built by load_context
@@ -218,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_static(hand, data, validator, 10 if args.quick else 1)
         bench_timestep(hand, data, validator, 10 if args.quick else 3)
     if not args.no_pairs:
-        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed)
+        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair)
     return 0
 
 
