@@ -270,3 +270,30 @@ def test_caches_of_custom_objects_stay_bounded(validator, hand, tripod_on_ball_d
         ball = ObjectConfig(0, "custom", "ball", (30.0 + k,), "wood", 30.0 + k, 0.0, False, geometry_mm=(30.0 + k,))
         cache.get(hand.kinematics, (), ("ball", (30.0 + k,)), lambda ball=ball: object_shape(ball)[0])
     assert len(cache) == MAX_QUERIES
+
+
+def test_the_off_path_distance_is_to_the_planned_travel_segment():
+    from planner.validate.validator import _off_path_mm
+
+    settled = np.array([0.01, 0.0, 0.02])
+    travel = np.array([0.02, 0.0, 0.0])  # 20 mm along x
+    points = settled + np.array([[0.0, 0.0, 0.0], [0.01, 0.003, 0.0], [0.03, 0.0, 0.0], [-0.004, 0.0, 0.0], [0.01, 0.0, -0.004]])
+    np.testing.assert_allclose(_off_path_mm(points, settled, travel), [0.0, 3.0, 10.0, 4.0, 4.0], atol=1e-9)
+    # no travel: the distance from the settled pose
+    np.testing.assert_allclose(_off_path_mm(points, settled, np.zeros(3)), np.linalg.norm(points - settled, axis=1) * 1e3)
+
+
+def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, validator, data_dir):
+    """Paper-protocol pair 39 of draw 0 (small cylinder, top; joint-space line): the object moves
+    about 14 mm, past the fixed 10 mm, but within 5 mm of its planned 23 mm travel towards where
+    the target grasp holds it."""
+    from planner.bench.pairs import paper_pairs
+
+    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[39]
+    obj = hand.configurations[pair.configuration_id]
+    line = np.linspace(pair.initial_deg, pair.target_deg, 11)
+    follows = validator.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg))
+    assert follows.held_runs == 1, follows.run_reports[0].failure_reason
+    fixed = Validator(hand, dataclasses.replace(validator.settings, displacement_follows_plan=False))
+    report = fixed.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg)).run_reports[0]
+    assert not report.held and report.failed_rule == "displacement", report.failure_reason

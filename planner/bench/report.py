@@ -238,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         "regrasp": success,
         "pairs": len(pairs),
         "runs": args.runs,
+        "displacement_rule": "follows_plan" if ctx.validation_settings.displacement_follows_plan else "fixed",
         "seconds": round(time.perf_counter() - started, 1),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -321,8 +322,13 @@ def render_markdown(summary: dict, ctx) -> str:
         f"{summary['pairs']} paper-protocol pairs (random pairs of recorded grasps per training configuration, seed {PAIR_SEED}), "
         f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction and actuator gains perturbed), "
         "simulated from the requested initial grasp held in the hand. Held run = the strict rule of README.md "
-        "(thumb and another finger each pressing >= 0.2 N every 20 ms, at most 10 mm (or 15% of the width) from the "
-        "settled start, at rest at the end, resisting 2 x the weight in six directions). Run spread: the held rate of "
+        "(thumb and another finger each pressing >= 0.2 N every 20 ms, at most 10 mm (or 15% of the width) from "
+        + (
+            "the planned travel (the segment from the settled start towards where the target grasp holds the object), "
+            if summary.get("displacement_rule", "fixed") == "follows_plan"
+            else "the settled start (the fixed bound), "
+        )
+        + "at rest at the end, resisting 2 x the weight in six directions). Run spread: the held rate of "
         "each seeded run index on its own (min-max). Max jump includes the first command's move from the held grasp.",
         "",
         "| variant | held runs | run spread | trajectories held in every run | median grip margin (N) | median max jump (deg) | median start jump (deg) | median endpoint error (deg) | median aperture dev. (mm) |",

@@ -58,6 +58,17 @@ class ValidationSettings:
     # object a little, not out of the grasp. 10 mm, or 15% of the opposition width if larger.
     displacement_bound_mm: float = 10.0
     displacement_bound_width_fraction: float = 0.15
+    # A regrasp moves the object on purpose: where the last waypoint holds it (the placement of
+    # that grasp, planner/kinematics/grasp_placement.py) is a median 26 mm (iCub) / 22 mm (Shadow)
+    # from where the held grasp holds it on the paper-protocol pairs, past the bound on 50-56 of 60
+    # pairs, so a fixed bound around the start fails a regrasp that ends exactly in its target
+    # grasp. With this on, the bound is around the planned travel instead: the object stays within
+    # it of the straight segment from its settled start to the start plus that travel (so it may
+    # stay put, or move as far as the plan moves it and in that direction, not elsewhere; it need
+    # not arrive: the placement is a kinematic estimate, the object ends where the fingers
+    # balance). Static holds (one waypoint, the grasp held) plan no travel, so the rule is the
+    # fixed bound there. False: the fixed bound around the start (the previous rule).
+    displacement_follows_plan: bool = True
     # At rest: over the hold's last rest_window_s the object moves at most rest_speed_mm_s on average.
     rest_window_s: float = 0.5
     rest_speed_mm_s: float = 2.0

@@ -65,6 +65,16 @@ class Perturbation:
     gain_factors: np.ndarray  # (nu,) per actuator position gain
 
 
+def _off_path_mm(object_xyz: np.ndarray, settled: np.ndarray, travel_m: np.ndarray) -> np.ndarray:
+    """Per step, the distance (mm) from the segment settled -> settled + travel (no travel: from
+    the settled pose)."""
+    length_sq = float(travel_m @ travel_m)
+    if length_sq == 0.0:
+        return np.linalg.norm(object_xyz - settled, axis=1) * 1e3
+    along = np.clip((object_xyz - settled) @ travel_m / length_sq, 0.0, 1.0)
+    return np.linalg.norm(object_xyz - (settled + along[:, None] * travel_m), axis=1) * 1e3
+
+
 def _rotation_angle_deg(q_ref: np.ndarray, q: np.ndarray) -> float:
     """Angle of the rotation from unit quaternion q_ref to q (w x y z), degrees, in [0, 180]."""
     rotation_vector = np.empty(3)
@@ -103,6 +113,9 @@ class Simulation:
     perturbations: list
     nominal_pose: np.ndarray
     opposition_width_mm: float
+    # where the object should move, palm frame (m): the last waypoint's placement minus the held
+    # grasp's (zeros when the rule does not follow the plan: ValidationSettings.displacement_follows_plan)
+    planned_travel_m: np.ndarray
 
 
 # Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
@@ -255,6 +268,11 @@ class Validator:
         width_m = opposition_width_mm(obj) * 1e-3
         # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
         nominal_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, current, open_deg).position_quat_wxyz
+        travel_m = np.zeros(3)
+        if settings.displacement_follows_plan and not np.array_equal(positions[-1], current):
+            last = positions[-1]
+            last_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, last, self.hand.preshape_deg(last))
+            travel_m = last_pose.pose.translation - nominal_pose[:3]
         plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
         nu = scene.model.nu
         perturbations = [perturbation(nominal_pose, settings, seed, r, nu) for r in runs]
@@ -271,7 +289,7 @@ class Validator:
             parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
         states = np.concatenate([p[0] for p in parts], axis=1)
         sensors = np.concatenate([p[1] for p in parts], axis=1)
-        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3)
+        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3, travel_m)
 
     def _rollout(
         self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
@@ -322,10 +340,18 @@ class Validator:
         if lost.size:
             k = int(lost[0])
             failures.append((k, "contact", "grip lost: " + _grip_text(thumb_n[k], other_n[k], settings)))
-        moved = np.flatnonzero(displacement_mm[start:diverged_step] > limit_mm)
+        off_path_mm = _off_path_mm(object_xyz, settled, sim.planned_travel_m)
+        moved = np.flatnonzero(off_path_mm[start:diverged_step] > limit_mm)
         if moved.size:
             k = start + int(moved[0])
-            failures.append((k, "displacement", f"the object moved {displacement_mm[k]:.1f} mm from its settled pose (bound {limit_mm:.1f} mm)"))
+            if not sim.planned_travel_m.any():
+                reason = f"the object moved {displacement_mm[k]:.1f} mm from its settled pose (bound {limit_mm:.1f} mm)"
+            else:
+                reason = (
+                    f"the object moved {off_path_mm[k]:.1f} mm off its planned travel ({np.linalg.norm(sim.planned_travel_m) * 1e3:.1f} mm "
+                    f"from the settled pose towards the last grasp's place; bound {limit_mm:.1f} mm)"
+                )
+            failures.append((k, "displacement", reason))
         rest_steps = max(1, round(settings.rest_window_s / plan.timestep_s))
         if diverged_step >= plan.nstep:
             speed = float(np.linalg.norm(object_xyz[-1] - object_xyz[-1 - rest_steps]) * 1e3 / settings.rest_window_s)
