@@ -60,7 +60,7 @@ class ValidationSettings:
     displacement_bound_width_fraction: float = 0.15
     # A regrasp moves the object on purpose: where the last waypoint holds it (the placement of
     # that grasp, planner/kinematics/grasp_placement.py) is a median 26 mm (iCub) / 22 mm (Shadow)
-    # from where the held grasp holds it on the paper-protocol pairs, past the bound on 50-56 of 60
+    # from where the held grasp holds it on the paper-protocol pairs, past the bound on 50-55 of 60
     # pairs, so a fixed bound around the start fails a regrasp that ends exactly in its target
     # grasp. With this on, the bound is around the planned travel instead: the object stays within
     # it of the straight segment from its settled start to the start plus that travel (so it may
