@@ -13,7 +13,8 @@
 5. paper 000's protocol from the real start: for each training configuration 5 random pairs of
    its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
    held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
-   size_offset 0 and -0.5, JOINT_LINEAR, OPTIMISED and OPTIMISED with repair (planner/planning/repair.py).
+   size_offset 0 and -0.5, JOINT_LINEAR, OPTIMISED (-0.5, the default, and 0) and OPTIMISED with
+   repair (planner/planning/repair.py).
 """
 
 from __future__ import annotations
@@ -155,6 +156,7 @@ def bench_pairs(
         ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5, False),
         ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0, False),
         ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False),
+        ("OPTIMISED size_offset 0", PlannerKind.OPTIMISED, 0.0, False),
         ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True),
     )
     if without_repair:
