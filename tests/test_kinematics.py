@@ -256,8 +256,8 @@ def _contact_mm(hand, obj, held: np.ndarray, placement) -> tuple[float, float, f
 def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training_grasps(ctx, data_dir):
     """The validation issue's contact test: thumb and an opposing finger within 2 mm of the surface,
     nothing deeper than 2 mm, at the place on the closing path where the object is put. Goal: every
-    training grasp; measured 253 of 330 (142 before the least-squares refinement). The rest are
-    mostly cylinders and grasps whose open pre-shape already overlaps the object."""
+    training grasp; measured 324 of 330 (142 before the least-squares refinement, 253 with
+    finite-difference derivatives)."""
     from planner.data import load_grasp_data, training_subset
     from planner.kinematics.grasp_placement import CONTACT_TOLERANCE_MM, place_object
 
@@ -270,4 +270,4 @@ def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training
         assert 0.0 <= placement.span_fraction <= 1.0
         thumb_mm, opposer_mm, deepest_mm = _contact_mm(hand, obj, held, placement)
         met += max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and deepest_mm >= -CONTACT_TOLERANCE_MM
-    assert met >= 250, f"{met} of {len(train.positions_deg)} training grasps placed in contact"
+    assert met >= 320, f"{met} of {len(train.positions_deg)} training grasps placed in contact"

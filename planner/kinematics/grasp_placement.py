@@ -20,8 +20,9 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    surface, or any part of the hand deeper than that inside it (the opposition axis through two
    points is only a first guess: other capsules of the thumb may reach the object first), the
    pose and the place on the closing path are refined together by least squares on coal's
-   signed distances (scipy.optimize.least_squares): the thumb's and the nearest opposing
-   finger's distances to zero, every part's penetration to nothing.
+   signed distances (scipy.optimize.least_squares, the pose's derivatives from coal's normals
+   and nearest points): the thumb's and the nearest opposing finger's distances to zero, every
+   part's penetration to nothing.
 """
 
 from __future__ import annotations
@@ -54,16 +55,16 @@ CONTACT_TOLERANCE_MM = 2.0
 # The refinement (step 5): overlap allowed before a part is penalised (mm; below the tolerance, so
 # the solution lands inside it), the penalty's weight against the contact residuals, how far the
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
-# finite-difference step (coal's GJK answers are noisy at 1e-3 mm on cylinders: 1e-2 relative
-# steps see through it) and the evaluations allowed (~0.35 ms each; 40 find what 200 find on
-# the iCub training grasps: 253 of 330 within the tolerance).
+# finite-difference step along the closing path (the pose's derivatives are analytic) and the
+# evaluations allowed (~0.35 ms each; 40: 324 of the 330 iCub training grasps within the
+# tolerance, 318 with 20; a refined placement p50 23 ms, p95 59 ms on this machine).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
 REFINE_MAX_TURN_RAD = 1.0
 REFINE_SHIFT_WEIGHT_PER_MM = 0.02
 REFINE_TURN_WEIGHT_PER_RAD = 2.0
-REFINE_DIFF_STEP = 1e-2
+REFINE_FRACTION_STEP = 1e-2  # finite-difference step along the closing path (1% of the travel)
 REFINE_MAX_EVALUATIONS = 40
 
 
@@ -283,6 +284,20 @@ class _ContactResiduals:
         thumb_mm, opposer_mm = self._contact_mm(d)
         return max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and float(d.min()) >= -CONTACT_TOLERANCE_MM
 
+    def _pose_gradients(self, pose: pin.SE3) -> np.ndarray:
+        """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
+        from the last evaluation's coal results (normal from the hand's geometry to the object,
+        the object's nearest point): moving the object along the normal separates the pair."""
+        results = self._scratch[1].distanceResults
+        rotation_t = pose.rotation.T
+        rows = []
+        for p in range(self._query.n_pairs):
+            result = results[p]
+            normal_body = rotation_t @ np.asarray(result.normal)
+            point_body = pose.actInv(np.asarray(result.getNearestPoint2()))
+            rows.append(1000.0 * np.concatenate([normal_body, np.cross(point_body, normal_body)]))
+        return np.array(rows)
+
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
         better of the two by the same residuals (the refinement may find nothing better)."""
@@ -298,11 +313,35 @@ class _ContactResiduals:
                 [[thumb_mm, opposer_mm], penetration, REFINE_SHIFT_WEIGHT_PER_MM * x[1:4], REFINE_TURN_WEIGHT_PER_RAD * x[4:7]]
             )
 
+        regularisation = np.zeros((6, 7))
+        regularisation[:3, 1:4] = REFINE_SHIFT_WEIGHT_PER_MM * np.eye(3)
+        regularisation[3:, 4:7] = REFINE_TURN_WEIGHT_PER_RAD * np.eye(3)
+
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            """Analytic in the pose (coal's normals and nearest points through Pinocchio's Jexp6),
+            a finite difference along the closing path (one more evaluation)."""
+            fraction = float(x[0])
+            twist = pin.Motion(x[1:4] * 1e-3, x[4:7])
+            pose = guess.pose * pin.exp6(twist)
+            d = self.distances_mm(pose, fraction)
+            # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
+            by_pose = self._pose_gradients(pose) @ pin.Jexp6(twist) @ np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
+            step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
+            by_fraction = (self.distances_mm(pose, fraction + step) - d) / step
+            grads = np.column_stack([by_fraction, by_pose])  # (n_pairs, 7)
+            thumb = np.flatnonzero(self._thumb)[np.argmin(d[self._thumb])]
+            opposers = np.flatnonzero(np.any(self._opposing, axis=0))
+            opposer = opposers[np.argmin(d[opposers])]
+            active = (-(d + REFINE_OVERLAP_MM) > 0.0)[:, None]
+            penetration = np.where(active, -REFINE_PENETRATION_WEIGHT * grads, 0.0)
+            return np.vstack([grads[thumb], grads[opposer], penetration, regularisation])
+
         x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
         solution = least_squares(
-            residuals, x0, bounds=([0.0, -shift, -shift, -shift, -turn, -turn, -turn], [1.0, shift, shift, shift, turn, turn, turn]),
-            diff_step=REFINE_DIFF_STEP, max_nfev=REFINE_MAX_EVALUATIONS,
+            residuals, x0, jac=jacobian,
+            bounds=([0.0, -shift, -shift, -shift, -turn, -turn, -turn], [1.0, shift, shift, shift, turn, turn, turn]),
+            max_nfev=REFINE_MAX_EVALUATIONS,
         )
         if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
             return guess
