@@ -1,6 +1,6 @@
 """What the robots' build scripts (robots/<hand>/build_hand.py) share when they write hand.xml.
 
-The number format, quaternions, the dynamics record and the <default> tree every hand.xml has:
+The number format, rotations (scipy's), the dynamics record and the <default> tree every hand.xml has:
 one class for the hand (joint damping and armature, position actuators, sites), the collision
 classes (group 3, a contype bit per finger, the palm meeting objects only), the visual class and
 one class per joint holding its range and its actuator's ctrlrange together.
@@ -12,9 +12,9 @@ import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 OBJECT_BIT = 0  # bit of MuJoCo's default contype/conaffinity = 1: objects and the world
 
@@ -59,20 +59,23 @@ def fmt_vec(values: npt.ArrayLike) -> str:
 
 
 def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), MuJoCo's order, of a rotation matrix (mujoco.mju_mat2Quat)."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rotation, dtype=np.float64).ravel())
+    """Unit quaternion (w, x, y, z), MuJoCo's order, of a rotation matrix (scipy's Rotation; not
+    MuJoCo's own, so that only planner/validate imports mujoco)."""
+    q = Rotation.from_matrix(np.asarray(rotation, dtype=np.float64)).as_quat(scalar_first=True)
     # One sign convention (w >= 0) so the file does not flip between equivalent quaternions.
     q = q if q[0] >= 0 else -q
     return q / np.linalg.norm(q)
 
 
 def quat_to_matrix(q: npt.ArrayLike) -> np.ndarray:
-    """Rotation matrix of a quaternion (w, x, y, z), normalised first (mujoco.mju_quat2Mat)."""
-    unit = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    matrix = np.empty(9)
-    mujoco.mju_quat2Mat(matrix, unit)
-    return matrix.reshape(3, 3)
+    """Rotation matrix of a quaternion (w, x, y, z), normalised first."""
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_matrix()
+
+
+def axis_angle_matrix(axis: npt.ArrayLike, angle_rad: float) -> np.ndarray:
+    """Rotation by ``angle_rad`` about ``axis`` (normalised first)."""
+    unit = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    return Rotation.from_rotvec(unit * angle_rad).as_matrix()
 
 
 def sub(parent: ET.Element, tag: str, **attributes: str) -> ET.Element:

@@ -33,10 +33,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
-from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, fmt, fmt_vec, quat_to_matrix, quat_wxyz, sub
+from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, axis_angle_matrix, fmt, fmt_vec, quat_to_matrix, quat_wxyz, sub
 
 PACKAGE = "gymnasium_robotics"
 DISTRIBUTION = "gymnasium-robotics"
@@ -120,9 +119,7 @@ def orientation(element: ET.Element) -> np.ndarray:
         return quat_to_matrix(vec(element.get("quat"), ()))
     if attrs == ["axisangle"]:
         x, y, z, angle = vec(element.get("axisangle"), ())
-        q = np.empty(4)
-        mujoco.mju_axisAngle2Quat(q, np.array([x, y, z]) / np.linalg.norm([x, y, z]), angle)
-        return quat_to_matrix(q)
+        return axis_angle_matrix([x, y, z], angle)
     raise ValueError(f"{element.tag} {element.get('name')}: orientation {attrs} not handled")
 
 
