@@ -268,6 +268,8 @@ class _ContactResiduals:
         labels = np.asarray(labels)
         self._thumb = labels == thumb
         self._opposing = [labels == f for f in opposing]
+        self._thumb_pairs = np.flatnonzero(self._thumb)
+        self._opposer_pairs = np.flatnonzero(np.any(self._opposing, axis=0))
 
     def distances_mm(self, pose: pin.SE3, fraction: float) -> np.ndarray:
         posture = self._opened + fraction * (self._held - self._opened)
@@ -329,9 +331,8 @@ class _ContactResiduals:
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
             by_fraction = (self.distances_mm(pose, fraction + step) - d) / step
             grads = np.column_stack([by_fraction, by_pose])  # (n_pairs, 7)
-            thumb = np.flatnonzero(self._thumb)[np.argmin(d[self._thumb])]
-            opposers = np.flatnonzero(np.any(self._opposing, axis=0))
-            opposer = opposers[np.argmin(d[opposers])]
+            thumb = self._thumb_pairs[np.argmin(d[self._thumb_pairs])]
+            opposer = self._opposer_pairs[np.argmin(d[self._opposer_pairs])]
             active = (-(d + REFINE_OVERLAP_MM) > 0.0)[:, None]
             penetration = np.where(active, -REFINE_PENETRATION_WEIGHT * grads, 0.0)
             return np.vstack([grads[thumb], grads[opposer], penetration, regularisation])
