@@ -124,7 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     if not args.log_json:
         print(f"listening on port {running.port}", flush=True)
-    stop.wait()
+    # Wake every 0.2 s rather than block: a SIGTERM that lands on one of gRPC's threads only
+    # flags Python's handler, which runs when the main thread next executes bytecode, and a main
+    # thread blocked on the event without a timeout may never do so.
+    while not stop.wait(0.2):
+        pass
     log.info(
         "shutting down: health NOT_SERVING, the port open %.1f s more, in-flight requests cancelled at %.1f s",
         min(args.drain_s, args.grace_s), args.grace_s,
