@@ -37,10 +37,12 @@ def train_model(
     epochs: int,
     latent_dim: int = 2,
     gplvm_iters: int = GPLVM_MAX_ITERS,
+    size_label: str = "input",
 ):
     """One synergy by name, exported; its info dict holds the training config."""
     if name in ("cvae", "vae", "ae"):
-        synergy, _, _ = train_cvae(positions_deg, conditions, CvaeConfig(seed=seed, epochs=epochs, kind=name, latent_dim=latent_dim))
+        config = CvaeConfig(seed=seed, epochs=epochs, kind=name, latent_dim=latent_dim, size_label=size_label if name == "cvae" else "input")
+        synergy, _, _ = train_cvae(positions_deg, conditions, config)
         return synergy
     from planner.synergy.train_others import GplvmConfig, train_gplvm, train_pca
 
@@ -77,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=CvaeConfig.epochs, help="for the (C)VAE and AE")
+    parser.add_argument(
+        "--size-label", choices=("input", "linear"), default=CvaeConfig.size_label,
+        help="the CVAE decoder's size label: a network input (paper 000) or a linear term per shape",
+    )
     parser.add_argument("--only", default=",".join(SYNERGY_NAMES), help="comma-separated subset of: " + ", ".join(SYNERGY_NAMES))
     args = parser.parse_args(argv)
 
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"written": str(out), "library_entries": len(library.entries)}
     for name in args.only.split(","):
         started = time.perf_counter()
-        synergy = train_model(name, train.positions_deg, conditions, args.seed, args.epochs)
+        synergy = train_model(name, train.positions_deg, conditions, args.seed, args.epochs, size_label=args.size_label)
         train_s = time.perf_counter() - started
         synergy.info["data"] = {"sha256": data.sha256, "n_grasps": len(data), "n_training": len(train)}
         synergy.info["metrics"] = space_metrics(synergy, train.positions_deg, conditions)

@@ -60,6 +60,36 @@ def test_exported_decoder_numpy_and_casadi_equal_torch(training):
     np.testing.assert_allclose(symbolic, reference, atol=1e-6, rtol=0)
 
 
+def test_linear_label_decoder_exports_equal_torch_and_moves_a_shape_one_way(training, tmp_path):
+    """The linear-label CVAE (issue 11): numpy, CasADi, the optimiser's batched graph and the
+    saved file equal torch, and lowering the label shifts every posture of a shape by the same
+    angles (a network taking the label as an input does not)."""
+    from planner.optimise.decoder import DecoderFunctions
+
+    _, train, conditions = training
+    exported, net, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100, size_label="linear"))
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=(12, 2)) * 1.5
+    c = conditions[rng.integers(0, len(conditions), size=12)]
+    reference = np.vstack([torch_decode(net, exported, z[i], c[i]) for i in range(12)])
+    np.testing.assert_allclose(exported.decode(z, c), reference, atol=1e-9, rtol=0)
+    symbolic = np.hstack([exported.casadi_decoder(z=z[i], c=c[i])["q"].full() for i in range(12)]).T
+    np.testing.assert_allclose(symbolic, reference, atol=1e-9, rtol=0)
+    batch = DecoderFunctions(exported).batch(z, c[0]).positions_deg
+    np.testing.assert_allclose(batch, exported.decode(z, c[0]), atol=1e-9, rtol=0)
+    exported.save(tmp_path)
+    loaded = load_synergy(tmp_path.parent, tmp_path.name, exported.name)
+    np.testing.assert_array_equal(loaded.decode(z, c), exported.decode(z, c))
+
+    ball, lower = np.array([0.5, 1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0])
+    shift = exported.decode(z, lower) - exported.decode(z, ball)
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[0], shift.shape), atol=1e-9)
+    assert np.abs(shift[0]).max() > 1e-3  # the label does move the posture
+    plain, _, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100))
+    plain_shift = plain.decode(z, lower) - plain.decode(z, ball)
+    assert np.abs(plain_shift - plain_shift[0]).max() > 1e-3
+
+
 def test_casadi_decoder_jacobian_matches_finite_differences(ctx):
     synergy = ctx.synergies["cvae"]
     z = casadi.SX.sym("z", 2)

@@ -41,6 +41,7 @@ class DecoderFunctions:
         # any other synergy (the GPLVMs) maps its own CasADi decoder over the waypoints.
         self._mlp = getattr(synergy, "decoder", None)
         self._conditional = bool(synergy.conditional)
+        self._size_direction = getattr(synergy, "size_direction", None)
         self._std_deg = np.asarray(getattr(synergy, "std_deg", np.ones(self.n_motors)), dtype=np.float64)
         self._mean_deg = np.asarray(getattr(synergy, "mean_deg", np.zeros(self.n_motors)), dtype=np.float64)
         # The prior term measures z in units of the training encodings' spread around their
@@ -74,12 +75,15 @@ class DecoderFunctions:
         m = int(z.shape[1])
         if self._mlp is None:
             return self.decode.map(m)(z, casadi.repmat(c, 1, m))
-        h = casadi.vertcat(z, casadi.repmat(c, 1, m)) if self._conditional else z
+        network_c = c if self._size_direction is None else c[1:]
+        h = casadi.vertcat(z, casadi.repmat(network_c, 1, m)) if self._conditional else z
         last = len(self._mlp.weights) - 1
         for k, (w, b) in enumerate(zip(self._mlp.weights, self._mlp.biases)):
             h = casadi.mtimes(casadi.DM(w), h) + casadi.repmat(casadi.DM(b), 1, m)
             if k < last:
                 h = casadi.tanh(h)
+        if self._size_direction is not None:  # the linear-label decoder: one shift for the batch
+            h = h + casadi.repmat(c[0] * casadi.mtimes(casadi.DM(self._size_direction.T), c[1:]), 1, m)
         return h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
 
     def _build_batch(self, m: int) -> casadi.Function:

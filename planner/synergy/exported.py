@@ -58,12 +58,23 @@ class MlpSynergy:
     condition_dim: int
     info: dict  # the NAME.json contents
     conditional: bool = True
+    # The linear-label decoder (issue 11): x_std = decoder([z, shape]) + size * shape @ size_direction,
+    # so the size label moves every posture of a shape the same way (None: the label is one of the
+    # decoder network's inputs, as in paper 000). Shape (n_shapes, n_motors), standardised units.
+    size_direction: np.ndarray | None = None
 
     def _with_condition(self, values: np.ndarray, condition: npt.ArrayLike) -> np.ndarray:
         if not self.conditional:
             return values
         c = np.broadcast_to(np.asarray(condition, dtype=np.float64), values.shape[:-1] + (self.condition_dim,))
         return np.concatenate([values, c], axis=-1)
+
+    def _decoded_std(self, z: np.ndarray, condition: npt.ArrayLike) -> np.ndarray:
+        if self.size_direction is None:
+            return self.decoder(self._with_condition(z, condition))
+        c = np.broadcast_to(np.asarray(condition, dtype=np.float64), z.shape[:-1] + (self.condition_dim,))
+        shape = c[..., 1:]
+        return self.decoder(np.concatenate([z, shape], axis=-1)) + c[..., :1] * (shape @ self.size_direction)
 
     def encode(self, positions_deg: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
         """Posterior mean z for postures (n_motors,) or (batch, n_motors) and condition(s)."""
@@ -73,14 +84,18 @@ class MlpSynergy:
     def decode(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
         """Postures in degrees for z (latent_dim,) or (batch, latent_dim)."""
         z = np.asarray(latent, dtype=np.float64)
-        return self.decoder(self._with_condition(z, condition)) * self.std_deg + self.mean_deg
+        return self._decoded_std(z, condition) * self.std_deg + self.mean_deg
 
     @cached_property
     def casadi_decoder(self) -> casadi.Function:
         """decode(z, c) -> q in degrees, symbolic so CasADi gives exact Jacobians dq/dz."""
         z = casadi.SX.sym("z", self.latent_dim)
         c = casadi.SX.sym("c", self.condition_dim)
-        x_std = self.decoder.symbolic(casadi.vertcat(z, c) if self.conditional else z)
+        if self.size_direction is None:
+            x_std = self.decoder.symbolic(casadi.vertcat(z, c) if self.conditional else z)
+        else:
+            shape = c[1:]
+            x_std = self.decoder.symbolic(casadi.vertcat(z, shape)) + c[0] * casadi.mtimes(casadi.DM(self.size_direction.T), shape)
         q = x_std * casadi.DM(self.std_deg) + casadi.DM(self.mean_deg)
         return casadi.Function("decode", [z, c], [q], ["z", "c"], ["q"])
 
@@ -92,6 +107,8 @@ class MlpSynergy:
             "mean_deg": self.mean_deg,
             "std_deg": self.std_deg,
         }
+        if self.size_direction is not None:
+            arrays["size_direction"] = self.size_direction
         np.savez(folder / f"{self.name}.npz", **arrays)
         (folder / f"{self.name}.json").write_text(json.dumps(self.info, indent=2, sort_keys=True) + "\n")
 
@@ -125,4 +142,5 @@ def load_synergy(models_dir: Path, hand_name: str, name: str = "cvae") -> Synerg
         condition_dim=int(info["architecture"]["condition_dim"]),
         info=info,
         conditional=bool(info["architecture"].get("conditional", True)),
+        size_direction=arrays.get("size_direction"),
     )

@@ -32,6 +32,10 @@ class CvaeConfig:
     # "cvae": condition into encoder and decoder; "vae": no condition; "ae": no condition, no
     # sampling and no KL term (the deterministic auto-encoder of paper 000's comparison).
     kind: str = "cvae"
+    # How the CVAE's decoder takes the size label: "input" (one of the network's inputs, paper 000)
+    # or "linear" (q = MLP(z, shape) + size * W shape: the label moves every posture of a shape
+    # along one direction, so a lowered label is the same tightening everywhere; issue 11).
+    size_label: str = "input"
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
@@ -50,14 +54,23 @@ class CvaeNet(nn.Module):
     def __init__(self, n_motors: int, condition_dim: int, config: CvaeConfig) -> None:
         super().__init__()
         self.latent_dim = config.latent_dim
+        self.linear_label = config.size_label == "linear"
         self.encoder = _mlp(n_motors + condition_dim, config.hidden, 2 * config.latent_dim)
-        self.decoder = _mlp(config.latent_dim + condition_dim, config.hidden, n_motors)
+        self.decoder = _mlp(config.latent_dim + condition_dim - self.linear_label, config.hidden, n_motors)
+        # per shape, the direction (standardised motors) a unit of size label moves the posture
+        self.size_direction = nn.Linear(condition_dim - 1, n_motors, bias=False) if self.linear_label else None
+
+    def decode(self, z: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        if self.size_direction is None:
+            return self.decoder(torch.cat([z, c], dim=-1))
+        shape = c[:, 1:]
+        return self.decoder(torch.cat([z, shape], dim=-1)) + c[:, :1] * self.size_direction(shape)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor, noise: torch.Tensor):
         stats = self.encoder(torch.cat([x, c], dim=-1))
         mu, logvar = stats[:, : self.latent_dim], stats[:, self.latent_dim :]
         z = mu + torch.exp(0.5 * logvar) * noise
-        return self.decoder(torch.cat([z, c], dim=-1)), mu, logvar
+        return self.decode(z, c), mu, logvar
 
 
 def _to_mlp(seq: nn.Sequential) -> Mlp:
@@ -76,6 +89,8 @@ def train_cvae(
     """Full-batch Adam on MSE + KL. Returns the export, the torch net and the loss history."""
     if config.kind not in ("cvae", "vae", "ae"):
         raise ValueError(f"unknown kind {config.kind!r}")
+    if config.size_label not in ("input", "linear") or (config.size_label == "linear" and config.kind != "cvae"):
+        raise ValueError(f"size_label {config.size_label!r}: 'input', or 'linear' for a cvae")
     x_deg = np.asarray(positions_deg, dtype=np.float64)
     c = np.asarray(conditions, dtype=np.float64)
     conditional = config.kind == "cvae"
@@ -120,6 +135,7 @@ def train_cvae(
             "hidden": list(config.hidden),
             "activation": "tanh",
             "n_motors": int(x_deg.shape[1]),
+            "size_label": config.size_label,
         },
         "training": {**asdict(config), "hidden": list(config.hidden), "history": history},
     }
@@ -133,6 +149,7 @@ def train_cvae(
         condition_dim=int(np.asarray(conditions).shape[1]),
         info=info,
         conditional=conditional,
+        size_direction=None if net.size_direction is None else net.size_direction.weight.detach().numpy().T.copy(),
     )
     return exported, net, info
 
@@ -142,5 +159,5 @@ def torch_decode(net: CvaeNet, exported: MlpSynergy, latent: npt.ArrayLike, cond
     z = torch.from_numpy(np.atleast_2d(np.asarray(latent, dtype=np.float64)))
     c = torch.from_numpy(np.broadcast_to(np.asarray(condition, dtype=np.float64), (z.shape[0], exported.condition_dim)).copy())
     with torch.no_grad():
-        x = net.decoder(torch.cat([z, c], dim=-1) if exported.conditional else z).numpy()
+        x = (net.decode(z, c) if exported.conditional else net.decoder(z)).numpy()
     return x * exported.std_deg + exported.mean_deg
