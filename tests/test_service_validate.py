@@ -246,7 +246,9 @@ def test_repair_lists_every_attempt_and_answers_the_best_one(stub, ctx):
     attempts = list(answer.repair_attempts)
     changes = [a.change for a in attempts]
     assert changes[0] == "as requested" and len(changes) == len(set(changes)) >= 4, changes
-    assert {"grip weight 5", "grip weight 50"} <= set(changes) and any(c.startswith("size offset") for c in changes)
+    # the object's own label first (the request decodes at the default -0.5), then firmer ones
+    assert changes[1] == "size offset +0.00" and {"size offset -0.75", "size offset -1.00"} <= set(changes), changes
+    assert {"grip weight 5", "grip weight 50"} <= set(changes)
     assert all(a.runs == 2 and a.held_runs < a.runs and a.failed_rule for a in attempts)
     (chosen,) = [a for a in attempts if a.chosen]
     assert chosen.held_runs == answer.validation.held_runs == max(a.held_runs for a in attempts)

@@ -1,14 +1,15 @@
 """Plan-validate-repair: a validated plan that drops the object is replanned with other
 candidates, each validated, and the best one answered, with every attempt's verdict.
 
-The candidates are what the simulator rewards (README.md, "Measured numbers"): a firmer grip
-(the size offset lowered further, for a conditional model), the grip term of OPTIMISED switched
-on (the holding fingers kept near the object), the optimiser for a straight-line plan, and a
-slower execution (the same waypoints over more time). They are tried in that order, cheapest
-first, until one holds every run or the request's time is nearly spent; the answer is the first
-that held every run, else the one with the most held runs (then the larger grip margin). When
-every run lost the object before the plan began (the grasp held now does not hold by itself),
-nothing is tried: no plan can repair that.
+The candidates are what the simulator rewards (README.md, "Measured numbers"): for a conditional
+model decoded below the object's label, that label itself (offset 0, which holds more than the
+paper's -0.5 on every draw measured here), then a firmer grip (the size offset lowered further),
+the grip term of OPTIMISED switched on (the holding fingers kept near the object), the optimiser
+for a straight-line plan, and a slower execution (the same waypoints over more time). They are
+tried in that order, cheapest first, until one holds every run or the request's time is nearly
+spent; the answer is the first that held every run, else the one with the most held runs (then
+the larger grip margin). When every run lost the object before the plan began (the grasp held
+now does not hold by itself), nothing is tried: no plan can repair that.
 """
 
 from __future__ import annotations
@@ -23,11 +24,12 @@ from planner.planning.stop import StopSignal
 from planner.types import PlannerKind, RegraspPlan
 
 # The candidates' changes, relative to the request.
+OWN_LABEL_OFFSET = 0.0  # tried first when the request decodes below the object's label
 FIRMER_OFFSETS = (-0.25, -0.5)  # added to the request's size offset
 GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
 SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
 # The most attempts one request can make (the one as requested included): the cost limits count it.
-MAX_ATTEMPTS = 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
+MAX_ATTEMPTS = 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
 # A candidate is started only while at least this many times the first attempt's duration is
 # left before the deadline: its answer would otherwise come too late to be of use.
 TIME_MARGIN = 1.5
@@ -73,6 +75,9 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
     lo, hi = ctx.hand.size_label_range
     offset = resolved.decode_condition.size_label - resolved.condition.size_label
     if conditional:
+        if offset < OWN_LABEL_OFFSET:
+            own = resolved.condition.shifted(OWN_LABEL_OFFSET)
+            out.append((f"size offset {OWN_LABEL_OFFSET:+.2f}", dataclasses.replace(resolved, decode_condition=own)))
         for extra in FIRMER_OFFSETS:
             label = resolved.decode_condition.size_label + extra
             if lo <= label <= hi:
