@@ -224,12 +224,17 @@ def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, 
     from planner.optimise.path import object_placer
 
     obj = hand.configurations[MEDIUM_BALL]
-    placement = place_object(hand.kinematics, hand.fingers.thumb, obj, tripod_on_ball_deg, hand.preshape_deg(tripod_on_ball_deg))
     sim = validator.simulate(obj, [tripod_on_ball_deg], [0], 0)
+    # the simulated ball is what the tripod grips (gripped.py), the one OPTIMISED plans around
+    simulated = sim.gripped.obj
+    assert simulated.geometry_mm[0] < obj.geometry_mm[0]
+    planned = ctx.validator.gripped(obj, tripod_on_ball_deg).obj
+    assert planned == simulated
+    placement = place_object(hand.kinematics, hand.fingers.thumb, simulated, tripod_on_ball_deg, hand.preshape_deg(tripod_on_ball_deg))
     np.testing.assert_allclose(sim.nominal_pose, placement.position_quat_wxyz, atol=1e-12)
     # the optimiser's object at an end posture is the same pose (its coal shape's)
-    shape_pose = object_placer(hand, obj)(tripod_on_ball_deg)
-    np.testing.assert_allclose(shape_pose.homogeneous, placement.shape_pose(obj).homogeneous, atol=1e-12)
+    shape_pose = object_placer(hand, simulated)(tripod_on_ball_deg)
+    np.testing.assert_allclose(shape_pose.homogeneous, placement.shape_pose(simulated).homogeneous, atol=1e-12)
 
 
 def test_the_ball_sits_between_the_thumb_and_the_opposing_finger_where_the_closing_hand_spans_it(hand, tripod_on_ball_deg):
@@ -284,12 +289,12 @@ def test_the_off_path_distance_is_to_the_planned_travel_segment():
 
 
 def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, validator, data_dir):
-    """Paper-protocol pair 39 of draw 0 (small cylinder, top; joint-space line): the object moves
-    about 14 mm, past the fixed 10 mm, but within 5 mm of its planned 23 mm travel towards where
-    the target grasp holds it."""
+    """Paper-protocol pair 18 of draw 0 (big cylinder, top; joint-space line): the object moves
+    up to about 34 mm, past the fixed 11.4 mm (15% of its 76 mm), but within 7 mm of its planned
+    33 mm travel towards where the target grasp holds it."""
     from planner.bench.pairs import paper_pairs
 
-    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[39]
+    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[18]
     obj = hand.configurations[pair.configuration_id]
     line = np.linspace(pair.initial_deg, pair.target_deg, 11)
     follows = validator.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg))
@@ -297,3 +302,41 @@ def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_un
     fixed = Validator(hand, dataclasses.replace(validator.settings, displacement_follows_plan=False))
     report = fixed.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg)).run_reports[0]
     assert not report.held and report.failed_rule == "displacement", report.failure_reason
+
+
+# -- the object as the held grasp grips it (planner/validate/gripped.py) ---------------------------
+
+
+def test_the_gripped_object_is_narrowed_to_the_held_gap_and_keeps_its_mass(hand):
+    from planner.validate.gripped import gripped_object
+
+    ball = hand.configurations[1]  # 86 mm
+    narrowed = gripped_object(ball, held_gap_mm=60.2, squeeze_mm=5.0, min_fraction=0.6)  # rounded to 0.5 mm
+    assert narrowed.width_mm == 70.0 and narrowed.obj.geometry_mm == pytest.approx((70.0,))
+    assert narrowed.obj.opposition_width_mm == 70.0 and narrowed.mass_factor == pytest.approx((86.0 / 70.0) ** 3)
+    # never below the fraction, never wider than the object
+    assert gripped_object(ball, -30.0, 5.0, 0.6).width_mm == pytest.approx(0.6 * 86.0, abs=0.5)
+    assert gripped_object(ball, 90.0, 5.0, 0.6).obj is ball
+    top = hand.configurations[4]  # big cylinder held along its 76 mm axis
+    along = gripped_object(top, 50.0, 5.0, 0.6)
+    assert along.obj.geometry_mm == pytest.approx((64.0, 60.0)) and along.mass_factor == pytest.approx(76.0 / 60.0)
+    side = gripped_object(hand.configurations[5], 40.0, 5.0, 0.6)  # across its 64 mm diameter
+    assert side.obj.geometry_mm == pytest.approx((50.0, 76.0)) and side.mass_factor == pytest.approx((64.0 / 50.0) ** 2)
+
+
+@pytest.mark.parametrize("index", [18, 81])  # big ball lateral tripod, big cylinder top tripod
+def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand, validator, data_dir, index):
+    from planner.data import training_subset
+
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
+    gripped = validator.validate(obj, posture[None], runs=3, seed=0, current_deg=posture)
+    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_width=False)).validate(
+        obj, posture[None], runs=3, seed=0, current_deg=posture
+    )
+    assert gripped.held_runs == 3, gripped.failure_reason
+    assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
+    assert gripped.simulated_width_mm < 0.8 * obj.opposition_width_mm
+    assert nominal.simulated_width_mm == obj.opposition_width_mm
+    # the narrowed object weighs what the object does, run by run
+    np.testing.assert_allclose([r.mass_kg for r in gripped.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)

@@ -182,14 +182,33 @@ def place_object(
     return placement
 
 
+def _opposing(capsules: _Capsules, thumb_index: int, others: tuple[str, ...], held: np.ndarray) -> tuple[str, ...]:
+    """Step 1: the fingers whose last two capsules come nearest the thumb tip at the held posture."""
+    tip, closest, _ = _thumb_and_closest(capsules, thumb_index, others, held)
+    distance_mm = {f: float(np.linalg.norm(p - tip)) * 1e3 for f, p in closest.items()}
+    nearest = min(distance_mm.values())
+    return tuple(f for f in others if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+
+
+def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
+    """The gap between the thumb's pad and its opposing fingers at the held posture (mm; the
+    span search's gap at the end of the closing path, plus the object's width): what the held
+    fingers enclose. Negative where the capsules overlap."""
+    held = np.asarray(held_deg, dtype=np.float64)
+    others = tuple(f for f in kinematics.fingertip_names if f != thumb)
+    capsules = _Capsules(kinematics)
+    thumb_index = kinematics.fingertip_names.index(thumb)
+    opposing = _opposing(capsules, thumb_index, others, held)
+    tip, closest, ends = _thumb_and_closest(capsules, thumb_index, opposing, held)
+    other = np.mean([closest[f] for f in opposing], axis=0)
+    return (float(np.linalg.norm(other - tip)) - 2.0 * ends[thumb][-1][2]) * 1e3
+
+
 def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray) -> GraspPlacement:
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
     thumb_index = kinematics.fingertip_names.index(thumb)
-    tip, closest, _ = _thumb_and_closest(capsules, thumb_index, others, held)
-    distance_mm = {f: float(np.linalg.norm(p - tip)) * 1e3 for f, p in closest.items()}
-    nearest = min(distance_mm.values())
-    opposing = tuple(f for f in others if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+    opposing = _opposing(capsules, thumb_index, others, held)
     width_m = opposition_width_mm(obj) * 1e-3
 
     def gap(fraction: float):

@@ -105,6 +105,17 @@ class ValidationSettings:
     # above 250 mm (about twice the open hand's span) no grasp of this hand encloses it.
     min_object_dimension_mm: float = 5.0
     max_object_dimension_mm: float = 250.0
+    # The object as the held grasp grips it (planner/validate/gripped.py): narrowed along the
+    # opposition axis to the gap the held (`current`) fingers enclose plus gripped_squeeze_mm on
+    # each side, at least gripped_min_width_fraction of its width, its mass kept. Chosen on every
+    # third training grasp (110 grasps, 3 runs each; held / dropped opened fully / opened 20 deg):
+    # nominal size 69.4 / 100 / 90.6%; squeeze 5 mm 73.6 / 100 / 100%, 8 mm 75.8 / 100 / 99.7%,
+    # 12 mm 76.1 / 100 / 99.1%; squeeze 5 with fraction 0.75: 76.7 / 100 / 93.3% (a looser hand
+    # then still holds). One width per configuration (its median grasp's) held 54.2%: the grasps
+    # of one object differ too much. False: every object at its nominal size.
+    gripped_width: bool = True
+    gripped_squeeze_mm: float = 8.0
+    gripped_min_width_fraction: float = 0.6
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
     max_runs: int = MAX_RUNS

@@ -27,6 +27,7 @@ from planner.kinematics import Coupling
 from planner.types import ObjectConfig
 from planner.validate.contacts import object_contacts
 from planner.kinematics.grasp_placement import opposition_width_mm, place_object
+from planner.validate.gripped import GrippedObject, object_as_gripped
 from planner.validate.precheck import precheck
 from planner.validate.protocol import (
     CONTROL_SPEC,
@@ -116,6 +117,7 @@ class Simulation:
     # where the object should move, palm frame (m): the last waypoint's placement minus the held
     # grasp's (zeros when the rule does not follow the plan: ValidationSettings.displacement_follows_plan)
     planned_travel_m: np.ndarray
+    gripped: GrippedObject  # the object as simulated (ValidationSettings.gripped_width)
 
 
 # Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
@@ -217,8 +219,8 @@ class Validator:
         reports = self._with_margins(sim, reports, threads)
         stop("grip margin")
         executed = np.vstack([current, positions])  # the pre-check covers the start transition too
-        check = precheck(self.hand, obj, executed, sim.nominal_pose, settings.precheck_penetration_mm)
-        return _summarise(reports, check, (time.perf_counter() - started) * 1e3)
+        check = precheck(self.hand, sim.gripped.obj, executed, sim.nominal_pose, settings.precheck_penetration_mm)
+        return _summarise(reports, check, (time.perf_counter() - started) * 1e3, sim.gripped.width_mm)
 
     def _current(self, positions: np.ndarray, current_deg: npt.ArrayLike | None) -> np.ndarray:
         if current_deg is None:
@@ -261,22 +263,28 @@ class Validator:
         positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
         current = self._current(positions, current_deg)
         times = self._times(positions.shape[0], times_s)
-        scene = self.scene(obj)
+        gripped = self.gripped(obj, current)
+        simulated = gripped.obj
+        scene = self.scene(simulated)
         lay = layout(scene.model)
         open_deg = self.hand.preshape_deg(current)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
-        width_m = opposition_width_mm(obj) * 1e-3
+        width_m = opposition_width_mm(obj) * 1e-3  # the displacement bound is the object's own
         # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
-        nominal_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, current, open_deg).position_quat_wxyz
+        thumb = self.hand.fingers.thumb
+        nominal_pose = place_object(self.hand.kinematics, thumb, simulated, current, open_deg).position_quat_wxyz
         travel_m = np.zeros(3)
         if settings.displacement_follows_plan and not np.array_equal(positions[-1], current):
             last = positions[-1]
-            last_pose = place_object(self.hand.kinematics, self.hand.fingers.thumb, obj, last, self.hand.preshape_deg(last))
+            last_pose = place_object(self.hand.kinematics, thumb, simulated, last, self.hand.preshape_deg(last))
             travel_m = last_pose.pose.translation - nominal_pose[:3]
         plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
         nu = scene.model.nu
         perturbations = [perturbation(nominal_pose, settings, seed, r, nu) for r in runs]
-        models = [perturbed_model(scene, p.mass_factor, p.friction_factor, p.pose, p.gain_factors) for p in perturbations]
+        models = [
+            perturbed_model(scene, p.mass_factor * gripped.mass_factor, p.friction_factor, p.pose, p.gain_factors)
+            for p in perturbations
+        ]
         states0 = np.stack([initial_state(scene, m, open_qpos, p.pose) for m, p in zip(models, perturbations)])
         damped = [
             damped_model(scene, m, settings.settle_damping_n_s_per_m, settings.settle_damping_nm_s_per_rad) for m in models
@@ -289,7 +297,11 @@ class Validator:
             parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
         states = np.concatenate([p[0] for p in parts], axis=1)
         sensors = np.concatenate([p[1] for p in parts], axis=1)
-        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3, travel_m)
+        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3, travel_m, gripped)
+
+    def gripped(self, obj: ObjectConfig, current_deg: np.ndarray) -> GrippedObject:
+        """The object as the grasp held now grips it (planner/validate/gripped.py)."""
+        return object_as_gripped(self.hand, self.settings, obj, current_deg)
 
     def _rollout(
         self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
@@ -459,7 +471,7 @@ def _direction_name(direction: np.ndarray) -> str:
     return ("+" if direction[axis] > 0 else "-") + "xyz"[axis] + " (palm frame)"
 
 
-def _summarise(reports: list[RunReport], check, sim_ms: float) -> ValidationReport:
+def _summarise(reports: list[RunReport], check, sim_ms: float, simulated_width_mm: float) -> ValidationReport:
     failing = [r for r in reports if not r.held]
     earliest = min(failing, key=lambda r: r.failure_time_s) if failing else None
     return ValidationReport(
@@ -474,4 +486,5 @@ def _summarise(reports: list[RunReport], check, sim_ms: float) -> ValidationRepo
         sim_ms=sim_ms,
         failed_rule=earliest.failed_rule if earliest else "",
         failure_time_s=earliest.failure_time_s if earliest else -1.0,
+        simulated_width_mm=simulated_width_mm,
     )

@@ -311,7 +311,7 @@ class PrecheckReport(_message.Message):
     def __init__(self, min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., penetrating_steps: _Optional[_Iterable[int]] = ..., colliding_steps: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ValidationReport(_message.Message):
-    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms", "failed_rule", "failure_time_s")
+    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms", "failed_rule", "failure_time_s", "simulated_width_mm")
     RUNS_FIELD_NUMBER: _ClassVar[int]
     HELD_RUNS_FIELD_NUMBER: _ClassVar[int]
     SUCCESS_FIELD_NUMBER: _ClassVar[int]
@@ -324,6 +324,7 @@ class ValidationReport(_message.Message):
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
     FAILED_RULE_FIELD_NUMBER: _ClassVar[int]
     FAILURE_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    SIMULATED_WIDTH_MM_FIELD_NUMBER: _ClassVar[int]
     runs: int
     held_runs: int
     success: bool
@@ -336,7 +337,8 @@ class ValidationReport(_message.Message):
     sim_ms: float
     failed_rule: str
     failure_time_s: float
-    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ...) -> None: ...
+    simulated_width_mm: float
+    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ..., simulated_width_mm: _Optional[float] = ...) -> None: ...
 
 class ValidateTrajectoryRequest(_message.Message):
     __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s")

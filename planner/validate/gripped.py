@@ -1,0 +1,73 @@
+"""The object as the held grasp grips it: the width the simulation gives it along the opposition axis.
+
+The recorded postures are where the real fingers stopped on the object, and they close 10-56 mm
+tighter than the object in this rigid model (pads of silicone over tactile sensors, several
+objects of foam, fingers whose distal joints give under load: none of it is rigid). Simulated
+at its nominal size, the object sits with the held fingers sunk deep into it on one side and
+barely touching on the other, and the servos push it out of the hand while it settles: of the
+training grasps placed so that the opposing finger is not at least 2 mm inside the object at the
+held posture, about one run in four held (README.md, "Measured numbers"). So the simulation
+narrows the object along the opposition axis to what the held fingers enclose plus a squeeze on
+each side (the pads' and the object's compression), never wider than it is and never below a
+fraction of it; its mass stays the object's own. A grasp whose fingers already enclose the
+object with the squeeze to spare simulates it at its nominal size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.hands import Hand
+from planner.kinematics.grasp_placement import held_gap_mm, opposition_width_mm
+from planner.types import ObjectConfig
+from planner.validate.settings import ValidationSettings
+
+WIDTH_RESOLUTION_MM = 0.5  # widths are rounded to this, so nearby grasps share a compiled scene
+
+
+@dataclass(frozen=True)
+class GrippedObject:
+    obj: ObjectConfig  # the object as simulated (its opposition dimension narrowed)
+    nominal_width_mm: float
+    width_mm: float
+    mass_factor: float  # the nominal volume over the simulated one: the simulated object keeps its mass
+
+
+def gripped_object(obj: ObjectConfig, held_gap_mm: float, squeeze_mm: float, min_fraction: float) -> GrippedObject:
+    """``obj`` narrowed to ``held_gap_mm`` (the gap the held fingers enclose,
+    planner/kinematics/grasp_placement.held_gap_mm) plus ``squeeze_mm`` on each side, within
+    [min_fraction, 1] of its width."""
+    nominal = opposition_width_mm(obj)
+    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
+    width = min(nominal, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM)
+    if width >= nominal:
+        return GrippedObject(obj, nominal, nominal, 1.0)
+    f = width / nominal
+    g = list(obj.geometry_mm)
+    if obj.shape == "ball":
+        g[0] *= f
+        volume = f**3
+    elif obj.shape == "cylinder" and obj.opposition_along_axis:
+        g[1] *= f
+        volume = f
+    elif obj.shape == "cylinder":  # across: the diameter, so the section shrinks both ways
+        g[0] *= f
+        volume = f**2
+    else:
+        g[0] *= f
+        volume = f
+    narrowed = dataclasses.replace(obj, geometry_mm=tuple(g), opposition_width_mm=width)
+    return GrippedObject(narrowed, nominal, width, 1.0 / volume)
+
+
+def object_as_gripped(hand: Hand, settings: ValidationSettings, obj: ObjectConfig, held_deg: np.ndarray) -> GrippedObject:
+    """The object as the grasp held now (motors, deg) grips it, under the validation settings;
+    the validator simulates it and the optimiser plans around it."""
+    if not settings.gripped_width or not obj.geometry_mm:
+        width = opposition_width_mm(obj) if obj.geometry_mm else 0.0
+        return GrippedObject(obj, width, width, 1.0)
+    gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, held_deg)
+    return gripped_object(obj, gap_mm, settings.gripped_squeeze_mm, settings.gripped_min_width_fraction)
