@@ -13,6 +13,7 @@ from planner.planning.repair import repair
 from planner.planning.resolve import STEP_S_RANGE, ResolvedRequest, resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
 from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, frozen_array
+from planner.validate.gripped import object_as_gripped
 from planner.validate.report import ValidationReport
 
 
@@ -47,8 +48,10 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
         decode_condition = r.condition
     elif r.planner == PlannerKind.OPTIMISED:
+        # The object as the validator simulates it: narrowed to what the initial grasp grips
+        obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg).obj if r.object else None
         path = optimise_path(
-            ctx.hand, ctx.synergies[r.model], r.object, r.initial_deg, r.target_deg,
+            ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,
             r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
             weights=r.weights, settings=replace(OptimiserSettings(), method=r.solver),
             initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
