@@ -48,9 +48,14 @@ def test_same_seed_gives_the_same_model_and_another_seed_does_not(training):
     assert not np.allclose(a.decoder.weights[0], c.decoder.weights[0])
 
 
-def test_exported_decoder_numpy_and_casadi_equal_torch(training):
+@pytest.mark.parametrize("size_label", ["input", "linear"])
+def test_exported_decoder_numpy_and_casadi_equal_torch(training, size_label):
+    """numpy, CasADi and the optimiser's batched graph equal torch, for the paper's decoder and the
+    linear-label one (issue 11)."""
+    from planner.optimise.decoder import DecoderFunctions
+
     _, train, conditions = training
-    exported, net, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100))
+    exported, net, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100, size_label=size_label))
     rng = np.random.default_rng(0)
     z = rng.normal(size=(20, 2)) * 1.5
     c = conditions[rng.integers(0, len(conditions), size=20)]
@@ -58,25 +63,18 @@ def test_exported_decoder_numpy_and_casadi_equal_torch(training):
     np.testing.assert_allclose(exported.decode(z, c), reference, atol=1e-6, rtol=0)
     symbolic = np.hstack([exported.casadi_decoder(z=z[i], c=c[i])["q"].full() for i in range(20)]).T
     np.testing.assert_allclose(symbolic, reference, atol=1e-6, rtol=0)
+    batch = DecoderFunctions(exported).batch(z, c[0]).positions_deg
+    np.testing.assert_allclose(batch, exported.decode(z, c[0]), atol=1e-9, rtol=0)
 
 
-def test_linear_label_decoder_exports_equal_torch_and_moves_a_shape_one_way(training, tmp_path):
-    """The linear-label CVAE (issue 11): numpy, CasADi, the optimiser's batched graph and the
-    saved file equal torch, and lowering the label shifts every posture of a shape by the same
-    angles (a network taking the label as an input does not)."""
-    from planner.optimise.decoder import DecoderFunctions
-
+def test_linear_label_decoder_is_saved_whole_and_moves_a_shape_one_way(training, tmp_path):
+    """The linear-label CVAE (issue 11) loads back from its files, and lowering the label shifts
+    every posture of a shape by the same angles (a network taking the label as an input does not)."""
     _, train, conditions = training
-    exported, net, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100, size_label="linear"))
+    exported, _, _ = train_cvae(train.positions_deg, conditions, CvaeConfig(epochs=100, size_label="linear"))
     rng = np.random.default_rng(1)
     z = rng.normal(size=(12, 2)) * 1.5
     c = conditions[rng.integers(0, len(conditions), size=12)]
-    reference = np.vstack([torch_decode(net, exported, z[i], c[i]) for i in range(12)])
-    np.testing.assert_allclose(exported.decode(z, c), reference, atol=1e-9, rtol=0)
-    symbolic = np.hstack([exported.casadi_decoder(z=z[i], c=c[i])["q"].full() for i in range(12)]).T
-    np.testing.assert_allclose(symbolic, reference, atol=1e-9, rtol=0)
-    batch = DecoderFunctions(exported).batch(z, c[0]).positions_deg
-    np.testing.assert_allclose(batch, exported.decode(z, c[0]), atol=1e-9, rtol=0)
     exported.save(tmp_path)
     loaded = load_synergy(tmp_path.parent, tmp_path.name, exported.name)
     np.testing.assert_array_equal(loaded.decode(z, c), exported.decode(z, c))
