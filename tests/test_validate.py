@@ -340,3 +340,21 @@ def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand,
     assert nominal.simulated_width_mm == obj.opposition_width_mm
     # the narrowed object weighs what the object does, run by run
     np.testing.assert_allclose([r.mass_kg for r in gripped.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)
+
+
+def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator, data_dir):
+    # a regrasp from a tight grasp to a looser one: the object must still reach the looser
+    # fingers at the end, so the wider gap sets its width, whichever end it is
+    from planner.data import training_subset
+    from planner.kinematics.grasp_placement import held_gap_mm
+
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    obj = hand.configurations[MEDIUM_BALL]
+    postures = train.positions_deg[train.configuration_ids == MEDIUM_BALL]
+    gaps = [held_gap_mm(hand.kinematics, hand.fingers.thumb, p) for p in postures]
+    tight, loose = postures[int(np.argmin(gaps))], postures[int(np.argmax(gaps))]
+    alone = validator.gripped(obj, tight).width_mm
+    both = validator.gripped(obj, tight, loose).width_mm
+    assert alone < both == validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm
+    line = np.linspace(tight, loose, 5)
+    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == both

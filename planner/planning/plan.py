@@ -49,7 +49,7 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         decode_condition = r.condition
     elif r.planner == PlannerKind.OPTIMISED:
         # The object as the validator simulates it: narrowed to what the initial grasp grips
-        obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg).obj if r.object else None
+        obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
         path = optimise_path(
             ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,
             r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,

@@ -10,7 +10,8 @@ held posture, about one run in four held (README.md, "Measured numbers"). So the
 narrows the object along the opposition axis to what the held fingers enclose plus a squeeze on
 each side (the pads' and the object's compression), never wider than it is and never below a
 fraction of it; its mass stays the object's own. A grasp whose fingers already enclose the
-object with the squeeze to spare simulates it at its nominal size.
+object with the squeeze to spare simulates it at its nominal size. A regrasp must reach the
+object at its end too, so the wider of the two ends' gaps counts.
 """
 
 from __future__ import annotations
@@ -63,11 +64,16 @@ def gripped_object(obj: ObjectConfig, held_gap_mm: float, squeeze_mm: float, min
     return GrippedObject(narrowed, nominal, width, 1.0 / volume)
 
 
-def object_as_gripped(hand: Hand, settings: ValidationSettings, obj: ObjectConfig, held_deg: np.ndarray) -> GrippedObject:
+def object_as_gripped(
+    hand: Hand, settings: ValidationSettings, obj: ObjectConfig, held_deg: np.ndarray, last_deg: np.ndarray | None = None
+) -> GrippedObject:
     """The object as the grasp held now (motors, deg) grips it, under the validation settings;
-    the validator simulates it and the optimiser plans around it."""
+    the validator simulates it and the optimiser plans around it. ``last_deg``: the plan's last
+    posture, whose grasp must reach the object too (the wider of the two gaps counts)."""
     if not settings.gripped_width or not obj.geometry_mm:
         width = opposition_width_mm(obj) if obj.geometry_mm else 0.0
         return GrippedObject(obj, width, width, 1.0)
     gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, held_deg)
+    if last_deg is not None and settings.gripped_by_both_ends:
+        gap_mm = max(gap_mm, held_gap_mm(hand.kinematics, hand.fingers.thumb, last_deg))
     return gripped_object(obj, gap_mm, settings.gripped_squeeze_mm, settings.gripped_min_width_fraction)

@@ -116,6 +116,11 @@ class ValidationSettings:
     gripped_width: bool = True
     gripped_squeeze_mm: float = 8.0
     gripped_min_width_fraction: float = 0.6
+    # A regrasp's last grasp must reach the object too: the wider of the gaps the held grasp and
+    # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
+    # paper-protocol pairs (pair seed 0) lost contact more often at looser targets: LINEAR 12.8%,
+    # JOINT_LINEAR 13.3% held runs against 17.2 / 16.7% with both ends (15.0 / 16.1% nominal).
+    gripped_by_both_ends: bool = True
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
     max_runs: int = MAX_RUNS

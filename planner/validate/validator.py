@@ -263,7 +263,7 @@ class Validator:
         positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
         current = self._current(positions, current_deg)
         times = self._times(positions.shape[0], times_s)
-        gripped = self.gripped(obj, current)
+        gripped = self.gripped(obj, current, positions[-1])
         simulated = gripped.obj
         scene = self.scene(simulated)
         lay = layout(scene.model)
@@ -299,9 +299,9 @@ class Validator:
         sensors = np.concatenate([p[1] for p in parts], axis=1)
         return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3, travel_m, gripped)
 
-    def gripped(self, obj: ObjectConfig, current_deg: np.ndarray) -> GrippedObject:
-        """The object as the grasp held now grips it (planner/validate/gripped.py)."""
-        return object_as_gripped(self.hand, self.settings, obj, current_deg)
+    def gripped(self, obj: ObjectConfig, current_deg: np.ndarray, last_deg: np.ndarray | None = None) -> GrippedObject:
+        """The object as the grasp held now (and the plan's last) grips it (planner/validate/gripped.py)."""
+        return object_as_gripped(self.hand, self.settings, obj, current_deg, last_deg)
 
     def _rollout(
         self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
