@@ -317,6 +317,8 @@ def test_the_gripped_object_is_narrowed_to_the_held_gap_and_keeps_its_mass(hand)
     # never below the fraction, never wider than the object
     assert gripped_object(ball, -30.0, 5.0, 0.6).width_mm == pytest.approx(0.6 * 86.0, abs=0.5)
     assert gripped_object(ball, 90.0, 5.0, 0.6).obj is ball
+    # nor below what the simulation can hold (a small client object)
+    assert gripped_object(ball, -30.0, 5.0, 0.6, min_width_mm=60.0).width_mm == 60.0
     top = hand.configurations[4]  # big cylinder held along its 76 mm axis
     along = gripped_object(top, 50.0, 5.0, 0.6)
     assert along.obj.geometry_mm == pytest.approx((64.0, 60.0)) and along.mass_factor == pytest.approx(76.0 / 60.0)

@@ -37,13 +37,16 @@ class GrippedObject:
     mass_factor: float  # the nominal volume over the simulated one: the simulated object keeps its mass
 
 
-def gripped_object(obj: ObjectConfig, held_gap_mm: float, squeeze_mm: float, min_fraction: float) -> GrippedObject:
+def gripped_object(
+    obj: ObjectConfig, held_gap_mm: float, squeeze_mm: float, min_fraction: float, min_width_mm: float = 0.0
+) -> GrippedObject:
     """``obj`` narrowed to ``held_gap_mm`` (the gap the held fingers enclose,
     planner/kinematics/grasp_placement.held_gap_mm) plus ``squeeze_mm`` on each side, within
-    [min_fraction, 1] of its width."""
+    [min_fraction, 1] of its width and never below ``min_width_mm`` (what the simulation can hold)."""
     nominal = opposition_width_mm(obj)
-    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
-    width = min(nominal, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM)
+    floor = min(nominal, max(min_fraction * nominal, min_width_mm))
+    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, floor, nominal))
+    width = min(nominal, max(floor, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM))
     if width >= nominal:
         return GrippedObject(obj, nominal, nominal, 1.0)
     f = width / nominal
@@ -76,4 +79,6 @@ def object_as_gripped(
     gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, held_deg)
     if last_deg is not None and settings.gripped_by_both_ends:
         gap_mm = max(gap_mm, held_gap_mm(hand.kinematics, hand.fingers.thumb, last_deg))
-    return gripped_object(obj, gap_mm, settings.gripped_squeeze_mm, settings.gripped_min_width_fraction)
+    return gripped_object(
+        obj, gap_mm, settings.gripped_squeeze_mm, settings.gripped_min_width_fraction, settings.min_object_dimension_mm
+    )
