@@ -239,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         "pairs": len(pairs),
         "runs": args.runs,
         "displacement_rule": "follows_plan" if ctx.validation_settings.displacement_follows_plan else "fixed",
+        "object_width": "gripped" if ctx.validation_settings.gripped_width else "nominal",
         "seconds": round(time.perf_counter() - started, 1),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -321,7 +322,13 @@ def render_markdown(summary: dict, ctx) -> str:
         "",
         f"{summary['pairs']} paper-protocol pairs (random pairs of recorded grasps per training configuration, seed {PAIR_SEED}), "
         f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction and actuator gains perturbed), "
-        "simulated from the requested initial grasp held in the hand. Held run = the strict rule of README.md "
+        "simulated from the requested initial grasp held in the hand"
+        + (
+            ", the object narrowed to what the held and the target grasp grip (README.md, the gripped object). "
+            if summary.get("object_width", "nominal") == "gripped"
+            else ", the object at its nominal size. "
+        )
+        + "Held run = the strict rule of README.md "
         "(thumb and another finger each pressing >= 0.2 N every 20 ms, at most 10 mm (or 15% of the width) from "
         + (
             "the planned travel (the segment from the settled start towards where the target grasp holds the object), "
