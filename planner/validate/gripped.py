@@ -44,9 +44,8 @@ def gripped_object(
     planner/kinematics/grasp_placement.held_gap_mm) plus ``squeeze_mm`` on each side, within
     [min_fraction, 1] of its width and never below ``min_width_mm`` (what the simulation can hold)."""
     nominal = opposition_width_mm(obj)
-    floor = min(nominal, max(min_fraction * nominal, min_width_mm))
-    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, floor, nominal))
-    width = min(nominal, max(floor, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM))
+    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
+    width = min(nominal, max(min_width_mm, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM))
     if width >= nominal:
         return GrippedObject(obj, nominal, nominal, 1.0)
     f = width / nominal
