@@ -120,6 +120,9 @@ class ValidationSettings:
     # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
     # paper-protocol pairs (pair seed 0) lost contact more often at looser targets: LINEAR 12.8%,
     # JOINT_LINEAR 13.3% held runs against 17.2 / 16.7% with both ends (15.0 / 16.1% nominal).
+    # The cost: a plan that opens the hand has a wider last gap, so its object is simulated
+    # larger; the opened training grasps drop 99.5% (fully) and 91.2% (20 deg) with both ends
+    # against 100% and 98.4% by the held grasp alone.
     gripped_by_both_ends: bool = True
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
