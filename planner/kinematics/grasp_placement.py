@@ -182,12 +182,11 @@ def place_object(
     return placement
 
 
-def _opposing(capsules: _Capsules, thumb_index: int, others: tuple[str, ...], held: np.ndarray) -> tuple[str, ...]:
+def _opposing_of(tip: np.ndarray, closest: dict[str, np.ndarray]) -> tuple[str, ...]:
     """Step 1: the fingers whose last two capsules come nearest the thumb tip at the held posture."""
-    tip, closest, _ = _thumb_and_closest(capsules, thumb_index, others, held)
     distance_mm = {f: float(np.linalg.norm(p - tip)) * 1e3 for f, p in closest.items()}
     nearest = min(distance_mm.values())
-    return tuple(f for f in others if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+    return tuple(f for f in closest if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
 
 
 def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
@@ -198,9 +197,8 @@ def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike)
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
     thumb_index = kinematics.fingertip_names.index(thumb)
-    opposing = _opposing(capsules, thumb_index, others, held)
-    tip, closest, ends = _thumb_and_closest(capsules, thumb_index, opposing, held)
-    other = np.mean([closest[f] for f in opposing], axis=0)
+    tip, closest, ends = _thumb_and_closest(capsules, thumb_index, others, held)
+    other = np.mean([closest[f] for f in _opposing_of(tip, closest)], axis=0)
     return (float(np.linalg.norm(other - tip)) - 2.0 * ends[thumb][-1][2]) * 1e3
 
 
@@ -208,7 +206,7 @@ def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, hel
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
     thumb_index = kinematics.fingertip_names.index(thumb)
-    opposing = _opposing(capsules, thumb_index, others, held)
+    opposing = _opposing_of(*_thumb_and_closest(capsules, thumb_index, others, held)[:2])
     width_m = opposition_width_mm(obj) * 1e-3
 
     def gap(fraction: float):

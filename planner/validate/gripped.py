@@ -49,19 +49,12 @@ def gripped_object(
     if width >= nominal:
         return GrippedObject(obj, nominal, nominal, 1.0)
     f = width / nominal
+    along_axis = obj.shape == "cylinder" and obj.opposition_along_axis
     g = list(obj.geometry_mm)
-    if obj.shape == "ball":
-        g[0] *= f
-        volume = f**3
-    elif obj.shape == "cylinder" and obj.opposition_along_axis:
-        g[1] *= f
-        volume = f
-    elif obj.shape == "cylinder":  # across: the diameter, so the section shrinks both ways
-        g[0] *= f
-        volume = f**2
-    else:
-        g[0] *= f
-        volume = f
+    g[1 if along_axis else 0] *= f  # the dimension opposition_width_mm reads
+    # the volume scales with every extent the narrowed dimension sets: a ball's three, a cylinder's
+    # section across (its diameter) two, a length or a box side one
+    volume = f**3 if obj.shape == "ball" else f**2 if obj.shape == "cylinder" and not along_axis else f
     narrowed = dataclasses.replace(obj, geometry_mm=tuple(g), opposition_width_mm=width)
     return GrippedObject(narrowed, nominal, width, 1.0 / volume)
 

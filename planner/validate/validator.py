@@ -113,11 +113,15 @@ class Simulation:
     sensors: np.ndarray  # (runs, nstep, nsensordata)
     perturbations: list
     nominal_pose: np.ndarray
-    opposition_width_mm: float
     # where the object should move, palm frame (m): the last waypoint's placement minus the held
     # grasp's (zeros when the rule does not follow the plan: ValidationSettings.displacement_follows_plan)
     planned_travel_m: np.ndarray
     gripped: GrippedObject  # the object as simulated (ValidationSettings.gripped_width)
+
+    @property
+    def opposition_width_mm(self) -> float:
+        """The object's own width along the opposition axis (the displacement bound scales with it)."""
+        return self.gripped.nominal_width_mm
 
 
 # Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
@@ -269,7 +273,6 @@ class Validator:
         lay = layout(scene.model)
         open_deg = self.hand.preshape_deg(current)
         open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
-        width_m = opposition_width_mm(obj) * 1e-3  # the displacement bound is the object's own
         # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
         thumb = self.hand.fingers.thumb
         nominal_pose = place_object(self.hand.kinematics, thumb, simulated, current, open_deg).position_quat_wxyz
@@ -297,7 +300,7 @@ class Validator:
             parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
         states = np.concatenate([p[0] for p in parts], axis=1)
         sensors = np.concatenate([p[1] for p in parts], axis=1)
-        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, width_m * 1e3, travel_m, gripped)
+        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, travel_m, gripped)
 
     def gripped(self, obj: ObjectConfig, current_deg: np.ndarray, last_deg: np.ndarray | None = None) -> GrippedObject:
         """The object as the grasp held now (and the plan's last) grips it (planner/validate/gripped.py)."""
