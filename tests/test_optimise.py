@@ -6,15 +6,15 @@ import dataclasses
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
-import scipy.sparse as sp
+import scipy.linalg
 
 from planner.errors import InvalidRequest
 from planner.optimise import OptimiserSettings, OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
-from planner.optimise.problem import build_problem, build_qp, evaluate, least_squares, squared_jump_gradients
-from planner.optimise.sqp import QpPattern
+from planner.optimise.problem import QpPattern, build_problem, build_qp, evaluate, kinematic_residuals, least_squares
 from planner.kinematics import FINGER_OBJECT
 from planner.planning.linear import synergy_line
 from planner.planning.metrics import plan_metrics
@@ -223,8 +223,19 @@ def test_qp_matrices_are_the_finite_difference_linearisation_of_the_problem(requ
     np.testing.assert_allclose(A[jumps, :n], g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
     np.testing.assert_allclose(A[jumps, n], -problem.slack_scale_deg2)
     np.testing.assert_allclose(qp.u[jumps], -squared_jumps(flat))
-    g, grad = squared_jump_gradients(it, ls)
-    np.testing.assert_allclose(grad.toarray(), g_fd, rtol=1e-5, atol=1e-5 * np.abs(g_fd).max())
+    # the block form's products are J's: J step and the jumps' change, against the assembled J
+    step = 0.01 * np.cos(np.arange(n))
+    change, jump_change = ls.times(step)
+    np.testing.assert_allclose(change, ls.jacobian @ step, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(jump_change.ravel(), jump_jacobian_from_postures(q_fd, problem) @ step, rtol=1e-6, atol=1e-8)
+
+
+def jump_jacobian_from_postures(q_fd: np.ndarray, problem) -> np.ndarray:
+    """d vec(jumps) / dZ from d vec(interior postures) / dZ: jump k = q_{k+1} - q_k, the ends fixed."""
+    m, n_motors = problem.n_interior, problem.n_motors
+    blocks = q_fd.reshape(m, n_motors, -1)
+    zero = np.zeros((1, n_motors, q_fd.shape[1]))
+    return np.diff(np.concatenate([zero, blocks, zero]), axis=0).reshape(-1, q_fd.shape[1])
 
 
 @pytest.mark.parametrize("steps", [2, 3, 10, 40])
@@ -236,20 +247,21 @@ def test_the_qp_lies_on_the_fixed_osqp_pattern_whose_size_grows_linearly_with_th
     pattern = QpPattern(problem)
     # some zero multipliers: their curvature products store fewer entries than the pattern has
     multipliers = np.where(np.arange(problem.steps) % 2 == 0, 3.0, 0.0)
-    qp = build_qp(problem, it, ls, 0.2, multipliers)
-    px, ax = pattern.values(qp)
-    np.testing.assert_array_equal(pattern.with_values(pattern.P, px).toarray(), np.triu(qp.P.toarray()))
-    np.testing.assert_array_equal(pattern.with_values(pattern.A, ax).toarray(), qp.A.toarray())
+    qp = build_qp(problem, it, ls, 0.2, multipliers, pattern)
     m, d, n_motors, n = problem.n_interior, problem.latent_dim, problem.n_motors, problem.n_variables
+    # the values written from the blocks are the products of the assembled matrices
+    J = ls.jacobian.toarray()
+    jump_jacobian = jump_jacobian_from_postures(scipy.linalg.block_diag(*it.dq_dz), problem)  # d vec(Q) / dZ is block-diagonal
+    y = np.repeat(np.maximum(multipliers, 0.0), n_motors)
+    hessian = 2.0 * (J.T @ J + jump_jacobian.T @ (y[:, None] * jump_jacobian)) / problem.cost_scale
+    np.testing.assert_allclose(qp.P.toarray()[:n, :n], hessian, rtol=1e-10, atol=1e-12 * np.abs(hessian).max())
+    np.testing.assert_allclose(qp.q[:n], 2.0 * J.T @ ls.residuals / problem.cost_scale, rtol=1e-10, atol=1e-14)
+    np.testing.assert_array_equal(np.triu(qp.P.toarray()), pattern.with_values(pattern.P, qp.Px).toarray())
     # P: the upper triangle of a block-tridiagonal matrix in the latent blocks
     assert pattern.P.nnz == m * d * (d + 1) // 2 + (m - 1) * d * d
     # A: the box (with the slack's), the limits through dq/dz, each jump on its two waypoints and the slack
     assert pattern.A.nnz == (n + 1) + m * n_motors * d + 2 * m * d + problem.steps
     assert ls.jacobian.nnz <= 2 * d * ls.residuals.size
-    if m >= 3:  # the first and last latent blocks are not neighbours: such an entry is refused
-        stray = qp.P + sp.csc_matrix(([1.0], ([0], [n - 1])), shape=qp.P.shape)
-        with pytest.raises(ValueError, match="outside the fixed sparsity pattern"):
-            pattern.values(qp._replace(P=stray))
 
 
 def test_batched_decoder_equals_the_numeric_and_symbolic_decoders_and_its_jacobian_the_differences(ctx):
@@ -278,7 +290,16 @@ def test_aperture_and_distance_gradients_match_central_differences(ctx, requests
     kin = ctx.hand.kinematics
     q = problem.q_first_deg * 0.7 + problem.q_last_deg * 0.3
     placement = problem.object_placements[2]
+    # in a batch, between two other postures: the derivatives are formed after the batch's loop
+    # from what each posture left, so one posture's values must not leak into another's
+    batch = np.stack([problem.q_first_deg, q, problem.q_last_deg])
+    everything = terms.evaluate(
+        batch, [problem.all_object_placements[0], placement, problem.all_object_placements[-1]],
+        gradient_below_mm=np.full((3, terms.n_pairs), np.inf),
+    )
     values = terms.evaluate(q[None], [placement], gradient_below_mm=np.full((1, terms.n_pairs), np.inf))
+    np.testing.assert_array_equal(everything.distance_gradients_mm_per_deg[1], values.distance_gradients_mm_per_deg[0])
+    np.testing.assert_array_equal(everything.tip_jacobians_m_per_deg[1], values.tip_jacobians_m_per_deg[0])
     # the aperture residual's gradient is HandKinematics' fingertip distance gradient
     fingers = (ctx.hand.fingers.thumb, ctx.hand.fingers.opposing_default[0])
     thumb, index = (terms.tip_names.index(f) for f in fingers)
@@ -301,6 +322,61 @@ def test_aperture_and_distance_gradients_match_central_differences(ctx, requests
         np.testing.assert_allclose(values.distance_gradients_mm_per_deg[0, p], fd[p], atol=2e-3, err_msg=str(terms.pair_labels[p]))
         checked += 1
     assert checked >= 0.9 * terms.n_pairs
+
+
+def test_the_motion_bound_of_every_geometry_covers_how_far_its_capsule_moves(ctx, requests):
+    _, _, terms = _problem(requests[0])
+    kin = ctx.hand.kinematics
+    rng = np.random.default_rng(11)
+    lower, upper = ctx.hand.lower_deg, ctx.hand.upper_deg
+    data, geometry_data = terms.scratch()
+
+    def segment_ends(q_config):
+        pin.forwardKinematics(terms.model, data, q_config)
+        pin.updateGeometryPlacements(terms.model, data, terms.geometry, geometry_data)
+        ends = []
+        for g, geom in enumerate(terms.geometry.geometryObjects):
+            half = getattr(geom.geometry, "halfLength", 0.0)
+            pose = geometry_data.oMg[g]
+            ends.append([pose.act(np.array([0.0, 0.0, s * half])) for s in (-1.0, 1.0)])
+        return np.array(ends)  # (n_geometries, 2, 3)
+
+    worst = 0.0
+    for _ in range(20):
+        a, b = (lower + rng.uniform(0, 1, size=lower.size) * (upper - lower) for _ in range(2))
+        qa, qb = kin.configuration(np.stack([a, b]))
+        moved = np.linalg.norm(segment_ends(qb) - segment_ends(qa), axis=-1).max(axis=1)
+        bound = np.abs(qb - qa) @ terms.reach_m
+        assert np.all(moved <= bound + 1e-12)
+        worst = max(worst, float(np.max(moved / np.maximum(bound, 1e-12))))
+    assert worst > 0.2  # a bound, but not a vacuous one
+
+
+@pytest.mark.parametrize("spread_deg", [0.5, 3.0, 15.0])
+def test_the_distance_screen_reads_every_pair_that_can_be_active_and_changes_no_residual(requests, spread_deg):
+    problem, functions, terms = _problem(requests[0])
+    line = problem.line
+    interior = line.positions_deg[1:-1]
+    rng = np.random.default_rng(int(spread_deg * 10))
+    screen = terms.screen(problem.n_interior)
+    screen.remember_postures(interior, line.distances_mm)
+    for _ in range(3):
+        postures = interior + rng.normal(scale=spread_deg, size=interior.shape)
+        screened = terms.evaluate(postures, problem.object_placements, gradient_below_mm=problem.thresholds_mm, screen=screen)
+        full = terms.evaluate(postures, problem.object_placements, gradient_below_mm=problem.thresholds_mm)
+        unread = np.isnan(screened.distances_mm)
+        # what is read is coal's distance; what is not is above its threshold
+        np.testing.assert_array_equal(screened.distances_mm[~unread], full.distances_mm[~unread])
+        assert np.all(full.distances_mm[unread] > problem.thresholds_mm[unread])
+        np.testing.assert_array_equal(screened.distance_gradients_mm_per_deg, full.distance_gradients_mm_per_deg)
+        with_screen = kinematic_residuals(problem, terms, postures, screen=screen)
+        without = kinematic_residuals(problem, terms, postures)
+        np.testing.assert_array_equal(with_screen[0], without[0])
+        np.testing.assert_array_equal(with_screen[1], without[1])
+    if spread_deg <= 3.0:
+        assert screen.read_some > 0  # small steps leave most pairs unread
+    else:
+        assert screen.read_all > 0  # a large one reads everything again and re-references
 
 
 def test_finger_ball_distances_equal_the_capsule_sphere_formula(ctx, requests):

@@ -25,6 +25,7 @@ from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import (
     build_problem,
+    QpPattern,
     build_qp,
     interior_postures,
     kinematic_residuals,
@@ -32,7 +33,6 @@ from planner.optimise.problem import (
     min_distances_mm,
     residuals_at,
 )
-from planner.optimise.sqp import QpPattern
 from planner.planning import load_context
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
@@ -85,7 +85,7 @@ def phase_times_ms(problem, functions, terms) -> dict[str, float]:
     it = problem.line
 
     def linearise() -> None:
-        pattern.values(build_qp(problem, it, least_squares(problem, it), 1.0))
+        build_qp(problem, it, least_squares(problem, it), 1.0, pattern=pattern)
 
     return {
         "decode": decode,

@@ -32,6 +32,9 @@ import pinocchio as pin
 if TYPE_CHECKING:
     from planner.kinematics.model import HandKinematics
 
+LEVI_CIVITA = np.zeros((3, 3, 3))
+LEVI_CIVITA[0, 1, 2] = LEVI_CIVITA[1, 2, 0] = LEVI_CIVITA[2, 0, 1] = 1.0
+LEVI_CIVITA[0, 2, 1] = LEVI_CIVITA[2, 1, 0] = LEVI_CIVITA[1, 0, 2] = -1.0
 PALM_PART = "palm"  # owner of geometry fixed to the palm (the universe joint)
 FINGER_FINGER = 0
 FINGER_OBJECT = 1
@@ -114,7 +117,20 @@ class DistanceQuery:
         self.pair_kinds = np.array(kinds, dtype=np.int64)
         self.pair_labels = tuple(labels)
         self.n_pairs = len(pairs)
-        self._parent_joint = tuple(int(g.parentJoint) for g in geometry.geometryObjects)
+        # per geometry, the velocity columns (data.J) of the joints that move it; per pair (i, j)
+        # those of j and minus those of i, stacked as _pair_gradients_mm_per_deg's rows
+        supports = np.zeros((len(geometry.geometryObjects), model.nv))
+        for g, geom in enumerate(geometry.geometryObjects):
+            for joint in model.supports[int(geom.parentJoint)][1:]:  # [0] is the universe
+                supports[g, model.joints[joint].idx_v] = 1.0
+        self._tip_supports = np.zeros((len(self._tip_ids), model.nv))
+        for t, fid in enumerate(self._tip_ids):
+            for joint in model.supports[int(model.frames[fid].parentJoint)][1:]:
+                self._tip_supports[t, model.joints[joint].idx_v] = 1.0
+        pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        self._signed_supports = np.stack([supports[pair_array[:, 1]], -supports[pair_array[:, 0]]], axis=0)
+        self._pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        self.reach_m = _reach_m(model, geometry)
 
     def scratch(self) -> tuple[pin.Data, pin.GeometryData]:
         data = self.model.createData()
@@ -123,24 +139,29 @@ class DistanceQuery:
             request.enable_signed_distance = True  # penetration depth instead of 0 on overlap
         return data, geometry_data
 
-    def _point_jacobian_mm_per_deg(
-        self, data: pin.Data, geometry_index: int, point_m: np.ndarray, joint_jacobians: dict[int, np.ndarray]
-    ) -> np.ndarray:
-        """d(point fixed to the geometry's link)/d motor in the palm frame, mm per degree, (3, n_motors).
+    def screen(self, n_postures: int) -> "DistanceScreen":
+        """A per-request DistanceScreen for evaluations at n_postures posture slots."""
+        return DistanceScreen(self, n_postures)
 
-        joint_jacobians caches, per joint, [J_v; J_w] per motor degree at the current posture.
+    def _pair_gradients_mm_per_deg(
+        self, world_jacobians: np.ndarray, postures: np.ndarray, pairs: np.ndarray, geometry: np.ndarray
+    ) -> np.ndarray:
+        """d(signed distance)/d motor of pairs[r] at postures[r], mm per degree, (r, n_motors).
+
+        geometry (r, 3, 3): coal's normal n (from geometry i towards geometry j) and nearest points
+        p_i, p_j of each; the distance changes as n . (v_j(p_j) - v_i(p_i)). world_jacobians
+        (m, 6, nv): data.J after computeJointJacobians, every joint's motion subspace in the palm
+        frame, so a point p on a link moves by v + w x p over the columns that support the link,
+        and n . v(p) = n . J_v + (p x n) . J_w.
         """
-        joint = self._parent_joint[geometry_index]
-        if joint == 0:
-            return np.zeros((3, self.n_motors))
-        jacobian = joint_jacobians.get(joint)
-        if jacobian is None:
-            jacobian = pin.getJointJacobian(self.model, data, joint, pin.LOCAL_WORLD_ALIGNED) @ self._q_per_motor
-            joint_jacobians[joint] = jacobian
-        # The joint Jacobian gives the velocity of the joint origin; a point r away moves by
-        # v + w x r, i.e. J_v - [r]x J_w.
-        r = point_m - data.oMi[joint].translation
-        return 1000.0 * (jacobian[:3] - pin.skew(r) @ jacobian[3:])
+        r = len(pairs)
+        normals = np.concatenate([geometry[:, 0], geometry[:, 0]])  # the j sides, then the i sides
+        points = np.concatenate([geometry[:, 2], geometry[:, 1]])
+        moments = np.einsum("ijk,aj,ak->ai", LEVI_CIVITA, points, normals)  # p x n; np.cross is 4x slower on small arrays
+        jacobians = world_jacobians[np.concatenate([postures, postures])]  # (2r, 6, nv)
+        rows = np.einsum("ai,aic->ac", normals, jacobians[:, :3]) + np.einsum("ai,aic->ac", moments, jacobians[:, 3:])
+        rows *= self._signed_supports[:, pairs].reshape(2 * r, -1)
+        return 1000.0 * (rows[:r] + rows[r:]) @ self._q_per_motor
 
     def evaluate(
         self,
@@ -151,6 +172,7 @@ class DistanceQuery:
         distances: bool = True,
         tips: Sequence[int] | None = None,
         tip_jacobians: bool = True,
+        screen: "DistanceScreen | None" = None,
     ) -> KinematicValues:
         """At postures (m, n_motors): tips, tip Jacobians, pair distances (and gradients).
 
@@ -159,31 +181,44 @@ class DistanceQuery:
         below this (the active penetrations); None computes none.
         tips: indices of the fingertips wanted (the others are left NaN); None: all.
         tip_jacobians: False skips the Jacobians (positions by forward kinematics alone).
+        screen: with gradient_below_mm, the pairs DistanceScreen proves to be above it are left
+        unread (distance NaN, gradient 0); the object placement of each posture slot must stay
+        the same across the screen's evaluations.
+
+        Per posture only the C++ passes run and their results are read; the derivatives are
+        formed afterwards for all postures at once from the world Jacobians (data.J), since at
+        these sizes each numpy call costs more than its arithmetic.
         """
         motors = np.atleast_2d(np.asarray(motors_deg, dtype=np.float64))
         m = motors.shape[0]
         data, geometry_data = scratch if scratch is not None else self.scratch()
         q = self.kinematics.configuration(motors)
         n_tips = len(self._tip_ids)
-        wanted = range(n_tips) if tips is None else tips
-        tip_frames = [(t, self._tip_ids[t]) for t in wanted]
+        wanted = list(range(n_tips) if tips is None else tips)
+        tip_frames = [self._tip_ids[t] for t in wanted]
         tips_m = np.full((m, n_tips, 3), np.nan)
         jacobians = np.full((m, n_tips, 3, self.n_motors), np.nan)
         dist = np.full((m, self.n_pairs), np.inf)
         grads = np.zeros((m, self.n_pairs, self.n_motors))
         model = self.model
         n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
+        derivatives = tip_jacobians or gradient_below_mm is not None
+        world_jacobians = np.zeros((m, 6, model.nv)) if derivatives else None
+        gradient_postures: list[int] = []
+        gradient_pairs: list[int] = []
+        gradient_geometry: list[np.ndarray] = []
+        reads = None
+        if screen is not None and gradient_below_mm is not None and distances:
+            reads = screen.pairs_to_read(q, gradient_below_mm)
         for k in range(m):
-            if tip_jacobians or gradient_below_mm is not None:
+            if derivatives:
                 pin.computeJointJacobians(model, data, q[k])  # runs forward kinematics too
+                world_jacobians[k] = data.J
             else:
                 pin.forwardKinematics(model, data, q[k])
             pin.updateFramePlacements(model, data)
-            for t, fid in tip_frames:
-                tips_m[k, t] = data.oMf[fid].translation
-                if tip_jacobians:
-                    frame_jacobian = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-                    jacobians[k, t] = frame_jacobian[:3] @ self._q_per_motor
+            if tip_frames:
+                tips_m[k, wanted] = [data.oMf[fid].translation for fid in tip_frames]
             if not distances or self.n_pairs == 0:
                 continue
             pin.updateGeometryPlacements(model, data, self.geometry, geometry_data)
@@ -196,19 +231,35 @@ class DistanceQuery:
                     active_pairs = n_finger_pairs
             pin.computeDistances(self.geometry, geometry_data)
             results = geometry_data.distanceResults
-            # iterating the result vector is a quarter cheaper than indexing it (Python proxies
-            # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
-            dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
+            read = None if reads is None else reads[k]
+            if read is None:
+                # iterating the result vector is a quarter cheaper than indexing it (Python proxies
+                # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
+                dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
+                if screen is not None and gradient_below_mm is not None:
+                    screen.remember(k, q[k], dist[k] * 1000.0)
+            else:
+                dist[k, :active_pairs] = np.nan
+                dist[k, read] = [results[p].min_distance for p in read]
             if gradient_below_mm is None:
                 continue
-            joint_jacobians: dict[int, np.ndarray] = {}
-            for p in np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist():
+            below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()  # NaN: not below
+            for p in below:
                 result = results[p]
-                i, j = self.pairs[p]
-                normal = np.asarray(result.normal)  # from geometry i towards geometry j
-                jac_i = self._point_jacobian_mm_per_deg(data, i, np.asarray(result.getNearestPoint1()), joint_jacobians)
-                jac_j = self._point_jacobian_mm_per_deg(data, j, np.asarray(result.getNearestPoint2()), joint_jacobians)
-                grads[k, p] = normal @ (jac_j - jac_i)
+                # copied now: coal's result arrays are views that the next posture overwrites
+                gradient_geometry.append(np.array((result.normal, result.getNearestPoint1(), result.getNearestPoint2())))
+            gradient_postures += [k] * len(below)
+            gradient_pairs += below
+        if tip_jacobians and tip_frames:
+            # the frame origin t moves by v + w x t = J_v - [t]x J_w over its supporting columns
+            tip_points = tips_m[:, wanted]  # (m, w, 3)
+            world = world_jacobians[:, None]  # (m, 1, 6, nv)
+            linear = world[:, :, :3] - np.einsum("ijk,mwj,mkc->mwic", LEVI_CIVITA, tip_points, world_jacobians[:, 3:])
+            jacobians[:, wanted] = (linear * self._tip_supports[wanted][None, :, None, :]) @ self._q_per_motor
+        if gradient_pairs:
+            grads[gradient_postures, gradient_pairs] = self._pair_gradients_mm_per_deg(
+                world_jacobians, np.array(gradient_postures), np.array(gradient_pairs), np.array(gradient_geometry)
+            )
         return KinematicValues(tips_m, jacobians, dist * 1000.0, grads)
 
     def min_by_label_mm(self, distances_mm: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
@@ -227,6 +278,78 @@ class DistanceQuery:
         if not np.any(columns):
             return np.full(distances.shape[0], np.inf)
         return distances[:, columns].min(axis=1)
+
+
+def _reach_m(model: pin.Model, geometry: pin.GeometryModel) -> np.ndarray:
+    """(nq, n_geometries): for each joint and geometry, a bound on how far any point of the
+    geometry can be from the joint's origin at any posture, metres (0 where the joint does not
+    move the geometry): the lengths of the joint placements down the chain, plus the geometry's
+    placement and bounding sphere (coal's local AABB). Rotating joint j by dq_j moves such a
+    point at most reach[j] |dq_j|, so a geometry moves at most |dq| @ reach between two postures."""
+    reach = np.zeros((model.nq, len(geometry.geometryObjects)))
+    for g, geom in enumerate(geometry.geometryObjects):
+        shape = geom.geometry
+        shape.computeLocalAABB()
+        extent = np.linalg.norm(geom.placement.translation + geom.placement.rotation @ np.asarray(shape.aabb_center)) + shape.aabb_radius
+        joint = int(geom.parentJoint)
+        while joint > 0:
+            reach[model.joints[joint].idx_q, g] = extent
+            extent += np.linalg.norm(model.jointPlacements[joint].translation)
+            joint = int(model.parents[joint])
+    return reach
+
+
+# Above this fraction of the pairs left to read, a screened posture reads them all and becomes
+# the slot's new reference (its bounds are then tight again).
+SCREEN_READ_ALL_FRACTION = 0.5
+
+
+class DistanceScreen:
+    """Which pairs' distances need reading at a posture, from the last posture of the same slot
+    where all were read: the distance of two rigid bodies changes by at most how far each moves
+    (signed distance is 1-Lipschitz in each body's motion), and a body moves at most
+    |dq| @ reach (``_reach_m``); the object does not move within a slot. A pair whose lower bound
+    is above its threshold has no residual and no gradient there, so leaving it unread changes
+    nothing the optimiser uses. One per request (mutable, not shared between threads)."""
+
+    def __init__(self, query: DistanceQuery, n_postures: int) -> None:
+        self._kinematics = query.kinematics
+        self._reach_mm = 1000.0 * query.reach_m
+        self._pairs = query._pair_array
+        self._reference_q: list[np.ndarray | None] = [None] * n_postures
+        self._reference_mm: list[np.ndarray | None] = [None] * n_postures
+        self.read_all = 0
+        self.read_some = 0
+
+    def pairs_to_read(self, q: np.ndarray, below_mm: np.ndarray) -> list[list[int] | None]:
+        """Per posture slot (q: (m, nq) configurations), the pair indices whose distance may be
+        below ``below_mm`` (m, n_pairs); None: read them all (and make it the new reference)."""
+        known = [slot for slot, reference in enumerate(self._reference_q) if reference is not None]
+        out: list[list[int] | None] = [None] * len(self._reference_q)
+        if not known:
+            self.read_all += len(out)
+            return out
+        moved = np.abs(q[known] - np.array([self._reference_q[s] for s in known])) @ self._reach_mm  # (k, n_geometries)
+        reference_mm = np.array([self._reference_mm[s] for s in known])
+        lower = reference_mm - moved[:, self._pairs[:, 0]] - moved[:, self._pairs[:, 1]]
+        # NaN and inf thresholds: read; a pair never computed in the slot (no object there): not
+        maybe = ~(lower > below_mm[known]) & np.isfinite(reference_mm)
+        counts = maybe.sum(axis=1)
+        for row, slot in enumerate(known):
+            if counts[row] <= SCREEN_READ_ALL_FRACTION * self._pairs.shape[0]:
+                out[slot] = np.flatnonzero(maybe[row]).tolist()
+        self.read_some += sum(o is not None for o in out)
+        self.read_all += sum(o is None for o in out)
+        return out
+
+    def remember_postures(self, motors_deg: np.ndarray, distances_mm: np.ndarray) -> None:
+        """Every slot's reference from postures (n_postures, n_motors) whose distances were all read."""
+        for slot, q in enumerate(self._kinematics.configuration(np.atleast_2d(motors_deg))):
+            self.remember(slot, q, distances_mm[slot])
+
+    def remember(self, slot: int, q: np.ndarray, distances_mm: np.ndarray) -> None:
+        self._reference_q[slot] = q.copy()
+        self._reference_mm[slot] = distances_mm.copy()
 
 
 # Queries kept, least recently used dropped first: the data set's 20 objects and the optimiser's

@@ -20,11 +20,13 @@ All terms but the max are sums of squared residuals r(Z), so Gauss-Newton applie
 iterate minimises ||r + J dZ||² + w_max s over (dZ, s) with s >= g_i + grad g_i dZ (g_i the
 squared jumps), the limits linearised through dq/dz, and a box trust region on dZ.
 
-Every derivative is a scipy.sparse matrix with the problem's own structure, so memory and time
-per iteration grow linearly with N: a jump row touches two consecutive interior postures, a
+Every derivative is kept as the blocks of the problem's own structure, so memory and time per
+iteration grow linearly with N: a jump row touches two consecutive interior postures, a
 kinematic row one posture, a prior row one latent block, and dq/dz is block-diagonal. Hence
 J'J (and the squared jumps' curvature) is block-tridiagonal in the latent blocks, the pattern
-sqp.QpPattern fixes for OSQP.
+QpPattern fixes for OSQP; build_qp writes its values from the blocks (einsums), without
+building a sparse matrix per iteration (at 10 steps scipy's constructors cost more than the
+arithmetic: 12 of 49 ms a request).
 """
 
 from __future__ import annotations
@@ -47,7 +49,6 @@ from planner.optimise.decoder import DecodedBatch, DecoderFunctions
 from planner.types import ObjectConfig
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
-DENSE_PRODUCT_MAX_VARIABLES = 64  # latent variables up to which build_qp forms J'J densely (32 steps)
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,17 +136,19 @@ class Residuals(NamedTuple):
     The objective's sum-of-squares part as the SQP evaluates it (Pinocchio/coal), chained through
     the decoder Jacobians (least_squares). symbolic.py writes the same terms as a CasADi graph
     for IPOPT; tests/test_symbolic.py holds the two equal at the straight line.
-    Variables: vec(Q) the interior postures waypoint-major (m * n_motors), vec(Z) the interior
-    latents waypoint-major (m * latent_dim).
+    Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint its kinematic residuals
+    (n_kin), then sqrt(w_prior) (z - centre) / scale (m x latent_dim). Their derivatives are
+    kept as the blocks they are: a jump row depends on two consecutive postures (by +-sqrt(w_jump)),
+    a kinematic row on its waypoint's posture, a prior row on its latent coordinate.
     """
 
     values: np.ndarray  # (n_res,) weighted residuals; cost of term t = sum(values[segments[t]]²)
-    by_posture: sp.csr_matrix  # (n_res, m * n_motors): d values / d vec(Q)
-    by_latent: sp.csr_matrix  # (n_res, m * latent_dim): d values / d vec(Z)
-    segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, prior)
+    kinematic_by_posture: np.ndarray  # (m, n_kin, n_motors): d kinematic rows of waypoint i / d q_i
+    root_jump: float  # sqrt(w_jump): d jump row / d posture is +-root_jump
+    prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
+    segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    jumps_by_posture: sp.csr_matrix  # (N * n_motors, m * n_motors): d vec(jumps) / d vec(Q), constant
-    distances_mm: np.ndarray  # (m, n_pairs)
+    distances_mm: np.ndarray  # (m, n_pairs); NaN for pairs the screen proved inactive (query.py)
 
 
 class Iterate(NamedTuple):
@@ -161,23 +164,140 @@ class Iterate(NamedTuple):
 
 
 class LeastSquares(NamedTuple):
+    """r and J = dr/dZ in block form (Residuals' rows): jump row k is sqrt(w_jump) (dq_k - dq_{k-1})
+    on latent blocks k and k-1, waypoint i's kinematic rows are kinematic[i] on block i, its prior
+    rows prior_diagonal on block i. Every product the SQP needs is a few einsums over the blocks,
+    O(N), with no sparse matrix built per iteration; ``jacobian`` assembles J for inspection."""
+
     residuals: np.ndarray  # (n_res,) weighted
-    jacobian: sp.csr_matrix  # (n_res, n_variables)
-    jump_jacobians: sp.csr_matrix  # (N * n_motors, n_variables): row i * n_motors + j = d jump_i[j] / d Z
+    dq_dz: np.ndarray  # (m, n_motors, latent_dim)
+    kinematic: np.ndarray  # (m, n_kin, latent_dim): d kinematic rows / d z_i
+    root_jump: float
+    prior_diagonal: np.ndarray  # (latent_dim,)
+
+    @property
+    def jacobian(self) -> sp.csr_matrix:
+        """J (n_res, n_variables), sparse."""
+        m, n_motors, d = self.dq_dz.shape
+        steps = m + 1
+        grid: list[list[np.ndarray | None]] = [[None] * m for _ in range(steps + 2 * m)]
+        for k in range(steps):
+            if k < m:
+                grid[k][k] = self.root_jump * self.dq_dz[k]
+            if k >= 1:
+                grid[k][k - 1] = -self.root_jump * self.dq_dz[k - 1]
+        for i in range(m):
+            grid[steps + i][i] = self.kinematic[i]
+            grid[steps + m + i][i] = np.diag(self.prior_diagonal)
+        return sp.bmat(grid, format="csr")
+
+    def times(self, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(J step (n_res,), the change of every jump (N, n_motors)) for a step in Z (flat)."""
+        m, _, d = self.dq_dz.shape
+        s = np.reshape(step, (m, d))
+        dq = np.einsum("mnd,md->mn", self.dq_dz, s)
+        zero = np.zeros((1, dq.shape[1]))
+        djumps = np.diff(np.vstack([zero, dq, zero]), axis=0)
+        kinematic = np.einsum("mkd,md->mk", self.kinematic, s)
+        return np.concatenate([self.root_jump * djumps.ravel(), kinematic.ravel(), (self.prior_diagonal * s).ravel()]), djumps
+
+    def gradient(self) -> np.ndarray:
+        """J' r (n_variables,)."""
+        m, n_motors, d = self.dq_dz.shape
+        steps, n_kin = m + 1, self.kinematic.shape[1]
+        r = self.residuals
+        jumps = r[: steps * n_motors].reshape(steps, n_motors)
+        kinematic = r[steps * n_motors : steps * n_motors + m * n_kin].reshape(m, n_kin)
+        prior = r[steps * n_motors + m * n_kin :].reshape(m, d)
+        g = self.root_jump * np.einsum("mnd,mn->md", self.dq_dz, jumps[:-1] - jumps[1:])
+        g += np.einsum("mkd,mk->md", self.kinematic, kinematic) + self.prior_diagonal * prior
+        return g.ravel()
+
+
+class QpPattern:
+    """The fixed CSC pattern of the QP's P (upper triangle) and A, and where each entry's value comes from.
+
+    P = 2 (J'J + sum_i y_i A_i'A_i) / cost_scale is block-tridiagonal in the latent blocks (a jump
+    row touches two consecutive waypoints, every other row one); the slack's column is empty (its
+    cost is linear). A, column by column in row order: the box, the block's motor limits, then
+    (with the slack) the two jumps that move its waypoint; the slack's column: its box row and
+    every jump. OSQP is set up once on this pattern and updated with Px, Ax in its CSC order, so
+    build_qp writes the values in that order directly. Both patterns have O(N) entries.
+    """
+
+    def __init__(self, problem: "PathProblem") -> None:
+        n, d, m, n_motors, steps = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors, problem.steps
+        slack = problem.uses_slack
+        nx = n + (1 if slack else 0)
+        self.n_x = nx
+        column = np.arange(n)
+        first = np.maximum(column // d - 1, 0) * d
+        counts = np.concatenate([column - first + 1, np.zeros(nx - n, dtype=np.int64)])
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        rows = np.arange(indptr[-1]) - np.repeat(indptr[:-1] - np.concatenate([first, np.zeros(nx - n, dtype=np.int64)]), counts)
+        self.P = _pattern(rows, indptr, (nx, nx))
+        # each upper entry (r, c) in the flat (diagonal blocks (m, d, d), then the blocks right of
+        # them (m - 1, d, d)) that _normal_blocks returns
+        cols = np.repeat(np.arange(nx), counts)
+        block_r, block_c = rows // d, cols // d
+        self._p_source = np.where(
+            block_r == block_c,
+            block_r * d * d + (rows % d) * d + cols % d,
+            m * d * d + block_r * d * d + (rows % d) * d + cols % d,
+        )
+        block = column // d
+        parts = [column[:, None], nx + block[:, None] * n_motors + np.arange(n_motors)]
+        first_jump = nx + m * n_motors
+        if slack:
+            parts.append(first_jump + block[:, None] + np.arange(2))
+        per_column = np.hstack(parts)
+        a_rows = per_column.ravel()
+        a_counts = np.full(n, per_column.shape[1])
+        if slack:
+            a_rows = np.concatenate([a_rows, [n], first_jump + np.arange(steps)])
+            a_counts = np.concatenate([a_counts, [steps + 1]])
+        self.A = _pattern(a_rows, np.concatenate([[0], np.cumsum(a_counts)]), (first_jump + (steps if slack else 0), nx))
+
+    def p_values(self, diagonal: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """Px from the blocks of a symmetric block-tridiagonal matrix (_normal_blocks)."""
+        return np.concatenate([diagonal.ravel(), right.ravel()])[self._p_source]
+
+    @staticmethod
+    def with_values(matrix: sp.csc_matrix, values: np.ndarray) -> sp.csc_matrix:
+        out = matrix.copy()
+        out.data = np.asarray(values, dtype=np.float64).copy()
+        return out
+
+
+def _pattern(rows: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """A CSC pattern (ones) from its row indices, sorted within each column, and column pointers."""
+    pattern = sp.csc_matrix((np.ones(rows.size), rows.astype(np.int32), indptr.astype(np.int32)), shape=shape)
+    assert pattern.has_sorted_indices
+    return pattern
 
 
 class QpMatrices(NamedTuple):
     """min 1/2 x'Px + q'x  s.t.  l <= Ax <= u;  x = (dZ, s) (s only when the slack is used).
 
-    P (symmetric, both triangles) and A are sparse; their stored entries need not match
-    ``sqp.QpPattern``'s (products drop exact zeros), which reads them onto its fixed pattern.
+    Px, Ax: the values on ``pattern`` (P's upper triangle), in CSC order, as OSQP takes them.
     """
 
-    P: sp.csc_matrix
+    pattern: QpPattern
+    Px: np.ndarray
     q: np.ndarray
-    A: sp.csr_matrix
+    Ax: np.ndarray
     l: np.ndarray
     u: np.ndarray
+
+    @property
+    def P(self) -> sp.csc_matrix:
+        """P, both triangles."""
+        upper = self.pattern.with_values(self.pattern.P, self.Px)
+        return sp.csc_matrix(upper + sp.triu(upper, k=1).T)
+
+    @property
+    def A(self) -> sp.csc_matrix:
+        return self.pattern.with_values(self.pattern.A, self.Ax)
 
 
 def collision_thresholds_mm(end_distances_mm: np.ndarray, n_interior: int) -> np.ndarray:
@@ -344,7 +464,7 @@ def build_problem(
 
 
 def kinematic_residuals(
-    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, scratch=None
+    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, scratch=None, screen=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Pinocchio/coal residuals at interior postures (m, n_motors), weighted.
 
@@ -366,6 +486,7 @@ def kinematic_residuals(
         scratch=scratch,
         distances=use_collision or use_grip,
         tips=(problem.thumb_tip, *problem.aperture_tips),
+        screen=screen,
     )
     thumb = problem.thumb_tip
     tips = list(problem.aperture_tips)
@@ -406,72 +527,8 @@ def kinematic_residuals(
     return residuals, jacobian, values.distances_mm
 
 
-class _Rows(NamedTuple):
-    """A CSR matrix's arrays without the matrix: the iterations assemble many small matrices,
-    and at the default 10 steps scipy's constructors and stacking cost more than the arithmetic,
-    so the pieces are joined as arrays and made a matrix once (_csr)."""
-
-    data: np.ndarray
-    indices: np.ndarray
-    indptr: np.ndarray
-
-
-def _csr(rows: _Rows | sp.csr_matrix, n_columns: int) -> sp.csr_matrix:
-    return sp.csr_matrix((rows.data, rows.indices, rows.indptr), shape=(len(rows.indptr) - 1, n_columns))
-
-
-def _row_stack(parts: list[_Rows | sp.csr_matrix]) -> _Rows:
-    """CSR rows one block under the other, every stored entry kept."""
-    indptr = [np.zeros(1, dtype=np.int32)]
-    offset = 0
-    for part in parts:
-        indptr.append(part.indptr[1:] + offset)
-        offset += int(part.indptr[-1])
-    return _Rows(
-        np.concatenate([part.data for part in parts]),
-        np.concatenate([part.indices for part in parts]).astype(np.int32, copy=False),
-        np.concatenate(indptr).astype(np.int32, copy=False),
-    )
-
-
-def _empty_rows(count: int) -> _Rows:
-    return _Rows(np.zeros(0), np.zeros(0, dtype=np.int32), np.zeros(count + 1, dtype=np.int32))
-
-
-def _diagonal_rows(values: np.ndarray) -> _Rows:
-    n = values.size
-    return _Rows(values, np.arange(n, dtype=np.int32), np.arange(n + 1, dtype=np.int32))
-
-
-def _block_diagonal_rows(blocks: np.ndarray) -> _Rows:
-    """(m, r, c) -> the rows of the (m r, m c) block-diagonal, every block entry stored (zeros
-    too, so the structure does not depend on the values)."""
-    m, r, c = blocks.shape
-    indices = np.broadcast_to(np.arange(m, dtype=np.int32)[:, None, None] * c + np.arange(c, dtype=np.int32), (m, r, c))
-    return _Rows(blocks.ravel(), indices.ravel(), np.arange(m * r + 1, dtype=np.int32) * c)
-
-
-def _block_diagonal(blocks: np.ndarray) -> sp.csr_matrix:
-    """(m, r, c) -> (m r, m c) block-diagonal (_block_diagonal_rows)."""
-    m, _, c = blocks.shape
-    return _csr(_block_diagonal_rows(blocks), m * c)
-
-
-def _jumps_by_posture_rows(steps: int, n_motors: int) -> _Rows:
-    """d vec(jumps) / d vec(Q): interior waypoint k (waypoint k + 1) ends jump k and starts jump k + 1."""
-    m = steps - 1
-    jump = np.repeat(np.arange(steps, dtype=np.int32), n_motors)
-    column = jump * n_motors + np.tile(np.arange(n_motors, dtype=np.int32), steps)
-    # per row the previous waypoint's column (-1) before the next one's (+1): sorted CSR
-    keep = np.stack([jump >= 1, jump < m], axis=1)
-    indices = np.stack([column - n_motors, column], axis=1)[keep]
-    data = np.broadcast_to(np.array([-1.0, 1.0]), keep.shape)[keep]
-    indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=1))]).astype(np.int32)
-    return _Rows(data, indices, indptr)
-
-
 def residuals_at(
-    problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray, scratch=None
+    problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray, scratch=None, screen=None
 ) -> Residuals:
     """All least-squares terms at interior postures Q (m, n_motors) and latents Z (m, latent_dim).
 
@@ -483,17 +540,13 @@ def residuals_at(
     interior = np.reshape(np.asarray(interior_deg, dtype=np.float64), (m, n_motors))
     latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
     jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
-    jump_rows = _jumps_by_posture_rows(problem.steps, n_motors)
-    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, scratch)
+    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, scratch, screen)
     n_kin = kin_res.shape[1]
-    root_j, root_p = np.sqrt(w.joint_jump), np.sqrt(w.prior)
+    root_j, root_p = float(np.sqrt(w.joint_jump)), np.sqrt(w.prior)
     scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
     n_ap = len(problem.aperture_tips)
     rows_jump, rows_kin, rows_prior = problem.steps * n_motors, m * n_kin, m * d
     values = np.concatenate([root_j * jumps.ravel(), kin_res.ravel(), root_p * problem.prior_residual(latent).ravel()])
-    weighted_jumps = _Rows(root_j * jump_rows.data, jump_rows.indices, jump_rows.indptr)
-    by_posture = _csr(_row_stack([weighted_jumps, _block_diagonal_rows(kin_jac), _empty_rows(rows_prior)]), m * n_motors)
-    by_latent = _csr(_row_stack([_empty_rows(rows_jump + rows_kin), _diagonal_rows(root_p * np.tile(1.0 / scale, m))]), m * d)
     # The kinematic rows interleave per waypoint: aperture (n_ap), penetration (n_pairs), grip (n_grip).
     kin_rows = np.arange(rows_kin).reshape(m, n_kin) + rows_jump
     n_pairs = problem.thresholds_mm.shape[1]
@@ -504,18 +557,21 @@ def residuals_at(
         "grip": kin_rows[:, n_ap + n_pairs :].ravel(),
         "prior": np.arange(rows_prior) + rows_jump + rows_kin,
     }
-    jumps_by_posture = _csr(jump_rows, m * n_motors)
-    return Residuals(values, by_posture, by_latent, segments, jumps, jumps_by_posture, distances)
+    return Residuals(values, kin_jac, root_j, root_p / scale, segments, jumps, distances)
 
 
 def evaluate(
-    problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray, scratch=None
+    problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray, scratch=None, screen=None
 ) -> Iterate:
-    """Decode Z, run Pinocchio/coal on the interior postures, and price every term."""
+    """Decode Z, run Pinocchio/coal on the interior postures, and price every term.
+
+    screen: a per-request DistanceScreen (query.py), which lets coal's results of pairs proven
+    far from their threshold go unread; None reads every pair.
+    """
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
     decoded = interior_postures(problem, functions, latent)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
-    residuals = residuals_at(problem, terms, decoded.positions_deg, latent, scratch)
+    residuals = residuals_at(problem, terms, decoded.positions_deg, latent, scratch, screen)
     costs = objective_costs(problem, residuals)
     return Iterate(latent, positions, decoded.jacobians_deg_per_latent, residuals.jumps_deg, residuals, residuals.distances_mm, costs)
 
@@ -531,31 +587,34 @@ def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, flo
 
 def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
     """The weighted residuals r and their Jacobian J = dr/dZ: residuals_at chained through dq/dz."""
-    dq_dz = _block_diagonal(it.dq_dz)  # (m n_motors, m latent_dim)
     res = it.residuals
-    jacobian = (res.by_posture @ dq_dz + res.by_latent).tocsr()
-    jump_jacobians = (res.jumps_by_posture @ dq_dz).tocsr()
-    return LeastSquares(res.values, jacobian, jump_jacobians)
+    kinematic = np.einsum("mkn,mnd->mkd", res.kinematic_by_posture, it.dq_dz)
+    return LeastSquares(res.values, it.dq_dz, kinematic, res.root_jump, res.prior_diagonal)
 
 
-def _rows_scaled(matrix: sp.csr_matrix, factors: np.ndarray) -> _Rows:
-    """diag(factors) @ matrix, keeping matrix's stored entries."""
-    return _Rows(matrix.data * np.repeat(factors, np.diff(matrix.indptr)), matrix.indices, matrix.indptr)
-
-
-def squared_jump_gradients(it: Iterate, ls: LeastSquares) -> tuple[np.ndarray, sp.csr_matrix]:
-    """g_i = ||jump_i||² (N,) and d g_i / d Z (N, n_variables, sparse: two latent blocks per row)."""
-    steps, n_motors = it.jumps_deg.shape
-    g = np.sum(it.jumps_deg**2, axis=1)
-    # row i sums jump i's motors
-    per_jump = _Rows(2.0 * it.jumps_deg.ravel(), np.arange(steps * n_motors), np.arange(steps + 1) * n_motors)
-    return g, (_csr(per_jump, steps * n_motors) @ ls.jump_jacobians).tocsr()
+def _normal_blocks(ls: LeastSquares, multipliers: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """J'J + sum_i y_i A_i'A_i (A_i = d jump_i / dZ) as its diagonal blocks (m, d, d) and the
+    blocks right of them (m - 1, d, d). Interior waypoint i ends jump i and starts jump i + 1."""
+    dq = ls.dq_dz
+    own = np.einsum("mnd,mne->mde", dq, dq)
+    neighbours = np.einsum("mnd,mne->mde", dq[:-1], dq[1:])
+    jump_weight = np.full(dq.shape[0] + 1, ls.root_jump**2)
+    if multipliers is not None:
+        jump_weight = jump_weight + np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
+    diagonal = (jump_weight[:-1] + jump_weight[1:])[:, None, None] * own
+    diagonal += np.einsum("mkd,mke->mde", ls.kinematic, ls.kinematic) + np.diag(ls.prior_diagonal**2)
+    return diagonal, -jump_weight[1:-1, None, None] * neighbours
 
 
 def build_qp(
-    problem: PathProblem, it: Iterate, ls: LeastSquares, radius: float, multipliers: np.ndarray | None = None
+    problem: PathProblem,
+    it: Iterate,
+    ls: LeastSquares,
+    radius: float,
+    multipliers: np.ndarray | None = None,
+    pattern: QpPattern | None = None,
 ) -> QpMatrices:
-    """The trust-region QP at ``it`` (sparse; ``QpPattern`` reads it onto OSQP's fixed CSC pattern).
+    """The trust-region QP at ``it``, its values on the fixed pattern (QpPattern).
 
     Scaled: x = (dZ, s / slack_scale_deg2) and the QP's cost is the model's divided by
     cost_scale, so OSQP's duals are the model's divided by cost_scale too.
@@ -565,63 +624,48 @@ def build_qp(
     which the max-jump slack would see a linear model and bounce between trust-region corners).
     Rows: trust region on dZ (n), [s >= 0 (1)], motor limits (m x n_motors), [jumps (N)].
     """
-    n, n_motors, steps = problem.n_variables, problem.n_motors, problem.steps
+    pattern = QpPattern(problem) if pattern is None else pattern
+    n, n_motors, steps, d = problem.n_variables, problem.n_motors, problem.steps, problem.latent_dim
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
-    J, r = ls.jacobian, ls.residuals
-    # Below DENSE_PRODUCT_MAX_VARIABLES scipy's per-call overhead is most of a sparse J'J
-    # (0.48 against 0.2 ms a QP at 10 steps); above, the dense product grows as N^2 rows x columns.
-    dense = n <= DENSE_PRODUCT_MAX_VARIABLES
-    if dense:
-        J_dense = J.toarray()
-        hessian = J_dense.T @ J_dense
-    else:
-        hessian = J.T @ J
+    scale, S = problem.cost_scale, problem.slack_scale_deg2
+    diagonal, right = _normal_blocks(ls, multipliers if slack else None)
+    Px = (2.0 / scale) * pattern.p_values(diagonal, right)
     q = np.zeros(nx)
-    q[:n] = 2.0 * (J.T @ r)
-    S = problem.slack_scale_deg2
-    rows_A, rows_l, rows_u = [], [], []
+    q[:n] = 2.0 * ls.gradient()
 
     lo_box, hi_box = np.full(nx, -radius), np.full(nx, radius)
-    if slack:
-        lo_box[n], hi_box[n] = 0.0, np.inf
-    rows_A.append(_diagonal_rows(np.ones(nx))), rows_l.append(lo_box), rows_u.append(hi_box)
-
-    q_interior = it.positions_deg[1:-1]
     # Never demand a correction a trust region might not allow, only forbid going further out:
     # a trial point may end up to limit_tolerance_deg past a bound through the linearisation.
-    rows_A.append(_block_diagonal_rows(it.dq_dz))
-    rows_l.append(np.minimum((problem.lower_deg - q_interior).ravel(), 0.0))
-    rows_u.append(np.maximum((problem.upper_deg - q_interior).ravel(), 0.0))
-
+    q_interior = it.positions_deg[1:-1]
+    lower = [lo_box, np.minimum((problem.lower_deg - q_interior).ravel(), 0.0)]
+    upper = [hi_box, np.maximum((problem.upper_deg - q_interior).ravel(), 0.0)]
+    # A's columns (QpPattern): per latent variable its box entry, its waypoint's motor limits
+    # (dq/dz), and the gradients of the two squared jumps it moves.
+    by_column = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)
+    columns = [np.ones((n, 1)), by_column]
     if slack:
-        g, grad_g = squared_jump_gradients(it, ls)
-        ends = grad_g.indptr[1:]  # the slack's column is the last, so its entry ends each row
-        rows_A.append(_Rows(np.insert(grad_g.data, ends, -S), np.insert(grad_g.indices, ends, n), grad_g.indptr + np.arange(steps + 1)))
-        rows_l.append(np.full(steps, -np.inf)), rows_u.append(-g)
+        lo_box[n], hi_box[n] = 0.0, np.inf
+        jumps = it.jumps_deg
+        ends = 2.0 * np.einsum("mn,mnd->md", jumps[:-1], it.dq_dz).reshape(n, 1)  # jump i ends at waypoint i
+        starts = -2.0 * np.einsum("mn,mnd->md", jumps[1:], it.dq_dz).reshape(n, 1)  # jump i + 1 starts there
+        columns += [ends, starts]
+        lower.append(np.full(steps, -np.inf))
+        upper.append(-np.sum(jumps**2, axis=1))
         q[n] = problem.weights.max_jump * S
-        if multipliers is not None:
-            y = np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
-            if dense:
-                A_dense = ls.jump_jacobians.toarray()
-                hessian = hessian + A_dense.T @ (np.repeat(y, n_motors)[:, None] * A_dense)
-            else:
-                weighted = _csr(_rows_scaled(ls.jump_jacobians, np.repeat(y, n_motors)), n)
-                hessian = hessian + ls.jump_jacobians.T @ weighted
-    # 2 (J'J + sum_i y_i A_i'A_i), with the slack's (empty) column and row when there is one
-    hessian = sp.csc_matrix(hessian)
-    indptr = np.concatenate([hessian.indptr, np.full(nx - n, hessian.indptr[-1])])
-    P = sp.csc_matrix((2.0 * hessian.data / problem.cost_scale, hessian.indices, indptr), shape=(nx, nx))
-    return QpMatrices(P, q / problem.cost_scale, _csr(_row_stack(rows_A), nx), np.concatenate(rows_l), np.concatenate(rows_u))
+    Ax = np.hstack(columns).ravel()
+    if slack:
+        Ax = np.concatenate([Ax, [1.0], np.full(steps, -S)])
+    return QpMatrices(pattern, Px, q / scale, Ax, np.concatenate(lower), np.concatenate(upper))
 
 
 def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.ndarray) -> float:
     """The Gauss-Newton model of f at Z + step: ||r + J step||² + w_max max_i ||jump_i + A_i step||²."""
-    predicted = ls.residuals + ls.jacobian @ step
+    change, jump_change = ls.times(step)
+    predicted = ls.residuals + change
     cost = float(predicted @ predicted)
     if problem.uses_slack:
-        jumps = it.jumps_deg + (ls.jump_jacobians @ step).reshape(it.jumps_deg.shape)
-        cost += problem.weights.max_jump * float(np.max(np.sum(jumps**2, axis=1)))
+        cost += problem.weights.max_jump * float(np.max(np.sum((it.jumps_deg + jump_change) ** 2, axis=1)))
     return cost
 
 

@@ -1,9 +1,9 @@
 """SQP / Gauss-Newton with a box trust region; each step one QP solved by OSQP.
 
-OSQP is set up once per request on a fixed sparsity pattern (QpPattern: the upper triangle of
-P block-tridiagonal in the latent blocks, the block pattern of A) and each iteration only
-updates q, l, u and the values Px, Ax, so the factorisation's symbolic part is reused and the
-solve is warm-started from the previous step. Both patterns have O(N) entries.
+OSQP is set up once per request on a fixed sparsity pattern (problem.QpPattern: the upper
+triangle of P block-tridiagonal in the latent blocks, the block pattern of A) and each
+iteration only updates q, l, u and the values Px, Ax, so the factorisation's symbolic part is
+reused and the solve is warm-started from the previous step. Both patterns have O(N) entries.
 """
 
 from __future__ import annotations
@@ -14,14 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
-import scipy.sparse as sp
 
 from planner.optimise.config import OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions
 from planner.optimise.problem import (
     Iterate,
     PathProblem,
-    QpMatrices,
+    QpPattern,
     build_qp,
     evaluate,
     least_squares,
@@ -31,92 +30,6 @@ from planner.optimise.problem import (
 from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-
-
-class QpPattern:
-    """The fixed CSC pattern of P (upper triangle) and A, and sparse -> pattern value extraction.
-
-    The pattern is the problem's structure, not any one QP's stored entries: scipy's products
-    drop exact zeros (a curvature multiplier of 0, an inactive hinge), and OSQP's update needs
-    Px/Ax in the setup pattern's CSC order every time.
-    """
-
-    def __init__(self, problem: PathProblem) -> None:
-        n, d, m, n_motors, steps = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors, problem.steps
-        slack = problem.uses_slack
-        nx = n + (1 if slack else 0)
-        column = np.arange(n)
-        # P: J'J couples each latent block with itself and its neighbours (a jump row touches two
-        # consecutive waypoints, every other row one: problem.py); upper triangle, the slack's
-        # column empty (its cost is linear).
-        first = np.maximum(column // d - 1, 0) * d
-        counts = np.concatenate([column - first + 1, np.zeros(nx - n, dtype=np.int64)])
-        indptr = np.concatenate([[0], np.cumsum(counts)])
-        rows = np.arange(indptr[-1]) - np.repeat(indptr[:-1] - np.concatenate([first, np.zeros(nx - n, dtype=np.int64)]), counts)
-        self.P = _pattern(rows, indptr, (nx, nx))
-        # A, column by column in row order: the box, the block's motor limits, then (with the
-        # slack) the two jumps that move its waypoint; the slack's column: its box row and every jump.
-        block = column // d
-        parts = [column[:, None], nx + block[:, None] * n_motors + np.arange(n_motors)]
-        first_jump = nx + m * n_motors
-        if slack:
-            parts.append(first_jump + block[:, None] + np.arange(2))
-        per_column = np.hstack(parts)
-        rows = per_column.ravel()
-        counts = np.full(n, per_column.shape[1])
-        if slack:
-            rows = np.concatenate([rows, [n], first_jump + np.arange(steps)])
-            counts = np.concatenate([counts, [steps + 1]])
-        self.A = _pattern(rows, np.concatenate([[0], np.cumsum(counts)]), (first_jump + (steps if slack else 0), nx))
-        self._p_keys = _csc_keys(self.P)
-        self._a_keys = _csc_keys(self.A)
-
-    def values(self, qp: QpMatrices) -> tuple[np.ndarray, np.ndarray]:
-        """(Px, Ax): the QP's matrices read at the pattern's entries, in CSC order."""
-        return _read_onto(self._p_keys, qp.P, upper=True), _read_onto(self._a_keys, qp.A)
-
-    @staticmethod
-    def with_values(matrix: sp.csc_matrix, values: np.ndarray) -> sp.csc_matrix:
-        out = matrix.copy()
-        out.data = np.asarray(values, dtype=np.float64).copy()
-        return out
-
-
-def _pattern(rows: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
-    """A CSC pattern (ones) from its row indices, sorted within each column, and column pointers."""
-    pattern = sp.csc_matrix((np.ones(rows.size), rows.astype(np.int32), indptr.astype(np.int32)), shape=shape)
-    assert pattern.has_sorted_indices
-    return pattern
-
-
-def _csc_keys(matrix: sp.csc_matrix) -> np.ndarray:
-    """col * n_rows + row for each entry in CSC order: increasing, since the indices are sorted."""
-    cols = np.repeat(np.arange(matrix.shape[1], dtype=np.int64), np.diff(matrix.indptr))
-    return cols * matrix.shape[0] + matrix.indices
-
-
-def _read_onto(keys: np.ndarray, matrix: sp.spmatrix, upper: bool = False) -> np.ndarray:
-    """matrix's values at the pattern with CSC keys ``keys`` (0 where it stores nothing).
-
-    upper: read the upper triangle only (OSQP's P). A nonzero outside the pattern is a bug in
-    the pattern, and raises rather than being silently dropped.
-    """
-    if isinstance(matrix, (sp.csr_matrix, sp.csc_matrix)):  # their arrays, without a COO copy
-        major = np.repeat(np.arange(len(matrix.indptr) - 1), np.diff(matrix.indptr))
-        row, col = (major, matrix.indices) if matrix.format == "csr" else (matrix.indices, major)
-        data = matrix.data
-    else:
-        coo = sp.coo_matrix(matrix)
-        row, col, data = coo.row, coo.col, coo.data
-    if upper:
-        kept = row <= col
-        row, col, data = row[kept], col[kept], data[kept]
-    found = col.astype(np.int64) * matrix.shape[0] + row
-    position = np.minimum(np.searchsorted(keys, found), keys.size - 1)
-    inside = keys[position] == found
-    if not np.all(inside | (data == 0.0)):
-        raise ValueError("a QP entry lies outside the fixed sparsity pattern")
-    return np.bincount(position[inside], weights=data[inside], minlength=keys.size)
 
 
 @dataclass(frozen=True)
@@ -149,17 +62,21 @@ def solve_sqp(
     if problem.n_variables == 0 or settings.max_iterations == 0:
         return SqpResult(current, start, "converged" if problem.n_variables == 0 else "max_iterations", 0, 0, problem.n_variables == 0)
     pattern = QpPattern(problem)
+    # coal computes every pair; reading them into Python is most of an evaluation, so each
+    # trial reads only the pairs that may be active (query.DistanceScreen), from the line's
+    screen = terms.screen(problem.n_interior)
+    if not np.any(np.isnan(current.distances_mm)):
+        screen.remember_postures(current.positions_deg[1:-1], current.distances_mm)
     radius = settings.trust_radius
     multipliers = None
     if problem.uses_slack:  # the largest jump is the active one on the line
         multipliers = np.zeros(problem.steps)
         multipliers[int(np.argmax(np.sum(current.jumps_deg**2, axis=1)))] = problem.weights.max_jump
     ls = least_squares(problem, current)
-    qp = build_qp(problem, current, ls, radius, multipliers)
+    qp = build_qp(problem, current, ls, radius, multipliers, pattern)
     solver = osqp.OSQP()
-    px, ax = pattern.values(qp)
     solver.setup(
-        pattern.with_values(pattern.P, px), qp.q, pattern.with_values(pattern.A, ax), qp.l, qp.u,
+        pattern.with_values(pattern.P, qp.Px), qp.q, pattern.with_values(pattern.A, qp.Ax), qp.l, qp.u,
         verbose=False, eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
         polishing=True, warm_starting=True, max_iter=10000,
     )
@@ -175,8 +92,7 @@ def solve_sqp(
             break
         qp_started = time.perf_counter()
         if iteration > 1:
-            px, ax = pattern.values(qp)
-            solver.update(q=qp.q, l=qp.l, u=qp.u, Px=px, Ax=ax)
+            solver.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
         left_s = time_left_s() if time_left_s is not None else None
         if left_s is not None:
             # One QP of a long plan can take a second (thousands of ADMM iterations): OSQP stops
@@ -196,7 +112,7 @@ def solve_sqp(
         if predicted <= tiny and not at_boundary:
             status, converged = "converged", True
             break
-        trial = evaluate(problem, functions, terms, current.latent.ravel() + step, scratch)
+        trial = evaluate(problem, functions, terms, current.latent.ravel() + step, scratch, screen)
         actual = current.costs["total"] - trial.costs["total"]
         rho = actual / predicted if predicted > 0 else -np.inf
         feasible = limit_excess_deg(problem, trial.positions_deg) <= settings.limit_tolerance_deg
@@ -216,5 +132,5 @@ def solve_sqp(
                 status, converged = "converged", True
                 message = "no decreasing step inside the smallest trust region"
                 break
-        qp = build_qp(problem, current, ls, radius, multipliers)
+        qp = build_qp(problem, current, ls, radius, multipliers, pattern)
     return SqpResult(current, start, status, iteration, accepted, converged, message, qp_s)
