@@ -130,6 +130,7 @@ class DistanceQuery:
         pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         self._signed_supports = np.stack([supports[pair_array[:, 1]], -supports[pair_array[:, 0]]], axis=0)
         self._pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        self._n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
         self.reach_m = _reach_m(model, geometry)
 
     def scratch(self) -> tuple[pin.Data, pin.GeometryData]:
@@ -157,9 +158,9 @@ class DistanceQuery:
         r = len(pairs)
         normals = np.concatenate([geometry[:, 0], geometry[:, 0]])  # the j sides, then the i sides
         points = np.concatenate([geometry[:, 2], geometry[:, 1]])
-        moments = np.einsum("ijk,aj,ak->ai", LEVI_CIVITA, points, normals)  # p x n; np.cross is 4x slower on small arrays
+        moments = points[:, [1, 2, 0]] * normals[:, [2, 0, 1]] - points[:, [2, 0, 1]] * normals[:, [1, 2, 0]]  # p x n (np.cross: 4x slower here)
         jacobians = world_jacobians[np.concatenate([postures, postures])]  # (2r, 6, nv)
-        rows = np.einsum("ai,aic->ac", normals, jacobians[:, :3]) + np.einsum("ai,aic->ac", moments, jacobians[:, 3:])
+        rows = (np.concatenate([normals, moments], axis=1)[:, None, :] @ jacobians)[:, 0]
         rows *= self._signed_supports[:, pairs].reshape(2 * r, -1)
         return 1000.0 * (rows[:r] + rows[r:]) @ self._q_per_motor
 
@@ -201,7 +202,7 @@ class DistanceQuery:
         dist = np.full((m, self.n_pairs), np.inf)
         grads = np.zeros((m, self.n_pairs, self.n_motors))
         model = self.model
-        n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
+        n_finger_pairs = self._n_finger_pairs
         derivatives = tip_jacobians or gradient_below_mm is not None
         world_jacobians = np.zeros((m, 6, model.nv)) if derivatives else None
         gradient_postures: list[int] = []
@@ -238,12 +239,15 @@ class DistanceQuery:
                 dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
                 if screen is not None and gradient_below_mm is not None:
                     screen.remember(k, q[k], dist[k] * 1000.0)
+                if gradient_below_mm is None:
+                    continue
+                below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()
             else:
+                values = [results[p].min_distance for p in read]
                 dist[k, :active_pairs] = np.nan
-                dist[k, read] = [results[p].min_distance for p in read]
-            if gradient_below_mm is None:
-                continue
-            below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()  # NaN: not below
+                dist[k, read] = values
+                limits = gradient_below_mm[k, read].tolist()
+                below = [p for p, value, limit in zip(read, values, limits) if value * 1000.0 < limit]
             for p in below:
                 result = results[p]
                 # copied now: coal's result arrays are views that the next posture overwrites
@@ -254,7 +258,8 @@ class DistanceQuery:
             # the frame origin t moves by v + w x t = J_v - [t]x J_w over its supporting columns
             tip_points = tips_m[:, wanted]  # (m, w, 3)
             world = world_jacobians[:, None]  # (m, 1, 6, nv)
-            linear = world[:, :, :3] - np.einsum("ijk,mwj,mkc->mwic", LEVI_CIVITA, tip_points, world_jacobians[:, 3:])
+            skew = np.tensordot(tip_points, LEVI_CIVITA, axes=([2], [1]))  # (m, w, i, k): [t]x = eps_ijk t_j
+            linear = world[:, :, :3] - skew @ world[:, :, 3:]
             jacobians[:, wanted] = (linear * self._tip_supports[wanted][None, :, None, :]) @ self._q_per_motor
         if gradient_pairs:
             grads[gradient_postures, gradient_pairs] = self._pair_gradients_mm_per_deg(
@@ -316,40 +321,36 @@ class DistanceScreen:
         self._kinematics = query.kinematics
         self._reach_mm = 1000.0 * query.reach_m
         self._pairs = query._pair_array
-        self._reference_q: list[np.ndarray | None] = [None] * n_postures
-        self._reference_mm: list[np.ndarray | None] = [None] * n_postures
+        self._reference_q = np.full((n_postures, query.model.nq), np.nan)  # NaN: no reference yet
+        self._reference_mm = np.full((n_postures, query.n_pairs), np.nan)
         self.read_all = 0
         self.read_some = 0
 
     def pairs_to_read(self, q: np.ndarray, below_mm: np.ndarray) -> list[list[int] | None]:
         """Per posture slot (q: (m, nq) configurations), the pair indices whose distance may be
         below ``below_mm`` (m, n_pairs); None: read them all (and make it the new reference)."""
-        known = [slot for slot, reference in enumerate(self._reference_q) if reference is not None]
-        out: list[list[int] | None] = [None] * len(self._reference_q)
-        if not known:
-            self.read_all += len(out)
-            return out
-        moved = np.abs(q[known] - np.array([self._reference_q[s] for s in known])) @ self._reach_mm  # (k, n_geometries)
-        reference_mm = np.array([self._reference_mm[s] for s in known])
-        lower = reference_mm - moved[:, self._pairs[:, 0]] - moved[:, self._pairs[:, 1]]
+        moved = np.abs(q - self._reference_q) @ self._reach_mm  # (m, n_geometries); NaN without a reference
+        lower = self._reference_mm - moved[:, self._pairs[:, 0]] - moved[:, self._pairs[:, 1]]
         # NaN and inf thresholds: read; a pair never computed in the slot (no object there): not
-        maybe = ~(lower > below_mm[known]) & np.isfinite(reference_mm)
+        maybe = ~(lower > below_mm) & np.isfinite(self._reference_mm)
         counts = maybe.sum(axis=1)
-        for row, slot in enumerate(known):
-            if counts[row] <= SCREEN_READ_ALL_FRACTION * self._pairs.shape[0]:
-                out[slot] = np.flatnonzero(maybe[row]).tolist()
-        self.read_some += sum(o is not None for o in out)
-        self.read_all += sum(o is None for o in out)
+        screened = ~np.isnan(self._reference_q[:, 0]) & (counts <= SCREEN_READ_ALL_FRACTION * self._pairs.shape[0])
+        columns = np.nonzero(maybe)[1].tolist()  # row-major: each row's pairs in turn
+        ends = np.cumsum(counts).tolist()
+        out = [columns[end - count : end] if keep else None for end, count, keep in zip(ends, counts.tolist(), screened.tolist())]
+        kept = int(screened.sum())
+        self.read_some += kept
+        self.read_all += len(out) - kept
         return out
 
     def remember_postures(self, motors_deg: np.ndarray, distances_mm: np.ndarray) -> None:
         """Every slot's reference from postures (n_postures, n_motors) whose distances were all read."""
-        for slot, q in enumerate(self._kinematics.configuration(np.atleast_2d(motors_deg))):
-            self.remember(slot, q, distances_mm[slot])
+        self._reference_q[:] = self._kinematics.configuration(np.atleast_2d(motors_deg))
+        self._reference_mm[:] = distances_mm
 
     def remember(self, slot: int, q: np.ndarray, distances_mm: np.ndarray) -> None:
-        self._reference_q[slot] = q.copy()
-        self._reference_mm[slot] = distances_mm.copy()
+        self._reference_q[slot] = q
+        self._reference_mm[slot] = distances_mm
 
 
 # Queries kept, least recently used dropped first: the data set's 20 objects and the optimiser's

@@ -448,14 +448,14 @@ def build_problem(
         **anchoring,
         **grip,
     )
-    line = np.vstack([ends[0], interior_postures(problem, functions, z_line[1:-1]).positions_deg, ends[1]])
-    problem = dataclasses.replace(
-        problem, lower_deg=np.minimum(lower_deg, line.min(axis=0)), upper_deg=np.maximum(upper_deg, line.max(axis=0))
-    )
-    line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
+    # the line's costs do not depend on the bounds, which it widens
     start = evaluate(problem, functions, terms, problem.z_line, scratch)
+    line = start.positions_deg
+    line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
     return dataclasses.replace(
         problem,
+        lower_deg=np.minimum(lower_deg, line.min(axis=0)),
+        upper_deg=np.maximum(upper_deg, line.max(axis=0)),
         cost_scale=max(start.costs["total"], 1e-9),
         slack_scale_deg2=max(float(line_jumps.max()), 1e-9),
         end_distances_mm=end_distances,
