@@ -58,7 +58,12 @@ def test_a_shadow_plan_starts_at_the_held_grasp_and_ends_at_the_target(stub, sha
 def test_a_shadow_plan_is_validated_in_the_shadow_scene(stub):
     response = stub.PlanRegrasp(shadow_request(validate=True, runs=2), timeout=60)
     v = response.validation
-    assert v.runs == 2 and len(v.run_reports) == 2 and len(v.waypoints) == len(response.waypoints)
+    assert v.runs == 2 and len(v.run_reports) == 2
+    # a record per waypoint simulated: every one when a run held, at least up to the failure
+    # otherwise (the simulation stops once every run has failed)
+    for run in v.run_reports:
+        assert len(run.waypoints) == len(response.waypoints) if v.held_runs else len(run.waypoints) > run.first_failing_step
+    assert len(v.waypoints) <= len(response.waypoints)
     assert v.held_runs == sum(r.held for r in v.run_reports)
     # the contacts it reports are the Shadow hand's fingers
     fingers = {f for r in v.run_reports for c in r.waypoints for f in c.fingers_in_contact}

@@ -136,6 +136,29 @@ def test_a_trajectory_that_opens_midway_fails_at_that_waypoint(validator, hand, 
     assert [w.time_s for w in run.waypoints[:6]] == pytest.approx([k * validator.settings.step_s for k in range(6)])
 
 
+def test_stopping_once_every_run_has_failed_changes_no_verdict(validator, hand, tripod_on_ball_deg):
+    obj = hand.configurations[MEDIUM_BALL]
+    # opens at 0.3 s and stays open: every run fails in the first chunk of 2 s, of about 5.6 s
+    opening = [tripod_on_ball_deg, hand.lower_deg] + [hand.lower_deg] * 10
+    holding = [tripod_on_ball_deg] * 4
+    for waypoints, all_fail in ((opening, True), (holding, False)):
+        full = validator.simulate(obj, np.array(waypoints), range(3), 0)
+        early = validator.simulate(obj, np.array(waypoints), range(3), 0, until_all_failed=True)
+        if all_fail:
+            assert early.states.shape[1] < full.states.shape[1] == full.schedule.nstep
+        else:  # a run still holding is simulated to the end
+            assert early.states.shape[1] == full.states.shape[1]
+        np.testing.assert_array_equal(early.states, full.states[:, : early.states.shape[1]])
+        for r in range(3):
+            a, b = validator._analyse_run(full, r), validator._analyse_run(early, r)
+            assert (a.held, a.failed_rule, a.first_failing_step, a.failure_time_s, a.failure_reason) == (
+                b.held, b.failed_rule, b.first_failing_step, b.failure_time_s, b.failure_reason
+            )
+            assert a.held != all_fail
+            # the records of the waypoints simulated are the same
+            assert a.waypoints[: len(b.waypoints)] == b.waypoints
+
+
 def test_a_lifted_thumb_fails_the_contact_rule(validator, hand, tripod_on_ball_deg):
     # the thumb's opposition and flexion motors to their lower limits: the fingers stay closed,
     # the thumb leaves the ball

@@ -12,6 +12,7 @@ import dataclasses
 import logging
 import threading
 import time
+from typing import NamedTuple
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -101,6 +102,14 @@ def perturbation(nominal_pose: np.ndarray, settings: ValidationSettings, seed: i
     return Perturbation(np.concatenate([position, quat]), float(mass), float(friction), gains)
 
 
+class _Trace(NamedTuple):
+    failures: list  # (step, rule, reason) of every rule broken so far
+    diverged_step: int
+    displacement_mm: np.ndarray  # (steps simulated,) from the settled start
+    object_quat: np.ndarray
+    start: int  # the state at the plan's time 0
+
+
 @dataclass(frozen=True, eq=False)
 class Simulation:
     """The raw result of simulate(): every run's states (runs, nstep, nstate) and sensors."""
@@ -133,7 +142,10 @@ def _scene_key(obj: ObjectConfig) -> tuple:
     return (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis, obj.material)
 
 
-# 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine.
+# 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine: the grain of
+# a deadline and of stopping once every run has failed. Smaller chunks would stop failed runs
+# sooner, but each chunk restarts MuJoCo's solver from a cold warm-start (rollout returns no
+# qacc_warmstart), which moves a chaotic run's verdict: 250 flipped 1 of 36 runs.
 ROLLOUT_CHUNK_STEPS = 1000
 
 
@@ -218,7 +230,7 @@ class Validator:
         current = self._current(positions, current_deg)
         times = self._times(positions.shape[0], times_s)
         stop("validation set-up")
-        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current)
+        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current, until_all_failed=True)
         reports = [self._analyse_run(sim, r) for r in range(runs)]
         reports = self._with_margins(sim, reports, threads)
         stop("grip margin")
@@ -256,11 +268,15 @@ class Validator:
         threads: int | None = None,
         times_s: np.ndarray | None = None,
         current_deg: np.ndarray | None = None,
+        until_all_failed: bool = False,
     ) -> "Simulation":
         """Roll out the protocol for the given run indices; also used by the renderer.
 
         The execution runs in chunks of ROLLOUT_CHUNK_STEPS so that ``stop`` (a deadline or a
         cancellation) is honoured within one chunk's wall time, even on long trajectories.
+        until_all_failed: stop after the chunk in which every run has broken a rule (the states
+        then end there): a failed run's verdict and first failure do not depend on what follows
+        (``_trace``), and most failing plans fail in their first second of 4.
         """
         stop = stop or (lambda where: None)
         settings = self.settings
@@ -294,13 +310,21 @@ class Validator:
         ]
         # Two segments: up to the end of the damped settle with the damped models, then on.
         parts = [self._rollout(damped, states0, plan.control[None, : plan.damped_end], threads)]
+
+        def so_far() -> Simulation:
+            states = np.concatenate([p[0] for p in parts], axis=1)
+            sensors = np.concatenate([p[1] for p in parts], axis=1)
+            return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, travel_m, gripped)
+
         for begin in range(plan.damped_end, plan.nstep, ROLLOUT_CHUNK_STEPS):
             stop("simulation")
             end = min(begin + ROLLOUT_CHUNK_STEPS, plan.nstep)
             parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
-        states = np.concatenate([p[0] for p in parts], axis=1)
-        sensors = np.concatenate([p[1] for p in parts], axis=1)
-        return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, travel_m, gripped)
+            if until_all_failed and end < plan.nstep:
+                partial = so_far()
+                if all(self._trace(partial, r).failures for r in range(len(models))):
+                    return partial  # every run has failed for good: the rest cannot change a verdict
+        return so_far()
 
     def gripped(self, obj: ObjectConfig, current_deg: np.ndarray, last_deg: np.ndarray | None = None) -> GrippedObject:
         """The object as the grasp held now (and the plan's last) grips it (planner/validate/gripped.py)."""
@@ -314,10 +338,15 @@ class Validator:
         datas = [mujoco.MjData(models[0]) for _ in range(nthread)]
         return mujoco.rollout.rollout(models, datas, states0, control, control_spec=CONTROL_SPEC)
 
-    def _analyse_run(self, sim: Simulation, r: int) -> RunReport:
-        """The held rule on one run (ValidationSettings documents every threshold)."""
-        scene, lay, plan, model = sim.scene, sim.layout, sim.schedule, sim.models[r]
+    def _trace(self, sim: Simulation, r: int) -> "_Trace":
+        """The held rule on one run, on the steps simulated so far (all of them once simulate()
+        has returned, or fewer when it stopped early): the rules that failed, as (step, rule,
+        reason), each found at the first step it is broken. Every rule but at_rest (judged on
+        the last steps of the hold) and disturbance (after the hold) is judged step by step, so
+        a failure found on a prefix of the run is the one the whole run would report."""
+        scene, lay, plan = sim.scene, sim.layout, sim.schedule
         states, sensors = sim.states[r], sim.sensors[r]
+        n = states.shape[0]
         settings = self.settings
         fingers = scene.fingers
         object_xyz = states[:, lay.qpos + scene.object_qpos : lay.qpos + scene.object_qpos + 3]
@@ -326,6 +355,7 @@ class Validator:
         # an object was dropped and tumbles away; a failure before that point keeps its reason.
         reset = np.flatnonzero((np.diff(states[:, 0]) <= 0.0) | ~np.all(np.isfinite(states[1:]), axis=1))
         diverged_step = int(reset[0]) + 1 if reset.size else plan.nstep
+        available = min(n, diverged_step)  # the steps with a state to judge
         found = sensors[:, scene.contact_sensor_adr] > 0
         normal_n = np.where(found, sensors[:, scene.contact_sensor_adr + 1], 0.0)  # (nstep, n_fingers)
         thumb = fingers.names.index(fingers.thumb)
@@ -333,11 +363,13 @@ class Validator:
         thumb_n, other_n = normal_n[:, thumb], normal_n[:, others].max(axis=1)
         grip = (thumb_n >= settings.min_contact_force_n) & (other_n >= settings.min_contact_force_n)
         start = plan.exec_start - 1  # the state at time 0: the settled grasp held now
+        failures: list[tuple[int, str, str]] = []  # (step, rule, reason)
+        if n <= start:  # still settling: nothing to judge yet
+            return _Trace(failures, diverged_step, np.zeros(n), object_quat, start)
         settled = object_xyz[start]
         limit_mm = settings.displacement_limit_mm(sim.opposition_width_mm)
         displacement_mm = np.linalg.norm(object_xyz - settled, axis=1) * 1e3
 
-        failures: list[tuple[int, str, str]] = []  # (step, rule, reason)
         if diverged_step < plan.nstep:
             failures.append((diverged_step, "diverged", "simulation diverged (MuJoCo reset the state)"))
         released = object_xyz[plan.release_step : start + 1]
@@ -350,13 +382,13 @@ class Validator:
         elif not grip[start]:
             failures.append((start, "settle", "the grasp held before the plan does not grip: " + _grip_text(thumb_n[start], other_n[start], settings)))
         every = max(1, round(settings.contact_sample_s / plan.timestep_s))
-        samples = np.arange(start, min(plan.nstep, diverged_step), every)
+        samples = np.arange(start, available, every)
         lost = samples[~grip[samples]]
         if lost.size:
             k = int(lost[0])
             failures.append((k, "contact", "grip lost: " + _grip_text(thumb_n[k], other_n[k], settings)))
         off_path_mm = _off_path_mm(object_xyz, settled, sim.planned_travel_m)
-        moved = np.flatnonzero(off_path_mm[start:diverged_step] > limit_mm)
+        moved = np.flatnonzero(off_path_mm[start:available] > limit_mm)
         if moved.size:
             k = start + int(moved[0])
             if not sim.planned_travel_m.any():
@@ -368,20 +400,29 @@ class Validator:
                 )
             failures.append((k, "displacement", reason))
         rest_steps = max(1, round(settings.rest_window_s / plan.timestep_s))
-        if diverged_step >= plan.nstep:
+        if diverged_step >= plan.nstep and n == plan.nstep:
             speed = float(np.linalg.norm(object_xyz[-1] - object_xyz[-1 - rest_steps]) * 1e3 / settings.rest_window_s)
             if speed > settings.rest_speed_mm_s:
                 failures.append((plan.nstep - 1, "at_rest", (
                     f"still sliding at the end of the hold: {speed:.1f} mm/s over its last {settings.rest_window_s:g} s "
                     f"(bound {settings.rest_speed_mm_s:g} mm/s)"
                 )))
+        return _Trace(failures, diverged_step, displacement_mm, object_quat, start)
+
+    def _analyse_run(self, sim: Simulation, r: int) -> RunReport:
+        """The held rule on one run (ValidationSettings documents every threshold)."""
+        scene, lay, plan, model = sim.scene, sim.layout, sim.schedule, sim.models[r]
+        states = sim.states[r]
+        trace = self._trace(sim, r)
+        failures, displacement_mm, object_quat, start = trace.failures, trace.displacement_mm, trace.object_quat, trace.start
         order = {rule: i for i, rule in enumerate(RULES)}
         first = min(failures, key=lambda f: (f[0], order[f[1]])) if failures else None
+        settings = self.settings
 
         data = mujoco.MjData(model)
         waypoints = []
         for k, (step, t) in enumerate(zip(plan.waypoint_steps, plan.waypoint_times_s)):
-            if step >= diverged_step:
+            if step >= min(trace.diverged_step, states.shape[0]):  # diverged, or not simulated (stopped early)
                 break
             ctrl = plan.control[step, lay.ctrl : lay.ctrl + model.nu]
             contacts = object_contacts(scene, model, data, states[step], ctrl)
