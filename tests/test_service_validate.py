@@ -278,3 +278,42 @@ def test_repair_tries_nothing_when_the_grasp_held_now_does_not_hold_by_itself(st
     answer = stub.PlanRegrasp(request, timeout=60)
     assert [(a.change, a.failed_rule, a.chosen) for a in answer.repair_attempts] == [("as requested", "settle", True)]
     assert answer.validation.held_runs == 0
+
+
+def test_a_run_lost_in_the_settle_is_lost_by_every_candidate_so_repair_tries_none(stub, ctx, data_dir):
+    from planner.bench.pairs import paper_pairs
+    from planner.data import load_grasp_data
+    from planner.planning import plan_regrasp
+    from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
+
+    def request(pair, seed, offset):
+        return RegraspRequest(
+            "icub", JointsGrasp(tuple(pair.initial_deg)), JointsGrasp(tuple(pair.target_deg)),
+            ConfigurationRef(pair.configuration_id), PlannerKind.LINEAR, 10, offset, validate=True, runs=3, seed=seed,
+        )
+
+    # the first paper-protocol pair (draw 0) whose grasp held now loses the object in the settle
+    # in some runs but not all
+    found = None
+    for seed, pair in enumerate(paper_pairs(ctx.hand, load_grasp_data(ctx.hand, data_dir), 5, 0)):
+        runs = plan_regrasp(request(pair, seed, -0.5), ctx).validation.run_reports
+        settle = [r.failed_rule == "settle" for r in runs]
+        if any(settle) and not all(settle):
+            found = seed, pair, settle
+            break
+    assert found is not None
+    seed, pair, settle = found
+    # another candidate (the object's own label, another path to the same target) loses the same runs there
+    other = plan_regrasp(request(pair, seed, 0.0), ctx).validation.run_reports
+    assert [r.failed_rule == "settle" for r in other] == settle
+    answer = stub.PlanRegrasp(
+        pb.PlanRegraspRequest(
+            hand="icub", initial=pb.GraspSpec(joints=pb.JointPositions(positions_deg=list(pair.initial_deg))),
+            target=pb.GraspSpec(joints=pb.JointPositions(positions_deg=list(pair.target_deg))),
+            object=pb.ObjectSpec(configuration_id=pair.configuration_id), planner=pb.LINEAR, steps=10,
+            size_offset=-0.5, validate=True, runs=3, seed=seed, repair=True,
+        ),
+        timeout=60,
+    )
+    assert [(a.change, a.chosen) for a in answer.repair_attempts] == [("as requested", True)]
+    assert not answer.validation.success

@@ -8,8 +8,8 @@ the grip term of OPTIMISED switched on (the holding fingers kept near the object
 for a straight-line plan, and a slower execution (the same waypoints over more time). They are
 tried in that order, cheapest first, until one holds every run or the request's time is nearly
 spent; the answer is the first that held every run, else the one with the most held runs (then
-the larger grip margin). When every run lost the object before the plan began (the grasp held
-now does not hold by itself), nothing is tried: no plan can repair that.
+the larger grip margin). When a run lost the object before the plan began (the settle), and
+every candidate would lose it too (settle_decides), nothing is tried: no plan can repair that.
 """
 
 from __future__ import annotations
@@ -101,6 +101,22 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
     return out
 
 
+def settle_decides(first: RegraspPlan, resolved) -> bool:
+    """Whether the settle, before the plan starts, already rules out every candidate.
+
+    A run's settle depends on the grasp held now, the object as simulated (narrowed to what the
+    plan's two ends grip: planner/validate/gripped.py) and the run's perturbation, not on the
+    waypoints in between. Every run lost there (the grasp held now does not hold by itself):
+    no plan helps. Some run lost there, on an anchored request (every candidate ends at the
+    target, so grips the same object): that run is lost by every candidate, and none can hold
+    every run. Measured on the 60 pairs of draw 0: the 6 such repairs tried all 7 candidates
+    and held no run more.
+    """
+    runs = first.validation.run_reports
+    lost_in_settle = [run.failed_rule == "settle" for run in runs if not run.held]
+    return bool(lost_in_settle) and (all(lost_in_settle) or (resolved.anchored and any(lost_in_settle)))
+
+
 def repair(
     first: RegraspPlan,
     resolved,
@@ -114,9 +130,7 @@ def repair(
     ``repair_attempts`` listing every attempt, the chosen one marked."""
     tried: list[tuple[str, RegraspPlan, object]] = [("as requested", first, resolved)]
     first_s = max(first.plan_ms / 1e3, 1e-3)
-    # Every run lost the object before the plan started (rule "settle": the grasp held now does
-    # not hold by itself): the candidates change the plan, not that grasp, so none is tried.
-    hopeless = all(run.held or run.failed_rule == "settle" for run in first.validation.run_reports)
+    hopeless = settle_decides(first, resolved)
     for change, candidate in [] if hopeless else candidates(resolved, ctx, step_s_range):
         left_s = stop.time_left_s()
         if left_s is not None and left_s < TIME_MARGIN * first_s:
