@@ -159,6 +159,24 @@ def test_stopping_once_every_run_has_failed_changes_no_verdict(validator, hand, 
             assert a.waypoints[: len(b.waypoints)] == b.waypoints
 
 
+def test_plans_from_the_same_grasp_share_its_settle_and_get_what_a_fresh_validator_gives(hand, tripod_on_ball_deg):
+    obj = hand.configurations[MEDIUM_BALL]
+    shared = Validator(hand, workers=2)
+    # the same grasp held and the same last posture (the object is narrowed to what the two
+    # ends grip), different paths between
+    first = [tripod_on_ball_deg, tripod_on_ball_deg + 3.0, tripod_on_ball_deg]
+    second = [tripod_on_ball_deg, hand.lower_deg, tripod_on_ball_deg]
+    shared.validate(obj, first, runs=2, seed=4)
+    assert len(shared._settles) == 1
+    again = shared.validate(obj, second, runs=2, seed=4)
+    assert len(shared._settles) == 1  # the second plan's settle was the first's
+    fresh = Validator(hand, workers=1).validate(obj, second, runs=2, seed=4)
+    assert again.run_reports == fresh.run_reports
+    assert not again.success  # the open hand midway drops it: the shared settle is not a shared verdict
+    shared.validate(obj, second, runs=2, seed=5)  # other perturbations: another settle
+    assert len(shared._settles) == 2
+
+
 def test_a_lifted_thumb_fails_the_contact_rule(validator, hand, tripod_on_ball_deg):
     # the thumb's opposition and flexion motors to their lower limits: the fingers stay closed,
     # the thumb leaves the ball

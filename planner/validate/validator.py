@@ -9,6 +9,7 @@ of them per call) with the GIL released.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import logging
 import threading
 import time
@@ -136,6 +137,8 @@ class Simulation:
 # Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
 # dropped first; the data set's objects are always kept.
 MAX_CUSTOM_SCENES = 16
+# Damped settles kept (Validator._settled; about 1 MB each at 3 runs), least recently used dropped first.
+MAX_SETTLES = 16
 
 
 def _scene_key(obj: ObjectConfig) -> tuple:
@@ -163,6 +166,7 @@ class Validator:
         self._scene_xml = str(hand.folder / "scene.xml")
         self._scenes: dict[tuple, SceneModel] = {}  # the data set's objects, kept
         self._custom_scenes: OrderedDict[tuple, SceneModel] = OrderedDict()  # clients' objects, LRU
+        self._settles: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()  # _settled's, LRU
         self._lock = threading.Lock()
         for obj in hand.configurations.values():  # every data-set object, compiled now
             key = _scene_key(obj)
@@ -309,7 +313,8 @@ class Validator:
             damped_model(scene, m, settings.settle_damping_n_s_per_m, settings.settle_damping_nm_s_per_rad) for m in models
         ]
         # Two segments: up to the end of the damped settle with the damped models, then on.
-        parts = [self._rollout(damped, states0, plan.control[None, : plan.damped_end], threads)]
+        settle_key = (_scene_key(simulated), gripped.mass_factor)
+        parts = [self._settled(settle_key, perturbations, damped, states0, plan.control[None, : plan.damped_end], threads)]
 
         def so_far() -> Simulation:
             states = np.concatenate([p[0] for p in parts], axis=1)
@@ -325,6 +330,37 @@ class Validator:
                 if all(self._trace(partial, r).failures for r in range(len(models))):
                     return partial  # every run has failed for good: the rest cannot change a verdict
         return so_far()
+
+    def _settled(
+        self, scene_key: tuple, perturbations: list, damped: list, states0: np.ndarray, control: np.ndarray, threads: int | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The damped settle's rollout, shared by plans that start alike.
+
+        It depends only on the scene (scene_key: the simulated object and its mass factor), each
+        run's perturbation, the initial states and the commands up to the end of the damped
+        settle (closing on the grasp held now), not on the plan: the candidates of a repair, and
+        a plan validated again, start from the same states. Keyed by those inputs' bytes, so a
+        hit returns what the rollout would; the arrays are shared, so read-only.
+        """
+        digest = hashlib.blake2b(repr(scene_key).encode(), digest_size=20)
+        for p in perturbations:
+            digest.update(np.concatenate([p.pose, [p.mass_factor, p.friction_factor], p.gain_factors]).tobytes())
+        digest.update(np.ascontiguousarray(states0).tobytes())
+        digest.update(np.ascontiguousarray(control).tobytes())
+        key = digest.digest()
+        with self._lock:
+            found = self._settles.get(key)
+            if found is not None:
+                self._settles.move_to_end(key)
+                return found
+        found = self._rollout(damped, states0, control, threads)
+        for array in found:
+            array.setflags(write=False)
+        with self._lock:
+            self._settles[key] = found
+            while len(self._settles) > MAX_SETTLES:
+                self._settles.popitem(last=False)
+        return found
 
     def gripped(self, obj: ObjectConfig, current_deg: np.ndarray, last_deg: np.ndarray | None = None) -> GrippedObject:
         """The object as the grasp held now (and the plan's last) grips it (planner/validate/gripped.py)."""
