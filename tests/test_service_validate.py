@@ -236,25 +236,34 @@ def test_a_custom_object_the_validator_cannot_simulate_is_invalid_and_says_the_r
 # -- plan-validate-repair ------------------------------------------------------------------------
 
 
-def test_repair_lists_every_attempt_and_answers_the_best_one(stub, ctx):
-    # the target opens every flexion motor: no candidate can keep the object, so every one is tried
+def test_repair_candidates_come_cheapest_first_with_the_objects_own_label_leading(ctx):
+    from planner.planning.repair import candidates
+    from planner.planning.resolve import STEP_S_RANGE, resolve
+    from planner.service.convert import request_from_pb
+
+    resolved = resolve(request_from_pb(plan_request(planner=pb.OPTIMISED, runs=2, repair=True)), ctx)
+    changes = [change for change, _ in candidates(resolved, ctx, STEP_S_RANGE)]
+    # the object's own label first (the request decodes at the default -0.5), then firmer ones,
+    # the grip term, a slower execution
+    assert changes == ["size offset +0.00", "size offset -0.75", "size offset -1.00", "grip weight 5", "grip weight 50", "step_s 0.45 s"]
+    slower = candidates(resolved, ctx, STEP_S_RANGE)[-1][1]
+    assert slower.times_s[1] - slower.times_s[0] == pytest.approx(1.5 * 0.3)
+
+
+def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_own_label_holds(stub, ctx):
+    # the target opens every flexion motor: no candidate can keep the object
     hand = ctx.hand
     opened = [m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, ctx.library.lookup(2, "palmar_pinch", "x").positions_deg)]
     request = plan_request(planner=pb.OPTIMISED, runs=2, repair=True)
     request.target.CopyFrom(pb.GraspSpec(joints=pb.JointPositions(positions_deg=opened)))
     answer = stub.PlanRegrasp(request, timeout=120)
     attempts = list(answer.repair_attempts)
-    changes = [a.change for a in attempts]
-    assert changes[0] == "as requested" and len(changes) == len(set(changes)) >= 4, changes
-    # the object's own label first (the request decodes at the default -0.5), then firmer ones
-    assert changes[1] == "size offset +0.00" and {"size offset -0.75", "size offset -1.00"} <= set(changes), changes
-    assert {"grip weight 5", "grip weight 50"} <= set(changes)
-    assert all(a.runs == 2 and a.held_runs < a.runs and a.failed_rule for a in attempts)
+    # neither held a run: the refinements of a plan that nearly holds are not tried (repair.nothing_held)
+    assert [a.change for a in attempts] == ["as requested", "size offset +0.00"]
+    assert all(a.runs == 2 and a.held_runs == 0 and a.failed_rule for a in attempts)
     (chosen,) = [a for a in attempts if a.chosen]
-    assert chosen.held_runs == answer.validation.held_runs == max(a.held_runs for a in attempts)
+    assert chosen.held_runs == answer.validation.held_runs == 0
     assert math.isclose(chosen.size_offset, answer.decode_condition.size_label - answer.encode_condition.size_label, abs_tol=1e-9)
-    slower = [a for a in attempts if a.change.startswith("step_s")]
-    assert slower and slower[0].step_s == pytest.approx(1.5 * 0.3)
 
 
 def test_a_plan_that_holds_needs_no_repair_and_repair_needs_validate(stub):

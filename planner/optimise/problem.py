@@ -470,7 +470,9 @@ def kinematic_residuals(
 
     Returns (residuals (m, n_ap + n_pairs), d residuals / d q_i (m, n_ap + n_pairs, n_motors),
     distances_mm (m, n_pairs)). Aperture residuals sqrt(w_ap) (D - D*), then penetration
-    residuals sqrt(w_coll) max(0, d* - d).
+    residuals sqrt(w_coll) max(0, d* - d). screen: a DistanceScreen over the interior waypoints
+    (query.py): pairs it proves above their threshold are not read (distance NaN); the
+    residuals and their derivatives are the same as without it.
     """
     w = problem.weights
     use_collision, use_grip = problem.uses_collision, problem.uses_grip

@@ -7,8 +7,9 @@ paper's -0.5 on every draw measured here), then a firmer grip (the size offset l
 the grip term of OPTIMISED switched on (the holding fingers kept near the object), the optimiser
 for a straight-line plan, and a slower execution (the same waypoints over more time). They are
 tried in that order, cheapest first, until one holds every run or the request's time is nearly
-spent; the answer is the first that held every run, else the one with the most held runs (then
-the larger grip margin). When a run lost the object before the plan began (the settle), and
+spent, or until neither the request nor the object's own label has held a single run
+(nothing_held: the later candidates refine a plan that nearly holds); the answer is the first
+that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
 every candidate would lose it too (settle_decides), nothing is tried: no plan can repair that.
 """
 
@@ -30,6 +31,7 @@ GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
 SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
 # The most attempts one request can make (the one as requested included): the cost limits count it.
 MAX_ATTEMPTS = 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
+OWN_LABEL_CHANGE = f"size offset {OWN_LABEL_OFFSET:+.2f}"
 # A candidate is started only while at least this many times the first attempt's duration is
 # left before the deadline: its answer would otherwise come too late to be of use.
 TIME_MARGIN = 1.5
@@ -77,7 +79,7 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
     if conditional:
         if offset < OWN_LABEL_OFFSET:
             own = resolved.condition.shifted(OWN_LABEL_OFFSET)
-            out.append((f"size offset {OWN_LABEL_OFFSET:+.2f}", dataclasses.replace(resolved, decode_condition=own)))
+            out.append((OWN_LABEL_CHANGE, dataclasses.replace(resolved, decode_condition=own)))
         for extra in FIRMER_OFFSETS:
             label = resolved.decode_condition.size_label + extra
             if lo <= label <= hi:
@@ -99,6 +101,16 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
         if slower > step_s:
             out.append((f"step_s {slower:g} s", dataclasses.replace(resolved, times_s=resolved.times_s * (slower / step_s))))
     return out
+
+
+def nothing_held(tried: list) -> bool:
+    """No attempt so far held a single run. After the request and the object's own label, the
+    candidates refine a plan that nearly holds (a firmer grip, the grip term, a slower
+    execution); measured on the 60 pairs of each of draws 0-3 (OPTIMISED at -0.5, 3 runs), when
+    neither of the two held a run, the remaining five made no plan hold every run in 125 such
+    repairs, and held 6 runs more in all (draws 1 and 2; none on 0 and 3, draw 3 not used to
+    choose the rule), while costing 5 of the 7 attempts."""
+    return all(plan.validation.held_runs == 0 for _, plan, _ in tried)
 
 
 def settle_decides(first: RegraspPlan, resolved) -> bool:
@@ -139,6 +151,8 @@ def repair(
         plan = plan_resolved(candidate)
         tried.append((change, plan, candidate))
         if plan.validation.success:
+            break
+        if change == OWN_LABEL_CHANGE and nothing_held(tried):
             break
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
