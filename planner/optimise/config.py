@@ -81,7 +81,10 @@ class OptimiserSettings:
     """
 
     method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": the symbolic NLP (symbolic.py) by IPOPT
-    max_iterations: int = 25  # SQP iterations (QPs solved, accepted or rejected steps)
+    # SQP iterations (QPs solved, accepted or rejected steps). At 25, 11-13 of the 60 pairs of
+    # draws 1 and 2 stopped there, up to 6% above where 50 ends them (3-4 still stop at 50);
+    # an iteration costs about 2.5 ms at 10 steps.
+    max_iterations: int = 50
     trust_radius: float = 0.3  # initial trust-region half width, latent units
     min_trust_radius: float = 1e-4  # below this the SQP stops (converged: no step helps)
     max_trust_radius: float = 1.0
