@@ -1,6 +1,6 @@
 """Load test over loopback: N concurrent clients for T seconds, mixed request kinds.
 
-    python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1]
+    python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1] [--warmup-passes 0]
     python -m planner.bench.load --faults [kill flood rss] [--seconds 15] [--rss-requests 10000]
 
 Starts server.py itself on a free loopback port for each --workers value (or uses --address),
@@ -38,12 +38,20 @@ KINDS = {
 
 
 def run_load(
-    address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str
+    address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str,
+    warmup_passes: int = 0,
 ) -> dict:
+    """warmup_passes: untimed passes over the library pairs, each with every kind of the mix,
+    before the timed load (each worker process caches the object placements of what it has
+    planned, so the first plans of a pair cost more than a running service's)."""
     with RegraspClient(address) as probe:
         probe.wait_ready(60)
         description = probe.describe(hand, timeout_s=10)
-    base = library_pairs(description)
+        base = library_pairs(description)
+        for _ in range(warmup_passes):
+            for configuration, initial, target in base:
+                for kind in mix:
+                    probe.plan(initial, target, configuration, hand=description.hand, steps=10, timeout_s=timeout_s, **KINDS[kind])
     schedule = [k for k, w in mix.items() for _ in range(w)]
     latencies: dict[str, list[float]] = defaultdict(list)
     statuses: Counter = Counter()
@@ -108,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-threads", type=int, default=2, help="server's --sim-threads")
     parser.add_argument("--faults", nargs="*", choices=FAULT_SCENARIOS, help="fault scenarios (none named: all)")
     parser.add_argument("--rss-requests", type=int, default=10000, help="--faults rss: requests sent")
+    parser.add_argument("--warmup-passes", type=int, default=0, help="untimed passes over the library pairs first (per-process caches)")
     args = parser.parse_args(argv)
     if args.faults is not None:
         run_faults(args.faults or list(FAULT_SCENARIOS), args.hand, args.seconds, args.rss_requests)
@@ -117,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
     if args.address:
-        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand))
+        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes))
         return 0
     throughput = {}
     for workers in args.workers:
@@ -129,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         try:
-            result = run_load(f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand)
+            result = run_load(
+                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes
+            )
         finally:
             proc.terminate()
             proc.wait(timeout=30)
