@@ -3,7 +3,9 @@
 Built once per hand at start-up; validate() is safe to call from many threads at once: the
 shared compiled models are only read (each run copies its model to perturb it) and every run
 gets a fresh MjData. The simulation itself runs in mujoco.rollout's C++ threads (``workers``
-of them per call) with the GIL released.
+of them per call) with the GIL released. Two shortcuts change no verdict: a validation stops
+simulating once every run has failed (simulate, until_all_failed), and plans that start alike
+share their damped settle (_settled).
 """
 
 from __future__ import annotations
