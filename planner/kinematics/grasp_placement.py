@@ -27,6 +27,7 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -192,8 +193,15 @@ def _opposing_of(tip: np.ndarray, closest: dict[str, np.ndarray]) -> tuple[str, 
 def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
     """The gap between the thumb's pad and its opposing fingers at the held posture (mm; the
     span search's gap at the end of the closing path, plus the object's width): what the held
-    fingers enclose. Negative where the capsules overlap."""
-    held = np.asarray(held_deg, dtype=np.float64)
+    fingers enclose. Negative where the capsules overlap. Cached on its exact inputs: a
+    validated OPTIMISED plan asks for its two ends in the optimiser and again in the validator,
+    and a repair's candidates for the same two."""
+    return _held_gap_mm(kinematics, thumb, np.asarray(held_deg, dtype=np.float64).tobytes())
+
+
+@functools.lru_cache(maxsize=MAX_PLACEMENTS)
+def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> float:
+    held = np.frombuffer(held_bytes, dtype=np.float64)
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
     thumb_index = kinematics.fingertip_names.index(thumb)

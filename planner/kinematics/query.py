@@ -117,19 +117,12 @@ class DistanceQuery:
         self.pair_kinds = np.array(kinds, dtype=np.int64)
         self.pair_labels = tuple(labels)
         self.n_pairs = len(pairs)
-        # per geometry, the velocity columns (data.J) of the joints that move it; per pair (i, j)
-        # those of j and minus those of i, stacked as _pair_gradients_mm_per_deg's rows
-        supports = np.zeros((len(geometry.geometryObjects), model.nv))
-        for g, geom in enumerate(geometry.geometryObjects):
-            for joint in model.supports[int(geom.parentJoint)][1:]:  # [0] is the universe
-                supports[g, model.joints[joint].idx_v] = 1.0
-        self._tip_supports = np.zeros((len(self._tip_ids), model.nv))
-        for t, fid in enumerate(self._tip_ids):
-            for joint in model.supports[int(model.frames[fid].parentJoint)][1:]:
-                self._tip_supports[t, model.joints[joint].idx_v] = 1.0
-        pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
-        self._signed_supports = np.stack([supports[pair_array[:, 1]], -supports[pair_array[:, 0]]], axis=0)
         self._pair_array = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        # per geometry and fingertip, the velocity columns (data.J) of the joints that move it; per
+        # pair (i, j) those of j and minus those of i, stacked as _pair_gradients_mm_per_deg's rows
+        supports = _supports(model, [int(g.parentJoint) for g in geometry.geometryObjects])
+        self._tip_supports = _supports(model, [int(model.frames[f].parentJoint) for f in self._tip_ids])
+        self._signed_supports = np.stack([supports[self._pair_array[:, 1]], -supports[self._pair_array[:, 0]]], axis=0)
         self._n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
         self.reach_m = _reach_m(model, geometry)
 
@@ -283,6 +276,15 @@ class DistanceQuery:
         if not np.any(columns):
             return np.full(distances.shape[0], np.inf)
         return distances[:, columns].min(axis=1)
+
+
+def _supports(model: pin.Model, joints: Sequence[int]) -> np.ndarray:
+    """(len(joints), nv): 1 in the velocity columns of the joints from the root to each joint."""
+    out = np.zeros((len(joints), model.nv))
+    for row, joint in enumerate(joints):
+        for support in model.supports[joint][1:]:  # [0] is the universe
+            out[row, model.joints[support].idx_v] = 1.0
+    return out
 
 
 def _reach_m(model: pin.Model, geometry: pin.GeometryModel) -> np.ndarray:
