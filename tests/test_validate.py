@@ -367,6 +367,39 @@ def test_the_gripped_object_is_narrowed_to_the_held_gap_and_keeps_its_mass(hand)
     assert side.obj.geometry_mm == pytest.approx((50.0, 76.0)) and side.mass_factor == pytest.approx((64.0 / 50.0) ** 2)
 
 
+def test_the_gripped_object_is_widened_by_the_held_gap_alone(hand):
+    from planner.validate.gripped import gripped_object
+
+    ball = hand.configurations[1]  # 86 mm
+    # the held fingers enclose 80 mm: 5 mm inside each side makes it 90 mm, its mass its own
+    widened = gripped_object(ball, 80.0, 5.0, 0.6, max_fraction=1.5)
+    assert widened.width_mm == 90.0 and widened.obj.geometry_mm == pytest.approx((90.0,))
+    assert widened.mass_factor == pytest.approx((86.0 / 90.0) ** 3)
+    assert gripped_object(ball, 200.0, 5.0, 0.6, max_fraction=1.5).width_mm == pytest.approx(1.5 * 86.0, abs=0.5)
+    assert gripped_object(ball, 80.0, 5.0, 0.6).obj is ball  # max_fraction 1: never wider
+    # a last posture that opens the hand narrows nothing and widens nothing
+    assert gripped_object(ball, 50.0, 5.0, 0.6, max_fraction=1.5, last_gap_mm=150.0).obj is ball
+    assert gripped_object(ball, 80.0, 5.0, 0.6, max_fraction=1.5, last_gap_mm=150.0).width_mm == 90.0
+    # the wider gap of the two ends narrows it, as before
+    assert gripped_object(ball, 40.0, 5.0, 0.6, max_fraction=1.5, last_gap_mm=60.0).width_mm == 70.0
+
+
+@pytest.mark.parametrize("index", [267, 214])  # tripod on the 14 mm side of the small box, palmar pinch of the small cylinder
+def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, validator, data_dir, index):
+    from planner.data import training_subset
+
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
+    widened = validator.validate(obj, posture[None], runs=3, seed=0, current_deg=posture)
+    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_max_width_fraction=1.0)).validate(
+        obj, posture[None], runs=3, seed=0, current_deg=posture
+    )
+    assert widened.held_runs == 3, widened.failure_reason
+    assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
+    assert widened.simulated_width_mm > obj.opposition_width_mm == nominal.simulated_width_mm
+    np.testing.assert_allclose([r.mass_kg for r in widened.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)
+
+
 @pytest.mark.parametrize("index", [18, 81])  # big ball lateral tripod, big cylinder top tripod
 def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand, validator, data_dir, index):
     from planner.data import training_subset
@@ -387,7 +420,8 @@ def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand,
 
 def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator, data_dir):
     # a regrasp from a tight grasp to a looser one: the object must still reach the looser
-    # fingers at the end, so the wider gap sets its width, whichever end it is
+    # fingers at the end, so the wider gap narrows it, whichever end it is; only the held
+    # grasp widens it (this loose grasp's fingers stop short of the nominal ball)
     from planner.data import training_subset
     from planner.kinematics.grasp_placement import held_gap_mm
 
@@ -398,6 +432,7 @@ def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator
     tight, loose = postures[int(np.argmin(gaps))], postures[int(np.argmax(gaps))]
     alone = validator.gripped(obj, tight).width_mm
     both = validator.gripped(obj, tight, loose).width_mm
-    assert alone < both == validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm
+    assert alone < both == obj.opposition_width_mm
+    assert validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm > both
     line = np.linspace(tight, loose, 5)
     assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == both

@@ -48,7 +48,7 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
         decode_condition = r.condition
     elif r.planner == PlannerKind.OPTIMISED:
-        # The object as the validator simulates it: narrowed to what the plan's two ends grip
+        # The object as the validator simulates it: sized to what the plan's two ends grip
         obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
         path = optimise_path(
             ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,

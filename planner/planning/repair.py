@@ -116,7 +116,7 @@ def nothing_held(tried: list) -> bool:
 def settle_decides(first: RegraspPlan, resolved) -> bool:
     """Whether the settle, before the plan starts, already rules out every candidate.
 
-    A run's settle depends on the grasp held now, the object as simulated (narrowed to what the
+    A run's settle depends on the grasp held now, the object as simulated (sized to what the
     plan's two ends grip: planner/validate/gripped.py) and the run's perturbation, not on the
     waypoints in between. Every run lost there (the grasp held now does not hold by itself):
     no plan helps. Some run lost there, on an anchored request (every candidate ends at the

@@ -8,10 +8,13 @@ barely touching on the other, and the servos push it out of the hand while it se
 training grasps placed so that the opposing finger is not at least 2 mm inside the object at the
 held posture, about one run in four held (README.md, "Measured numbers"). So the simulation
 narrows the object along the opposition axis to what the held fingers enclose plus a squeeze on
-each side (the pads' and the object's compression), never wider than it is and never below a
-fraction of it; its mass stays the object's own. A grasp whose fingers already enclose the
-object with the squeeze to spare simulates it at its nominal size. A regrasp must reach the
-object at its end too, so the wider of the two ends' gaps counts.
+each side (the pads' and the object's compression), never below a fraction of it; its mass stays
+the object's own. A regrasp must reach the object at its end too, so the wider of the two ends'
+gaps counts. The same mismatch runs the other way too: a held grasp whose rigid fingers stop
+less than the squeeze inside the object (the small box held across its 14 mm side, grasps that
+stopped on the object's edge) touched it on the robot, so the object is widened to the held gap
+plus the squeeze, up to a multiple of its width. Only the held grasp widens it: a plan whose last
+posture opens the hand must not take a wider object with it.
 """
 
 from __future__ import annotations
@@ -31,22 +34,33 @@ WIDTH_RESOLUTION_MM = 0.5  # widths are rounded to this, so nearby grasps share 
 
 @dataclass(frozen=True)
 class GrippedObject:
-    obj: ObjectConfig  # the object as simulated (its opposition dimension narrowed)
+    obj: ObjectConfig  # the object as simulated (its opposition dimension narrowed or widened)
     nominal_width_mm: float
     width_mm: float
     mass_factor: float  # the nominal volume over the simulated one: the simulated object keeps its mass
 
 
 def gripped_object(
-    obj: ObjectConfig, held_gap_mm: float, squeeze_mm: float, min_fraction: float, min_width_mm: float = 0.0
+    obj: ObjectConfig,
+    held_gap_mm: float,
+    squeeze_mm: float,
+    min_fraction: float,
+    min_width_mm: float = 0.0,
+    max_fraction: float = 1.0,
+    last_gap_mm: float | None = None,
 ) -> GrippedObject:
-    """``obj`` narrowed to ``held_gap_mm`` (the gap the held fingers enclose,
-    planner/kinematics/grasp_placement.held_gap_mm) plus ``squeeze_mm`` on each side, within
-    [min_fraction, 1] of its width and never below ``min_width_mm`` (what the simulation can hold)."""
+    """``obj`` at the gap the fingers enclose (planner/kinematics/grasp_placement.held_gap_mm) plus
+    ``squeeze_mm`` on each side: narrowed to the wider of the held and the last posture's gaps
+    (``last_gap_mm``; None: the held alone), at least ``min_fraction`` of its width; widened to the
+    held gap alone, at most ``max_fraction`` of its width; never below ``min_width_mm`` (what the
+    simulation can hold)."""
     nominal = opposition_width_mm(obj)
-    wanted = float(np.clip(held_gap_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
-    width = min(nominal, max(min_width_mm, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM))
-    if width >= nominal:
+    enclosed_mm = held_gap_mm if last_gap_mm is None else max(held_gap_mm, last_gap_mm)
+    wanted = float(np.clip(enclosed_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
+    if held_gap_mm + 2.0 * squeeze_mm > nominal:
+        wanted = max(nominal, min(held_gap_mm + 2.0 * squeeze_mm, max_fraction * nominal))
+    width = max(min_width_mm, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM)
+    if abs(width - nominal) < 0.5 * WIDTH_RESOLUTION_MM:
         return GrippedObject(obj, nominal, nominal, 1.0)
     f = width / nominal
     along_axis = obj.shape == "cylinder" and obj.opposition_along_axis
@@ -64,13 +78,20 @@ def object_as_gripped(
 ) -> GrippedObject:
     """The object as the grasp held now (motors, deg) grips it, under the validation settings;
     the validator simulates it and the optimiser plans around it. ``last_deg``: the plan's last
-    posture, whose grasp must reach the object too (the wider of the two gaps counts)."""
+    posture, whose grasp must reach the object too (the wider of the two gaps narrows it)."""
     if not settings.gripped_width or not obj.geometry_mm:
         width = opposition_width_mm(obj) if obj.geometry_mm else 0.0
         return GrippedObject(obj, width, width, 1.0)
     gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, held_deg)
+    last_gap_mm = None
     if last_deg is not None and settings.gripped_by_both_ends:
-        gap_mm = max(gap_mm, held_gap_mm(hand.kinematics, hand.fingers.thumb, last_deg))
+        last_gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, last_deg)
     return gripped_object(
-        obj, gap_mm, settings.gripped_squeeze_mm, settings.gripped_min_width_fraction, settings.min_object_dimension_mm
+        obj,
+        gap_mm,
+        settings.gripped_squeeze_mm,
+        settings.gripped_min_width_fraction,
+        settings.min_object_dimension_mm,
+        settings.gripped_max_width_fraction,
+        last_gap_mm,
     )

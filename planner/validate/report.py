@@ -66,6 +66,6 @@ class ValidationReport:
     sim_ms: float  # wall time of the whole validation, ms
     failed_rule: str = ""  # of the run that fails earliest; "" on success
     failure_time_s: float = -1.0  # of the run that fails earliest, s from the start of execution; -1.0 on success
-    # The object's extent along the opposition axis as simulated: narrowed to what the held grasp
-    # encloses (planner/validate/gripped.py), its nominal width where that grasp encloses it.
+    # The object's extent along the opposition axis as simulated: what the held grasp encloses plus
+    # a squeeze, narrowed or widened from its nominal width (planner/validate/gripped.py).
     simulated_width_mm: float = 0.0

@@ -116,6 +116,18 @@ class ValidationSettings:
     gripped_width: bool = True
     gripped_squeeze_mm: float = 8.0
     gripped_min_width_fraction: float = 0.6
+    # Widened where the held fingers enclose less than the squeeze inside it (the rigid fingers
+    # stop short of where the robot's touched the object): to the held gap plus the squeeze, at
+    # most this multiple of its width. At the nominal size, how shallow the thumb or its opposer
+    # sits at the held posture predicted the hold (every third training grasp, the placement on
+    # the narrowed object): 4 mm or deeper 91-100% of runs held, 2-4 mm 85%, 0-2 mm 53%, short of
+    # the surface 21%. Chosen on every third training grasp (held / dropped opened fully / opened
+    # 20 deg): not widened 75.8 / 100 / 90.6%; squeeze 5 mm 81.5 / 100 / 90.6%, 8 mm 83.3 / 100 /
+    # 90.6%, 10 mm 82.4 / 100 / 90.0%, 12 mm 84.2 / 100 / 88.2%; widened instead until the
+    # shallower finger sits 4 / 6 / 8 mm deep (a placement each): 83.0 / 85.2 / 83.6% held but
+    # opened 20 deg dropped 87.6 / 86.1 / 86.1%. 8 mm is the narrowing's own squeeze. 1.0: never
+    # wider than the object (the previous rule).
+    gripped_max_width_fraction: float = 1.5
     # A regrasp's last grasp must reach the object too: the wider of the gaps the held grasp and
     # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
     # paper-protocol pairs (pair seed 0) lost contact more often at looser targets: LINEAR 12.8%,
