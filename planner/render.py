@@ -56,8 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     plan = plan_regrasp(request, ctx)
     validator = ctx.validator
-    # From the grasp the hand holds (the request's initial posture), at the plan's times.
-    timing = dict(times_s=plan.times_s, current_deg=plan.initial_deg)
+    # From the grasp the hand holds (the request's initial posture), at the plan's times, the
+    # object sized by both grasps, as PlanRegrasp validates it.
+    timing = dict(times_s=plan.times_s, current_deg=plan.initial_deg, last_grips=True)
     report = validator.validate(plan.object, plan.positions_deg, runs=1, seed=args.seed, **timing)
     sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed, **timing)
     width, height = (int(v) for v in args.size.split("x"))

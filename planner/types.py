@@ -144,6 +144,9 @@ class ValidateRequest:
     # k * step_s, and step_s None -> the context's ValidationSettings.step_s.
     times_s: tuple[float, ...] | None = None
     step_s: float | None = None
+    # The last waypoint is a grasp of the object (a regrasp's target, as PlanRegrasp's plans end
+    # in): the simulated object is sized to reach it too (planner/validate/gripped.py).
+    last_waypoint_grips: bool = False
 
 
 @dataclass(frozen=True)

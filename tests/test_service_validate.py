@@ -158,6 +158,25 @@ def test_without_times_waypoints_are_step_s_apart(stub, ctx):
     assert [c.time_s for c in report.waypoints] == pytest.approx([0.0, 0.4, 0.8])
 
 
+def test_validate_trajectory_sizes_the_object_by_the_last_waypoint_only_when_told_it_grips(stub, ctx):
+    # tripod -> palmar pinch on the medium ball: the looser target encloses a wider gap
+    plan = stub.PlanRegrasp(plan_request(runs=1), timeout=60)
+    request = pb.ValidateTrajectoryRequest(
+        hand="icub", object=pb.ObjectSpec(configuration_id=2), waypoints=plan.waypoints, runs=1, seed=0,
+        current=pb.JointPositions(positions_deg=plan.waypoints[0].positions_deg), last_waypoint_grips=True,
+    )
+    both = stub.ValidateTrajectory(request, timeout=60)
+    # as PlanRegrasp validated it: the same object, the same verdict
+    assert both.simulated_width_mm == plan.validation.simulated_width_mm
+    assert (both.held_runs, both.failed_rule, both.failure_reason) == (
+        plan.validation.held_runs, plan.validation.failed_rule, plan.validation.failure_reason
+    )
+    request.last_waypoint_grips = False
+    alone = stub.ValidateTrajectory(request, timeout=60)
+    held_now = ctx.validator.gripped(ctx.hand.configurations[2], np.array(plan.waypoints[0].positions_deg)).width_mm
+    assert alone.simulated_width_mm == held_now < both.simulated_width_mm
+
+
 def test_plan_validation_reports_the_times_of_the_plan(stub):
     response = stub.PlanRegrasp(plan_request(steps=4, runs=1, step_s=0.4), timeout=60)
     planned = [w.time_from_start_s for w in response.waypoints]

@@ -435,4 +435,7 @@ def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator
     assert alone < both == obj.opposition_width_mm
     assert validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm > both
     line = np.linspace(tight, loose, 5)
-    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == both
+    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight, last_grips=True).simulated_width_mm == both
+    # a trajectory whose last waypoint is no grasp of the object (an opening hand) is simulated
+    # with the object as the grasp held now grips it
+    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == alone

@@ -81,7 +81,7 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         # from the decoded first waypoint: the move onto the plan is part of the verdict.
         validation = ctx.validator.validate(
             r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
-            times_s=r.times_s, current_deg=r.initial_deg,
+            times_s=r.times_s, current_deg=r.initial_deg, last_grips=True,
         )
     return RegraspPlan(
         planner=r.planner,
@@ -109,5 +109,5 @@ def validate_trajectory(
     r = resolve_validation(request, ctx)
     return ctx.validator.validate(
         r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
-        times_s=r.times_s, current_deg=r.current_deg,
+        times_s=r.times_s, current_deg=r.current_deg, last_grips=r.last_waypoint_grips,
     )

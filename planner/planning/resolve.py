@@ -310,6 +310,7 @@ class ResolvedValidation:
     seed: int
     times_s: np.ndarray  # when each waypoint is commanded, s from the start, shape (n_waypoints,)
     current_deg: np.ndarray | None  # the posture held before waypoint 0, (n_motors,); None = waypoint 0
+    last_waypoint_grips: bool = False  # the last waypoint is a grasp of the object (sizes it too)
 
 
 def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
@@ -334,4 +335,7 @@ def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedVa
         times_s = check_times_s(request.times_s, len(positions))
     runs = check_runs(request.runs, ctx)
     check_simulation_cost(runs, times_s, ctx, "runs")
-    return ResolvedValidation(obj, frozen_array(positions), runs, request.seed, times_s=times_s, current_deg=current)
+    return ResolvedValidation(
+        obj, frozen_array(positions), runs, request.seed, times_s=times_s, current_deg=current,
+        last_waypoint_grips=request.last_waypoint_grips,
+    )

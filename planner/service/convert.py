@@ -105,6 +105,7 @@ def validate_request_from_pb(msg: pb.ValidateTrajectoryRequest) -> ValidateReque
         current_deg=tuple(msg.current.positions_deg) if msg.HasField("current") else None,
         times_s=times_s if given else None,
         step_s=msg.step_s if msg.HasField("step_s") else None,
+        last_waypoint_grips=msg.last_waypoint_grips,
     )
 
 

@@ -210,6 +210,7 @@ class Validator:
         threads: int | None = None,
         times_s: npt.ArrayLike | None = None,
         current_deg: npt.ArrayLike | None = None,
+        last_grips: bool = False,
     ) -> ValidationReport:
         """Simulate ``runs`` perturbed executions of the waypoints (n_waypoints, n_motors), degrees.
 
@@ -217,6 +218,9 @@ class Validator:
         first waypoint); the hand closes onto the object there and settles, then executes.
         times_s: each waypoint's time from the start of execution (None: k * settings.step_s);
         finite, times_s[0] >= 0, strictly increasing.
+        last_grips: the last waypoint is a grasp of the object (a regrasp's target), so the object
+        is sized to reach it too (planner/validate/gripped.py); False: the grasp held now alone
+        sizes it, as for any trajectory (an opening hand must not carry a wider object with it).
         grasp_type is accepted for the caller's records; the placement rule is geometric
         (planner/kinematics/grasp_placement.py) and does not need it. ``stop(where)`` is called between
         the phases and rollout chunks, and raises to abandon the run.
@@ -236,7 +240,7 @@ class Validator:
         current = self._current(positions, current_deg)
         times = self._times(positions.shape[0], times_s)
         stop("validation set-up")
-        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current, until_all_failed=True)
+        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current, until_all_failed=True, last_grips=last_grips)
         reports = [self._analyse_run(sim, r) for r in range(runs)]
         reports = self._with_margins(sim, reports, threads)
         stop("grip margin")
@@ -275,6 +279,7 @@ class Validator:
         times_s: np.ndarray | None = None,
         current_deg: np.ndarray | None = None,
         until_all_failed: bool = False,
+        last_grips: bool = False,
     ) -> "Simulation":
         """Roll out the protocol for the given run indices; also used by the renderer.
 
@@ -289,7 +294,7 @@ class Validator:
         positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
         current = self._current(positions, current_deg)
         times = self._times(positions.shape[0], times_s)
-        gripped = self.gripped(obj, current, positions[-1])
+        gripped = self.gripped(obj, current, positions[-1] if last_grips else None)
         simulated = gripped.obj
         scene = self.scene(simulated)
         lay = layout(scene.model)

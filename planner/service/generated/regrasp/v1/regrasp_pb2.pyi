@@ -341,7 +341,7 @@ class ValidationReport(_message.Message):
     def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ..., simulated_width_mm: _Optional[float] = ...) -> None: ...
 
 class ValidateTrajectoryRequest(_message.Message):
-    __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s")
+    __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s", "last_waypoint_grips")
     HAND_FIELD_NUMBER: _ClassVar[int]
     OBJECT_FIELD_NUMBER: _ClassVar[int]
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
@@ -349,6 +349,7 @@ class ValidateTrajectoryRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     CURRENT_FIELD_NUMBER: _ClassVar[int]
     STEP_S_FIELD_NUMBER: _ClassVar[int]
+    LAST_WAYPOINT_GRIPS_FIELD_NUMBER: _ClassVar[int]
     hand: str
     object: ObjectSpec
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
@@ -356,7 +357,8 @@ class ValidateTrajectoryRequest(_message.Message):
     seed: int
     current: JointPositions
     step_s: float
-    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., current: _Optional[_Union[JointPositions, _Mapping]] = ..., step_s: _Optional[float] = ...) -> None: ...
+    last_waypoint_grips: bool
+    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., current: _Optional[_Union[JointPositions, _Mapping]] = ..., step_s: _Optional[float] = ..., last_waypoint_grips: _Optional[bool] = ...) -> None: ...
 
 class DescribeHandRequest(_message.Message):
     __slots__ = ("hand",)
