@@ -283,7 +283,7 @@ def build_mjcf(
         timestep=fmt(dynamics.timestep_s),
         integrator="implicitfast",
         cone="elliptic",
-        impratio="10",
+        impratio="30",  # the soft friction's creep: README.md, "Sources of the numbers"
     )
     add_defaults(root, hand_defaults(fingers, joint_ranges_deg(hand_toml), geometry), dynamics)
 

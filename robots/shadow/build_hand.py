@@ -282,7 +282,7 @@ def build_mjcf(source: Source, dynamics: Dynamics) -> str:
     # Radians everywhere (MJCF's default is degrees); orientations only as quat, never euler
     # or eulerseq, which Pinocchio's MJCF parser can misread (simulation_notes.md).
     sub(root, "compiler", angle="radian", autolimits="true")
-    sub(root, "option", timestep=fmt(dynamics.timestep_s), integrator="implicitfast", cone="elliptic", impratio="10")
+    sub(root, "option", timestep=fmt(dynamics.timestep_s), integrator="implicitfast", cone="elliptic", impratio="30")  # as the iCub's (README.md, Dynamics)
     joints = source.joints()
     add_defaults(root, hand_defaults(joints), dynamics)
 
