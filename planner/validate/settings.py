@@ -122,7 +122,7 @@ class ValidationSettings:
     # sits at the held posture predicted the hold (every third training grasp, the placement on
     # the narrowed object): 4 mm or deeper 91-100% of runs held, 2-4 mm 85%, 0-2 mm 53%, short of
     # the surface 21%. Chosen on every third training grasp (held / dropped opened fully / opened
-    # 20 deg): not widened 75.8 / 100 / 90.6%; squeeze 5 mm 81.5 / 100 / 90.6%, 8 mm 83.3 / 100 /
+    # 20 deg; at impratio 10, with any last posture sizing the object): not widened 75.8 / 100 / 90.6%; squeeze 5 mm 81.5 / 100 / 90.6%, 8 mm 83.3 / 100 /
     # 90.6%, 10 mm 82.4 / 100 / 90.0%, 12 mm 84.2 / 100 / 88.2%; widened instead until the
     # shallower finger sits 4 / 6 / 8 mm deep (a placement each): 83.0 / 85.2 / 83.6% held but
     # opened 20 deg dropped 87.6 / 86.1 / 86.1%. 8 mm is the narrowing's own squeeze. 1.0: never
@@ -132,9 +132,10 @@ class ValidationSettings:
     # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
     # paper-protocol pairs (pair seed 0) lost contact more often at looser targets: LINEAR 12.8%,
     # JOINT_LINEAR 13.3% held runs against 17.2 / 16.7% with both ends (15.0 / 16.1% nominal).
-    # The cost: a plan that opens the hand has a wider last gap, so its object is simulated
-    # larger; the opened training grasps drop 99.5% (fully) and 91.2% (20 deg) with both ends
-    # against 100% and 98.4% by the held grasp alone.
+    # Only a last waypoint the caller says is a grasp of the object counts (PlanRegrasp's target;
+    # ValidateTrajectory's last_waypoint_grips): sized by any last posture, an opening hand was
+    # simulated with an object its opened fingers still squeeze, and the opened training grasps
+    # dropped 99.5% (fully) and 91.2% (20 deg) against 100% and 98.4% by the held grasp alone.
     gripped_by_both_ends: bool = True
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
