@@ -125,8 +125,10 @@ class ValidationSettings:
     # 20 deg; at impratio 10, with any last posture sizing the object): not widened 75.8 / 100 / 90.6%; squeeze 5 mm 81.5 / 100 / 90.6%, 8 mm 83.3 / 100 /
     # 90.6%, 10 mm 82.4 / 100 / 90.0%, 12 mm 84.2 / 100 / 88.2%; widened instead until the
     # shallower finger sits 4 / 6 / 8 mm deep (a placement each): 83.0 / 85.2 / 83.6% held but
-    # opened 20 deg dropped 87.6 / 86.1 / 86.1%. 8 mm is the narrowing's own squeeze. 1.0: never
-    # wider than the object (the previous rule).
+    # opened 20 deg dropped 87.6 / 86.1 / 86.1%. 8 mm is the narrowing's own squeeze. It widens 106
+    # of the 330 iCub and 167 of the 271 Shadow training grasps; the cap binds on 25 and 28 of
+    # them, grasps whose fingers stop far off the object (up to 61 mm apart on the 14 mm box),
+    # which no squeeze makes a grip of. 1.0: never wider than the object (the previous rule).
     gripped_max_width_fraction: float = 1.5
     # A regrasp's last grasp must reach the object too: the wider of the gaps the held grasp and
     # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
