@@ -259,17 +259,22 @@ def test_repair_candidates_come_cheapest_first_with_the_objects_own_label_leadin
     from planner.planning.repair import candidates
     from planner.planning.resolve import STEP_S_RANGE, resolve
     from planner.service.convert import request_from_pb
+    from planner.types import PlannerKind
 
     resolved = resolve(request_from_pb(plan_request(planner=pb.OPTIMISED, runs=2, repair=True)), ctx)
     changes = [change for change, _ in candidates(resolved, ctx, STEP_S_RANGE)]
-    # the object's own label first (the request decodes at the default -0.5), then firmer ones,
-    # the grip term, a slower execution
-    assert changes == ["size offset +0.00", "size offset -0.75", "size offset -1.00", "grip weight 5", "grip weight 50", "step_s 0.45 s"]
+    # the object's own label first (the request decodes at the default -0.5), the joint-space
+    # line, then firmer labels, the grip term, a slower execution
+    assert changes == [
+        "size offset +0.00", "JOINT_LINEAR instead", "size offset -0.75", "size offset -1.00", "grip weight 5", "grip weight 50", "step_s 0.45 s",
+    ]
+    joint_line = candidates(resolved, ctx, STEP_S_RANGE)[1][1]
+    assert joint_line.planner == PlannerKind.JOINT_LINEAR and joint_line.decode_condition == resolved.condition
     slower = candidates(resolved, ctx, STEP_S_RANGE)[-1][1]
     assert slower.times_s[1] - slower.times_s[0] == pytest.approx(1.5 * 0.3)
 
 
-def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_own_label_holds(stub, ctx):
+def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_leading_candidates_hold(stub, ctx):
     # the target opens every flexion motor: no candidate can keep the object
     hand = ctx.hand
     opened = [m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, ctx.library.lookup(2, "palmar_pinch", "x").positions_deg)]
@@ -277,8 +282,9 @@ def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_o
     request.target.CopyFrom(pb.GraspSpec(joints=pb.JointPositions(positions_deg=opened)))
     answer = stub.PlanRegrasp(request, timeout=120)
     attempts = list(answer.repair_attempts)
-    # neither held a run: the refinements of a plan that nearly holds are not tried (repair.nothing_held)
-    assert [a.change for a in attempts] == ["as requested", "size offset +0.00"]
+    # none held a run: the refinements of a plan that nearly holds are not tried (repair.nothing_held)
+    assert [a.change for a in attempts] == ["as requested", "size offset +0.00", "JOINT_LINEAR instead"]
+    assert [a.planner for a in attempts] == [pb.OPTIMISED, pb.OPTIMISED, pb.JOINT_LINEAR]
     assert all(a.runs == 2 and a.held_runs == 0 and a.failed_rule for a in attempts)
     (chosen,) = [a for a in attempts if a.chosen]
     assert chosen.held_runs == answer.validation.held_runs == 0

@@ -3,12 +3,13 @@ candidates, each validated, and the best one answered, with every attempt's verd
 
 The candidates are what the simulator rewards (README.md, "Measured numbers"): for a conditional
 model decoded below the object's label, that label itself (offset 0, which holds more than the
-paper's -0.5 on every draw measured here), then a firmer grip (the size offset lowered further),
+paper's -0.5 on every draw measured here), the straight line in joint space (JOINT_LINEAR, which
+held more runs than OPTIMISED on every draw), then a firmer grip (the size offset lowered further),
 the grip term of OPTIMISED switched on (the holding fingers kept near the object), the optimiser
 for a straight-line plan, and a slower execution (the same waypoints over more time). They are
 tried in that order, cheapest first, until one holds every run or the request's time is nearly
-spent, or until neither the request nor the object's own label has held a single run
-(nothing_held: the later candidates refine a plan that nearly holds); the answer is the first
+spent, or until neither the request nor the leading candidates (the own label, the joint
+line) have held a single run (nothing_held: the later candidates refine a plan that nearly holds); the answer is the first
 that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
 every candidate would lose it too (settle_decides), nothing is tried: no plan can repair that.
 """
@@ -30,8 +31,11 @@ FIRMER_OFFSETS = (-0.25, -0.5)  # added to the request's size offset
 GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
 SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
 # The most attempts one request can make (the one as requested included): the cost limits count it.
-MAX_ATTEMPTS = 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
+MAX_ATTEMPTS = 1 + 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
 OWN_LABEL_CHANGE = f"size offset {OWN_LABEL_OFFSET:+.2f}"
+JOINT_LINE_CHANGE = "JOINT_LINEAR instead"
+# Tried before the stop rule (nothing_held) may end a repair: each holds differently from the request.
+LEADING_CHANGES = (OWN_LABEL_CHANGE, JOINT_LINE_CHANGE)
 # A candidate is started only while at least this many times the first attempt's duration is
 # left before the deadline: its answer would otherwise come too late to be of use.
 TIME_MARGIN = 1.5
@@ -80,6 +84,10 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
         if offset < OWN_LABEL_OFFSET:
             own = resolved.condition.shifted(OWN_LABEL_OFFSET)
             out.append((OWN_LABEL_CHANGE, dataclasses.replace(resolved, decode_condition=own)))
+    if resolved.planner != PlannerKind.JOINT_LINEAR:
+        # the straight line in joint space: no model, the cheapest plan there is
+        out.append((JOINT_LINE_CHANGE, dataclasses.replace(resolved, planner=PlannerKind.JOINT_LINEAR, decode_condition=resolved.condition)))
+    if conditional:
         for extra in FIRMER_OFFSETS:
             label = resolved.decode_condition.size_label + extra
             if lo <= label <= hi:
@@ -109,7 +117,7 @@ def nothing_held(tried: list) -> bool:
     execution); measured on the 60 pairs of each of draws 0-3 (OPTIMISED at -0.5, 3 runs), when
     neither of the two held a run, the remaining five made no plan hold every run in 125 such
     repairs, and held 6 runs more in all (draws 1 and 2; none on 0 and 3, draw 3 not used to
-    choose the rule), while costing 5 of the 7 attempts."""
+    choose the rule), while costing 5 of the 7 attempts (before the joint line was a candidate)."""
     return all(plan.validation.held_runs == 0 for _, plan, _ in tried)
 
 
@@ -143,7 +151,9 @@ def repair(
     tried: list[tuple[str, RegraspPlan, object]] = [("as requested", first, resolved)]
     first_s = max(first.plan_ms / 1e3, 1e-3)
     hopeless = settle_decides(first, resolved)
-    for change, candidate in [] if hopeless else candidates(resolved, ctx, step_s_range):
+    queue = [] if hopeless else candidates(resolved, ctx, step_s_range)
+    leading = sum(change in LEADING_CHANGES for change, _ in queue)
+    for change, candidate in queue:
         left_s = stop.time_left_s()
         if left_s is not None and left_s < TIME_MARGIN * first_s:
             break
@@ -152,7 +162,8 @@ def repair(
         tried.append((change, plan, candidate))
         if plan.validation.success:
             break
-        if change == OWN_LABEL_CHANGE and nothing_held(tried):
+        leading -= change in LEADING_CHANGES
+        if change in LEADING_CHANGES and leading == 0 and nothing_held(tried):
             break
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
