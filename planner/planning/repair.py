@@ -9,8 +9,8 @@ the grip term of OPTIMISED switched on (the holding fingers kept near the object
 for a straight-line plan, and a slower execution (the same waypoints over more time). They are
 tried in that order, cheapest first, until one holds every run or the request's time is nearly
 spent, or until neither the request nor the leading candidates (the own label, the joint
-line) have held a single run (nothing_held: the later candidates refine a plan that nearly holds); the answer is the first
-that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
+line) have held a single run (nothing_held: the later candidates refine a plan that nearly
+holds); the answer is the first that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
 every candidate would lose it too (settle_decides), nothing is tried: no plan can repair that.
 """
 
@@ -152,8 +152,8 @@ def repair(
     first_s = max(first.plan_ms / 1e3, 1e-3)
     hopeless = settle_decides(first, resolved)
     queue = [] if hopeless else candidates(resolved, ctx, step_s_range)
-    leading = sum(change in LEADING_CHANGES for change, _ in queue)
-    for change, candidate in queue:
+    last_leading = max((i for i, (change, _) in enumerate(queue) if change in LEADING_CHANGES), default=-1)
+    for i, (change, candidate) in enumerate(queue):
         left_s = stop.time_left_s()
         if left_s is not None and left_s < TIME_MARGIN * first_s:
             break
@@ -162,8 +162,7 @@ def repair(
         tried.append((change, plan, candidate))
         if plan.validation.success:
             break
-        leading -= change in LEADING_CHANGES
-        if change in LEADING_CHANGES and leading == 0 and nothing_held(tried):
+        if i == last_leading and nothing_held(tried):
             break
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
