@@ -255,9 +255,11 @@ def _contact_mm(hand, obj, held: np.ndarray, placement) -> tuple[float, float, f
 
 def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training_grasps(ctx, data_dir):
     """The validation issue's contact test: thumb and an opposing finger within 2 mm of the surface,
-    nothing deeper than 2 mm, at the place on the closing path where the object is put. Goal: every
-    training grasp; measured 324 of 330 (142 before the least-squares refinement, 253 with
-    finite-difference derivatives)."""
+    nothing deeper than 2 mm, at the place on the closing path where the object is put, for the
+    object as the validator simulates it (planner/validate/gripped.py). Goal: every training grasp;
+    measured 328 of 330 (330 with the thumb's tip instead of its pad, whose placement held 29 fewer
+    of the 990 static-hold runs). At the objects' nominal sizes 312 (324 by the tip): the cylinders
+    held along their length (59 and 76 mm) are longer than the opened hand spans."""
     from planner.data import load_grasp_data, training_subset
     from planner.kinematics.grasp_placement import CONTACT_TOLERANCE_MM, place_object
 
@@ -265,9 +267,9 @@ def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     met = 0
     for held, cid in zip(train.positions_deg, train.configuration_ids):
-        obj = hand.configurations[int(cid)]
+        obj = ctx.validator.gripped(hand.configurations[int(cid)], held, held).obj
         placement = place_object(hand.kinematics, hand.fingers.thumb, obj, held, hand.preshape_deg(held))
         assert 0.0 <= placement.span_fraction <= 1.0
         thumb_mm, opposer_mm, deepest_mm = _contact_mm(hand, obj, held, placement)
         met += max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and deepest_mm >= -CONTACT_TOLERANCE_MM
-    assert met >= 320, f"{met} of {len(train.positions_deg)} training grasps placed in contact"
+    assert met >= 325, f"{met} of {len(train.positions_deg)} training grasps placed in contact"

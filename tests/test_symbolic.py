@@ -141,7 +141,7 @@ def test_only_cylinders_fall_back_to_coal(setup):
     [
         (1, True, 0.0, True, 1e-9),  # ball, anchored (fade)
         (3, False, 0.0, True, 1e-9),  # ball, the decoded ends (no fade)
-        (1, True, 1.0, True, 1e-9),  # ball with the grip term on
+        (3, True, 1.0, True, 1e-9),  # ball with the grip term on (active at the line: not on balls 0-2)
         (17, True, 0.0, False, 1e-9),  # no object: finger-finger pairs only
         (16, True, 1.0, True, 1e-6),  # box (grip on): coal's default GJK/EPA tolerance
         (4, True, 0.0, True, 1e-4),  # cylinder: coal itself through the callback, another GJK warm start

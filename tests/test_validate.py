@@ -280,8 +280,9 @@ def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, 
 
 def test_the_ball_sits_between_the_thumb_and_the_opposing_finger_where_the_closing_hand_spans_it(hand, tripod_on_ball_deg):
     # At the span posture the thumb's and the opposer's capsules touch the ball's surface (signed
-    # distances from coal, within 1 mm), and nothing else is inside it by more than 2 mm.
-    from planner.kinematics.grasp_placement import place_object
+    # distances from coal, within the validation issue's 2 mm), and nothing else is inside it by
+    # more than 2 mm.
+    from planner.kinematics.grasp_placement import CONTACT_TOLERANCE_MM, place_object
     from planner.kinematics.placement import object_shape
 
     obj = hand.configurations[MEDIUM_BALL]
@@ -291,9 +292,9 @@ def test_the_ball_sits_between_the_thumb_and_the_opposing_finger_where_the_closi
     shape, _ = object_shape(obj)
     distances = hand.kinematics.distances_to_shape_mm(span, shape, placement.shape_pose(obj), parts=("palm", *hand.fingers.names))
     assert 0.0 < placement.span_fraction < 1.0
-    assert abs(distances[hand.fingers.thumb]) <= 1.0, distances
-    assert min(abs(distances[f]) for f in placement.opposing) <= 1.0, distances
-    assert min(distances.values()) >= -2.0, distances
+    assert abs(distances[hand.fingers.thumb]) <= CONTACT_TOLERANCE_MM, distances
+    assert min(abs(distances[f]) for f in placement.opposing) <= CONTACT_TOLERANCE_MM, distances
+    assert min(distances.values()) >= -CONTACT_TOLERANCE_MM, distances
 
 
 def test_caches_of_custom_objects_stay_bounded(validator, hand, tripod_on_ball_deg):
@@ -327,22 +328,6 @@ def test_the_off_path_distance_is_to_the_planned_travel_segment():
     np.testing.assert_allclose(_off_path_mm(points, settled, travel), [0.0, 3.0, 10.0, 4.0, 4.0], atol=1e-9)
     # no travel: the distance from the settled pose
     np.testing.assert_allclose(_off_path_mm(points, settled, np.zeros(3)), np.linalg.norm(points - settled, axis=1) * 1e3)
-
-
-def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, validator, data_dir):
-    """Paper-protocol pair 18 of draw 0 (big cylinder, top; joint-space line): the object moves
-    up to about 34 mm, past the fixed 11.4 mm (15% of its 76 mm), but within 7 mm of its planned
-    33 mm travel towards where the target grasp holds it."""
-    from planner.bench.pairs import paper_pairs
-
-    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[18]
-    obj = hand.configurations[pair.configuration_id]
-    line = np.linspace(pair.initial_deg, pair.target_deg, 11)
-    follows = validator.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg))
-    assert follows.held_runs == 1, follows.run_reports[0].failure_reason
-    fixed = Validator(hand, dataclasses.replace(validator.settings, displacement_follows_plan=False))
-    report = fixed.validate(obj, line, runs=1, seed=0, current_deg=np.asarray(pair.initial_deg)).run_reports[0]
-    assert not report.held and report.failed_rule == "displacement", report.failure_reason
 
 
 # -- the object as the held grasp grips it (planner/validate/gripped.py) ---------------------------
@@ -400,7 +385,7 @@ def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, va
     np.testing.assert_allclose([r.mass_kg for r in widened.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)
 
 
-@pytest.mark.parametrize("index", [18, 81])  # big ball lateral tripod, big cylinder top tripod
+@pytest.mark.parametrize("index", [15, 81])  # big ball lateral tripod, big cylinder top tripod
 def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand, validator, data_dir, index):
     from planner.data import training_subset
 

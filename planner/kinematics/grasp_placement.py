@@ -6,12 +6,15 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 25 mm narrower than the object), so the object cannot sit where the held fingertips meet. Instead:
 
 1. At the held posture, the fingers whose last two capsules come within OPPOSING_TOLERANCE_MM of
-   the nearest one to the thumb tip oppose it (one for pinches, two for tripods).
+   the thumb's last capsule as near as the nearest one does oppose it (one for pinches, two for
+   tripods). Distances between the thumb's last capsule and the finger's, not from the thumb's
+   tip: in a lateral grasp the thumb's pad closes onto the side of the index.
 2. Along the closing path (motors from the pre-shape to the held posture, as the validator
-   closes), the posture where the gap between the thumb's pad and the opposing capsule(s) (centre
-   distance minus two capsule radii) equals the object's width along the opposition axis (a
-   coarse scan, then bisection).
-3. The object's centre starts midway between them there, its x axis along the opposition axis.
+   closes), the posture where the gap between the thumb's pad and the opposing capsule(s) (the
+   distance between the points where their axes come nearest, minus two capsule radii) equals
+   the object's width along the opposition axis (a coarse scan, then bisection).
+3. The object's centre starts midway between those points there, its x axis along the
+   opposition axis.
 4. Its turn about that axis (for shapes not round about it: boxes, cylinders held across) and its
    offset from the axis are searched: the candidate that least overlaps the palm and the fingers
    that do not oppose while the thumb and an opposing finger still reach it at the held posture.
@@ -32,6 +35,7 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
+import coal
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -128,23 +132,38 @@ class _Capsules:
             ends.setdefault(part, []).append((pose.translation - axis, pose.translation + axis, float(shape.radius)))
         return tips, ends
 
+    def last_capsules(self, part: str, count: int) -> list[tuple[coal.Capsule, coal.Transform3s]]:
+        """The part's last ``count`` capsules (towards its tip) with their poses at the last ``at``."""
+        mine = [(self._geometry_data.oMg[g], shape) for g, owner, shape in self._capsules if owner == part]
+        return [(shape, coal.Transform3s(pose.rotation, pose.translation)) for pose, shape in mine[-count:]]
 
-def _closest_on_segment(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = float(np.clip((point - a) @ ab / max(ab @ ab, 1e-18), 0.0, 1.0))
-    return a + t * ab
+    @staticmethod
+    def nearest(a: tuple[coal.Capsule, coal.Transform3s], b: tuple[coal.Capsule, coal.Transform3s]) -> tuple[float, np.ndarray, np.ndarray]:
+        """(signed distance m, the point on a's axis, the point on b's axis) where they come nearest:
+        coal's nearest surface points, p_b - p_a = distance * normal (overlaps included), moved in by
+        the radii along the normal."""
+        result = coal.DistanceResult()
+        distance = coal.distance(a[0], a[1], b[0], b[1], coal.DistanceRequest(), result)
+        normal = np.asarray(result.normal)
+        on_a = np.asarray(result.getNearestPoint1()) - a[0].radius * normal
+        on_b = np.asarray(result.getNearestPoint2()) + b[0].radius * normal
+        return float(distance), on_a, on_b
 
 
-def _thumb_and_closest(capsules: _Capsules, thumb_index: int, others: tuple[str, ...], motors_deg: np.ndarray):
-    """The thumb tip, per other finger the point of its last two capsules closest to it (metres),
-    and the capsules."""
-    tips, ends = capsules.at(motors_deg)
-    tip = tips[thumb_index]
-    closest = {}
+def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], motors_deg: np.ndarray):
+    """Per other finger, where the thumb's last capsule and the finger's last two come nearest (the
+    two points on their axes, metres: coal's nearest surface points moved in by the radii), and the
+    thumb's pad radius. The thumb's pad, not its tip: in a lateral grasp the thumb presses the
+    object against the side of the index along its last phalanx, and from its tip the index's
+    nearest point lies past the object (the object was placed where the thumb closes onto the
+    index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, README.md)."""
+    _, ends = capsules.at(motors_deg)
+    pad = capsules.last_capsules(thumb, 1)[0]
+    facing = {}
     for finger in others:
-        points = [_closest_on_segment(tip, a, b) for a, b, _ in ends[finger][-2:]]
-        closest[finger] = min(points, key=lambda p: float(np.linalg.norm(p - tip)))
-    return tip, closest, ends
+        nearest = min((capsules.nearest(pad, c) for c in capsules.last_capsules(finger, 2)), key=lambda r: r[0])
+        facing[finger] = nearest[1:]
+    return facing, ends[thumb][-1][2]
 
 
 # Placements kept, least recently used dropped first. A placement costs 3-7 ms (a bisection along
@@ -183,11 +202,16 @@ def place_object(
     return placement
 
 
-def _opposing_of(tip: np.ndarray, closest: dict[str, np.ndarray]) -> tuple[str, ...]:
-    """Step 1: the fingers whose last two capsules come nearest the thumb tip at the held posture."""
-    distance_mm = {f: float(np.linalg.norm(p - tip)) * 1e3 for f, p in closest.items()}
+def _opposing_of(facing: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, ...]:
+    """Step 1: the fingers whose last two capsules come nearest the thumb's last at the held posture."""
+    distance_mm = {f: float(np.linalg.norm(on_finger - on_thumb)) * 1e3 for f, (on_thumb, on_finger) in facing.items()}
     nearest = min(distance_mm.values())
-    return tuple(f for f in closest if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+    return tuple(f for f in facing if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+
+
+def _between(facing: dict[str, tuple[np.ndarray, np.ndarray]], opposing: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The thumb's point and the opposing fingers' point (the means over the opposing fingers)."""
+    return np.mean([facing[f][0] for f in opposing], axis=0), np.mean([facing[f][1] for f in opposing], axis=0)
 
 
 def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
@@ -203,26 +227,22 @@ def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike)
 def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> float:
     held = np.frombuffer(held_bytes, dtype=np.float64)
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
-    capsules = _Capsules(kinematics)
-    thumb_index = kinematics.fingertip_names.index(thumb)
-    tip, closest, ends = _thumb_and_closest(capsules, thumb_index, others, held)
-    other = np.mean([closest[f] for f in _opposing_of(tip, closest)], axis=0)
-    return (float(np.linalg.norm(other - tip)) - 2.0 * ends[thumb][-1][2]) * 1e3
+    facing, pad_m = _thumb_and_facing(_Capsules(kinematics), thumb, others, held)
+    on_thumb, other = _between(facing, _opposing_of(facing))
+    return (float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m) * 1e3
 
 
 def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray) -> GraspPlacement:
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     capsules = _Capsules(kinematics)
-    thumb_index = kinematics.fingertip_names.index(thumb)
-    opposing = _opposing_of(*_thumb_and_closest(capsules, thumb_index, others, held)[:2])
+    opposing = _opposing_of(_thumb_and_facing(capsules, thumb, others, held)[0])
     width_m = opposition_width_mm(obj) * 1e-3
 
     def gap(fraction: float):
         posture = opened + fraction * (held - opened)
-        tip, closest, ends = _thumb_and_closest(capsules, thumb_index, opposing, posture)
-        other = np.mean([closest[f] for f in opposing], axis=0)
-        pad_m = 2.0 * ends[thumb][-1][2]
-        return float(np.linalg.norm(other - tip)) - pad_m - width_m, tip, other
+        facing, pad_m = _thumb_and_facing(capsules, thumb, opposing, posture)
+        tip, other = _between(facing, opposing)
+        return float(np.linalg.norm(other - tip)) - 2.0 * pad_m - width_m, tip, other
 
     spanning = 0.0
     if gap(0.0)[0] >= 0.0:
