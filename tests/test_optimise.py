@@ -415,7 +415,7 @@ def test_finger_ball_distances_equal_the_capsule_sphere_formula(ctx, requests):
 def test_osqp_and_ipopt_reach_comparable_costs(requests):
     """The problem is not convex: either solver may stop in another local minimum (the SQP above
     IPOPT by more than 1% on about one pair in seven, python -m planner.bench.symbolic). On these
-    six pairs the SQP ends 0.82-1.13x IPOPT's cost; it must stay within 15% above it, and both
+    six pairs the SQP ends 0.78-1.08x IPOPT's cost; it must stay within 15% above it, and both
     must improve on the straight line."""
     ratios = []
     for request in requests:

@@ -85,7 +85,10 @@ class OptimiserSettings:
     # draws 1 and 2 stopped there, up to 6% above where 50 ends them (3-4 still stop at 50);
     # an iteration costs about 2.5 ms at 10 steps.
     max_iterations: int = 50
-    trust_radius: float = 0.3  # initial trust-region half width, latent units
+    # initial trust-region half width, latent units. 0.5: on the 72 paper pairs of draws 0-2 the SQP
+    # ends worse than IPOPT by > 1% on 9 (12/72 from 0.3: the shorter first steps settle in nearer,
+    # higher minima), p50 time alike, p95 about 13% longer (python -m planner.bench.symbolic)
+    trust_radius: float = 0.5
     min_trust_radius: float = 1e-4  # below this the SQP stops (converged: no step helps)
     max_trust_radius: float = 1.0
     relative_tolerance: float = 1e-4  # stop when the predicted decrease < this x the cost
