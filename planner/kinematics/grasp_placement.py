@@ -104,33 +104,30 @@ def symmetric_about_opposition(obj: ObjectConfig) -> bool:
 
 
 class _Capsules:
-    """The hand's capsules (segment ends, radius; metres) and fingertips at a posture; one
-    pin.Data / GeometryData reused over the many postures of a placement."""
+    """The hand's capsules (segment ends, radius; metres) at a posture; one pin.Data /
+    GeometryData reused over the many postures of a placement."""
 
     def __init__(self, kinematics: HandKinematics) -> None:
         self._kinematics = kinematics
         self._data = kinematics.model.createData()
         self._geometry_data = pin.GeometryData(kinematics.collision_model)
-        self._tip_ids = [kinematics.model.getFrameId(f) for f in kinematics.fingertip_frames]
         self._capsules = [
             (g, part, geom.geometry)
             for g, (part, geom) in enumerate(zip(kinematics.geometry_parts, kinematics.collision_model.geometryObjects))
             if hasattr(geom.geometry, "halfLength")  # not the palm box
         ]
 
-    def at(self, motors_deg: np.ndarray) -> tuple[np.ndarray, dict[str, list[tuple[np.ndarray, np.ndarray, float]]]]:
-        """(fingertips (n_tips, 3), per part its capsules' (end, end, radius)) at the posture."""
+    def at(self, motors_deg: np.ndarray) -> dict[str, list[tuple[np.ndarray, np.ndarray, float]]]:
+        """Per part its capsules' (end, end, radius) at the posture."""
         k = self._kinematics
         pin.forwardKinematics(k.model, self._data, k.configuration(motors_deg))
-        pin.updateFramePlacements(k.model, self._data)
         pin.updateGeometryPlacements(k.model, self._data, k.collision_model, self._geometry_data)
-        tips = np.array([self._data.oMf[f].translation for f in self._tip_ids])
         ends: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
         for g, part, shape in self._capsules:
             pose = self._geometry_data.oMg[g]
             axis = pose.rotation[:, 2] * shape.halfLength
             ends.setdefault(part, []).append((pose.translation - axis, pose.translation + axis, float(shape.radius)))
-        return tips, ends
+        return ends
 
     def last_capsules(self, part: str, count: int) -> list[tuple[coal.Capsule, coal.Transform3s]]:
         """The part's last ``count`` capsules (towards its tip) with their poses at the last ``at``."""
@@ -157,7 +154,7 @@ def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], 
     object against the side of the index along its last phalanx, and from its tip the index's
     nearest point lies past the object (the object was placed where the thumb closes onto the
     index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, README.md)."""
-    _, ends = capsules.at(motors_deg)
+    ends = capsules.at(motors_deg)
     pad = capsules.last_capsules(thumb, 1)[0]
     facing = {}
     for finger in others:
