@@ -104,35 +104,31 @@ def symmetric_about_opposition(obj: ObjectConfig) -> bool:
 
 
 class _Capsules:
-    """The hand's capsules (segment ends, radius; metres) at a posture; one pin.Data /
-    GeometryData reused over the many postures of a placement."""
+    """The hand's capsules posed at a posture; one pin.Data / GeometryData reused over the many
+    postures of a placement."""
 
     def __init__(self, kinematics: HandKinematics) -> None:
         self._kinematics = kinematics
         self._data = kinematics.model.createData()
         self._geometry_data = pin.GeometryData(kinematics.collision_model)
-        self._capsules = [
-            (g, part, geom.geometry)
-            for g, (part, geom) in enumerate(zip(kinematics.geometry_parts, kinematics.collision_model.geometryObjects))
-            if hasattr(geom.geometry, "halfLength")  # not the palm box
-        ]
+        self._by_part: dict[str, list[tuple[int, coal.Capsule]]] = {}  # base to tip
+        for g, (part, geom) in enumerate(zip(kinematics.geometry_parts, kinematics.collision_model.geometryObjects)):
+            if isinstance(geom.geometry, coal.Capsule):  # not the palm box
+                self._by_part.setdefault(part, []).append((g, geom.geometry))
 
-    def at(self, motors_deg: np.ndarray) -> dict[str, list[tuple[np.ndarray, np.ndarray, float]]]:
-        """Per part its capsules' (end, end, radius) at the posture."""
+    def at(self, motors_deg: np.ndarray) -> None:
+        """Pose every capsule at the posture (motors, deg)."""
         k = self._kinematics
         pin.forwardKinematics(k.model, self._data, k.configuration(motors_deg))
         pin.updateGeometryPlacements(k.model, self._data, k.collision_model, self._geometry_data)
-        ends: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {}
-        for g, part, shape in self._capsules:
-            pose = self._geometry_data.oMg[g]
-            axis = pose.rotation[:, 2] * shape.halfLength
-            ends.setdefault(part, []).append((pose.translation - axis, pose.translation + axis, float(shape.radius)))
-        return ends
 
     def last_capsules(self, part: str, count: int) -> list[tuple[coal.Capsule, coal.Transform3s]]:
         """The part's last ``count`` capsules (towards its tip) with their poses at the last ``at``."""
-        mine = [(self._geometry_data.oMg[g], shape) for g, owner, shape in self._capsules if owner == part]
-        return [(shape, coal.Transform3s(pose.rotation, pose.translation)) for pose, shape in mine[-count:]]
+        posed = []
+        for g, shape in self._by_part[part][-count:]:
+            pose = self._geometry_data.oMg[g]
+            posed.append((shape, coal.Transform3s(pose.rotation, pose.translation)))
+        return posed
 
     @staticmethod
     def nearest(a: tuple[coal.Capsule, coal.Transform3s], b: tuple[coal.Capsule, coal.Transform3s]) -> tuple[float, np.ndarray, np.ndarray]:
@@ -154,13 +150,13 @@ def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], 
     object against the side of the index along its last phalanx, and from its tip the index's
     nearest point lies past the object (the object was placed where the thumb closes onto the
     index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, README.md)."""
-    ends = capsules.at(motors_deg)
+    capsules.at(motors_deg)
     pad = capsules.last_capsules(thumb, 1)[0]
     facing = {}
     for finger in others:
         nearest = min((capsules.nearest(pad, c) for c in capsules.last_capsules(finger, 2)), key=lambda r: r[0])
         facing[finger] = nearest[1:]
-    return facing, ends[thumb][-1][2]
+    return facing, float(pad[0].radius)
 
 
 # Placements kept, least recently used dropped first. A placement costs 3-7 ms (a bisection along
