@@ -55,11 +55,12 @@ def gripped_object(
     held gap alone, at most ``max_fraction`` of its width; never below ``min_width_mm`` (what the
     simulation can hold)."""
     nominal = opposition_width_mm(obj)
-    enclosed_mm = held_gap_mm if last_gap_mm is None else max(held_gap_mm, last_gap_mm)
-    wanted = float(np.clip(enclosed_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
     held_mm = held_gap_mm + 2.0 * squeeze_mm  # what the held grasp alone would squeeze
-    if held_mm > nominal:
+    if held_mm > nominal:  # the held fingers stop short of squeezing it: widened, by them alone
         wanted = max(nominal, min(held_mm, max_fraction * nominal))
+    else:
+        enclosed_mm = held_gap_mm if last_gap_mm is None else max(held_gap_mm, last_gap_mm)
+        wanted = float(np.clip(enclosed_mm + 2.0 * squeeze_mm, min_fraction * nominal, nominal))
     width = max(min_width_mm, round(wanted / WIDTH_RESOLUTION_MM) * WIDTH_RESOLUTION_MM)
     if abs(width - nominal) < 0.5 * WIDTH_RESOLUTION_MM:
         return GrippedObject(obj, nominal, nominal, 1.0)
