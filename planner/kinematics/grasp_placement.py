@@ -31,8 +31,6 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 from __future__ import annotations
 
 import functools
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import coal
@@ -41,6 +39,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.optimize import least_squares
 
+from planner.cache import LruCache
 from planner.kinematics.model import HandKinematics
 from planner.kinematics.placement import frame_along, object_shape, shape_key
 from planner.kinematics.query import PALM_PART
@@ -164,8 +163,7 @@ def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], 
 # the same grasp is placed again and again: library grasps recur across requests, and a
 # validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
 MAX_PLACEMENTS = 256
-_placements: "OrderedDict[tuple, GraspPlacement]" = OrderedDict()
-_placements_lock = threading.Lock()
+_placements: LruCache[GraspPlacement] = LruCache(MAX_PLACEMENTS)
 
 
 def place_object(
@@ -182,17 +180,7 @@ def place_object(
     opened = np.asarray(open_deg, dtype=np.float64)
     # HandKinematics hashes by identity: an entry is of that very hand
     key = (kinematics, thumb, shape_key(obj), held.tobytes(), opened.tobytes())
-    with _placements_lock:
-        found = _placements.get(key)
-        if found is not None:
-            _placements.move_to_end(key)
-            return found
-    placement = _place_object(kinematics, thumb, obj, held, opened)
-    with _placements_lock:
-        _placements[key] = placement
-        while len(_placements) > MAX_PLACEMENTS:
-            _placements.popitem(last=False)
-    return placement
+    return _placements.get_or_build(key, lambda: _place_object(kinematics, thumb, obj, held, opened))
 
 
 def _opposing_of(facing: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, ...]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import threading
 import weakref
-from collections import OrderedDict
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -28,6 +27,8 @@ import coal
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+
+from planner.cache import LruCache
 
 if TYPE_CHECKING:
     from planner.kinematics.model import HandKinematics
@@ -369,8 +370,8 @@ class QueryCache:
     """
 
     def __init__(self, max_entries: int = MAX_QUERIES) -> None:
-        self._entries: OrderedDict[tuple, DistanceQuery] = OrderedDict()
-        self._max_entries = max_entries
+        self._entries: LruCache[DistanceQuery] = LruCache(max_entries)
+        self._hands: set[int] = set()  # the kinematics whose entries go with them
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -389,23 +390,20 @@ class QueryCache:
         parts = None if object_parts is None else tuple(object_parts)
         key = (id(kinematics), tuple(tuple(p) for p in finger_pairs), shape_key, parts)
         with self._lock:
-            query = self._entries.get(key)
-            if query is not None:
-                self._entries.move_to_end(key)
-                return query
-            geometry = make_shape() if shape_key is not None else None
-            query = DistanceQuery(kinematics, key[1], geometry, object_parts=parts)
-            if not any(k[0] == key[0] for k in self._entries):
+            if key[0] not in self._hands:
+                self._hands.add(key[0])
                 weakref.finalize(kinematics, self._drop, key[0])
-            self._entries[key] = query
-            while len(self._entries) > self._max_entries:
-                self._entries.popitem(last=False)
-            return query
+
+        def build() -> DistanceQuery:
+            geometry = make_shape() if shape_key is not None else None
+            return DistanceQuery(kinematics, key[1], geometry, object_parts=parts)
+
+        return self._entries.get_or_build(key, build)
 
     def _drop(self, kinematics_id: int) -> None:
         with self._lock:
-            for key in [k for k in self._entries if k[0] == kinematics_id]:
-                del self._entries[key]
+            self._hands.discard(kinematics_id)
+        self._entries.discard(lambda key: key[0] == kinematics_id)
 
 
 QUERIES = QueryCache()

@@ -65,7 +65,6 @@ from __future__ import annotations
 import threading
 import time
 import weakref
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi
@@ -73,6 +72,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.cache import LruCache
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery, HandKinematics
 from planner.optimise.config import OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions
@@ -402,7 +402,7 @@ class _CoalDistances(casadi.Callback):
         self._queries: dict[tuple, tuple[DistanceQuery, tuple]] = {}
         # Per waypoint: the NLP calls this once per waypoint for f, again for its gradient and
         # Hessian at the same x, so one entry per waypoint saves all but the first coal pass.
-        self._values: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._values: LruCache[tuple[np.ndarray, np.ndarray]] = LruCache(MAX_CACHED_POSTURES)
         self._jacobian: _CoalJacobian | None = None
         self.evaluations = 0
         self.construct(name, {})
@@ -426,20 +426,18 @@ class _CoalDistances(casadi.Callback):
         pose = np.asarray(pose, dtype=np.float64).ravel()
         dimensions = np.asarray(dimensions, dtype=np.float64).ravel()
         key = motors.tobytes() + pose.tobytes() + dimensions.tobytes()
-        found = self._values.get(key)
-        if found is None:
+
+        def evaluate() -> tuple[np.ndarray, np.ndarray]:
             query, scratch = self._query(dimensions)
             _forget_gjk_guesses(scratch)
             placement = pin.SE3(pose[:9].reshape(3, 3, order="F"), pose[9:12])
             values = query.evaluate(
                 motors[None], [placement], gradient_below_mm=np.full((1, query.n_pairs), np.inf), scratch=scratch, tips=()
             )
-            found = (values.distances_mm[0], values.distance_gradients_mm_per_deg[0])
-            self._values[key] = found
-            if len(self._values) > MAX_CACHED_POSTURES:
-                self._values.popitem(last=False)
             self.evaluations += 1
-        return found
+            return values.distances_mm[0], values.distance_gradients_mm_per_deg[0]
+
+        return self._values.get_or_build(key, evaluate)
 
     def get_n_in(self) -> int:
         return 3
@@ -849,8 +847,7 @@ def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKin
 
 
 MAX_NLPS = 32  # object kinds x fade x a few step counts per hand and decoder
-_NLPS: OrderedDict[tuple, SymbolicNlp] = OrderedDict()
-_NLPS_LOCK = threading.Lock()
+_NLPS: LruCache[SymbolicNlp] = LruCache(MAX_NLPS)
 
 
 def symbolic_nlp(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery) -> SymbolicNlp:
@@ -860,23 +857,12 @@ def symbolic_nlp(problem: PathProblem, functions: DecoderFunctions, terms: Dista
     s = nlp_structure(problem, functions, terms)
     parts = tuple(dict.fromkeys(label[0] for label, kind in zip(terms.pair_labels, terms.pair_kinds) if kind == FINGER_OBJECT))
     key = (id(terms.kinematics), id(functions), s, parts)
-    with _NLPS_LOCK:
-        nlp = _NLPS.get(key)
-        if nlp is not None:
-            _NLPS.move_to_end(key)
-            return nlp
-    nlp = _build_nlp(s, functions, terms.kinematics, parts)
-    with _NLPS_LOCK:
-        nlp = _NLPS.setdefault(key, nlp)
-        while len(_NLPS) > MAX_NLPS:
-            _NLPS.popitem(last=False)
-        return nlp
+    return _NLPS.get_or_build(key, lambda: _build_nlp(s, functions, terms.kinematics, parts))
 
 
 def clear_cache() -> None:
     """Forget every built NLP and solver (the benchmark measures build times and memory)."""
-    with _NLPS_LOCK:
-        _NLPS.clear()
+    _NLPS.clear()
 
 
 def nlp_parameters(nlp: SymbolicNlp, problem: PathProblem, terms: DistanceQuery) -> np.ndarray:

@@ -13,10 +13,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
-import threading
 import time
 from typing import NamedTuple
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,6 +23,7 @@ import mujoco.rollout
 import numpy as np
 import numpy.typing as npt
 
+from planner.cache import LruCache
 from planner.errors import InvalidRequest
 from planner.hands import Hand
 from planner.kinematics import Coupling
@@ -167,9 +166,8 @@ class Validator:
         self._materials = load_materials(hand.folder / "materials.toml")
         self._scene_xml = str(hand.folder / "scene.xml")
         self._scenes: dict[tuple, SceneModel] = {}  # the data set's objects, kept
-        self._custom_scenes: OrderedDict[tuple, SceneModel] = OrderedDict()  # clients' objects, LRU
-        self._settles: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()  # _settled's, LRU
-        self._lock = threading.Lock()
+        self._custom_scenes: LruCache[SceneModel] = LruCache(MAX_CUSTOM_SCENES)  # clients' objects
+        self._settles: LruCache[tuple[np.ndarray, np.ndarray]] = LruCache(MAX_SETTLES)  # _settled's
         for obj in hand.configurations.values():  # every data-set object, compiled now
             key = _scene_key(obj)
             self._scenes[key] = self._build(obj)
@@ -177,18 +175,7 @@ class Validator:
     def scene(self, obj: ObjectConfig) -> SceneModel:
         """The compiled scene for ``obj``, built on first use and cached by shape, size and material."""
         key = _scene_key(obj)
-        with self._lock:
-            cached = self._scenes.get(key) or self._custom_scenes.get(key)
-            if cached is not None:
-                if key in self._custom_scenes:
-                    self._custom_scenes.move_to_end(key)
-                return cached
-        built = self._build(obj)
-        with self._lock:
-            scene = self._custom_scenes.setdefault(key, built)
-            while len(self._custom_scenes) > MAX_CUSTOM_SCENES:
-                self._custom_scenes.popitem(last=False)
-            return scene
+        return self._scenes.get(key) or self._custom_scenes.get_or_build(key, lambda: self._build(obj))
 
     @property
     def n_custom_scenes(self) -> int:
@@ -354,20 +341,14 @@ class Validator:
             digest.update(np.concatenate([p.pose, [p.mass_factor, p.friction_factor], p.gain_factors]).tobytes())
         digest.update(np.ascontiguousarray(states0).tobytes())
         digest.update(np.ascontiguousarray(control).tobytes())
-        key = digest.digest()
-        with self._lock:
-            found = self._settles.get(key)
-            if found is not None:
-                self._settles.move_to_end(key)
-                return found
-        found = self._rollout(damped, states0, control, threads)
-        for array in found:
-            array.setflags(write=False)
-        with self._lock:
-            self._settles[key] = found
-            while len(self._settles) > MAX_SETTLES:
-                self._settles.popitem(last=False)
-        return found
+
+        def rollout() -> tuple[np.ndarray, np.ndarray]:
+            found = self._rollout(damped, states0, control, threads)
+            for array in found:
+                array.setflags(write=False)
+            return found
+
+        return self._settles.get_or_build(digest.digest(), rollout)
 
     def gripped(self, obj: ObjectConfig, current_deg: np.ndarray, last_deg: np.ndarray | None = None) -> GrippedObject:
         """The object as the grasp held now (and the plan's last) grips it (planner/validate/gripped.py)."""
