@@ -62,6 +62,22 @@ def test_every_data_set_object_builds_a_scene_that_steps_without_warnings(hand, 
         _assert_no_warnings(data)
 
 
+@pytest.mark.parametrize("mass_factor", [0.5, 1.0, 3.0])
+def test_a_perturbed_object_falls_at_g_whatever_its_mass(hand, validator, mass_factor):
+    # Scaling body_mass alone left the compiled mass matrix: a 3x heavier object fell at 3 g.
+    from planner.validate.scene import perturbed_model
+
+    scene = validator.scene(hand.configurations[MEDIUM_BALL])
+    pose = np.array([0.05, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0])  # clear of the hand
+    model = perturbed_model(scene, mass_factor, 1.0, pose)
+    data = mujoco.MjData(model)
+    data.qpos[scene.object_qpos : scene.object_qpos + 3] = pose[:3]
+    data.eq_active[scene.freeze_eq] = 0  # released
+    mujoco.mj_forward(model, data)
+    assert model.body_mass[scene.object_body] == pytest.approx(mass_factor * scene.model.body_mass[scene.object_body])
+    assert data.qacc[scene.object_dof : scene.object_dof + 3] == pytest.approx(model.opt.gravity, abs=1e-6)
+
+
 def test_scene_names_each_collision_geom_by_the_finger_whose_tip_it_carries(hand, validator):
     scene = validator.scene(hand.configurations[MEDIUM_BALL])
     model = scene.model

@@ -186,6 +186,10 @@ def perturbed_model(
     b, g = scene.object_body, scene.object_geom
     model.body_mass[b] *= mass_factor
     model.body_inertia[b] *= mass_factor
+    # The constants derived from the masses (the free body's mass matrix dof_M0, the inverse
+    # weights that scale contact softness) are computed at compile time: without this the object
+    # kept its compiled inertia while its weight scaled, so it fell at mass_factor x g.
+    mujoco.mj_setConst(model, mujoco.MjData(model))
     model.geom_friction[g, 0] *= friction_factor
     if gain_factors is not None:
         # A position actuator's force is kp (ctrl - q): gainprm[0] = kp, biasprm[1] = -kp.
