@@ -262,15 +262,17 @@ def test_repair_candidates_come_cheapest_first_with_the_objects_own_label_leadin
     from planner.types import PlannerKind
 
     resolved = resolve(request_from_pb(plan_request(planner=pb.OPTIMISED, runs=2, repair=True)), ctx)
-    changes = [change for change, _ in candidates(resolved, ctx, STEP_S_RANGE)]
+    changes = [c.change for c in candidates(resolved, ctx, STEP_S_RANGE)]
     # the object's own label first (the request decodes at the default -0.5), the joint-space
     # line, then firmer labels, the grip term, a slower execution
     assert changes == [
         "size offset +0.00", "JOINT_LINEAR instead", "size offset -0.75", "size offset -1.00", "grip weight 5", "grip weight 50", "step_s 0.45 s",
     ]
-    joint_line = candidates(resolved, ctx, STEP_S_RANGE)[1][1]
+    # the two that hold differently from the request lead; a stop rule may end the repair after them
+    assert [c.leading for c in candidates(resolved, ctx, STEP_S_RANGE)] == [True, True] + [False] * 5
+    joint_line = candidates(resolved, ctx, STEP_S_RANGE)[1].request
     assert joint_line.planner == PlannerKind.JOINT_LINEAR and joint_line.decode_condition == resolved.condition
-    slower = candidates(resolved, ctx, STEP_S_RANGE)[-1][1]
+    slower = candidates(resolved, ctx, STEP_S_RANGE)[-1].request
     assert slower.times_s[1] - slower.times_s[0] == pytest.approx(1.5 * 0.3)
 
 

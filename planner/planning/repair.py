@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from planner.optimise import OptimiserWeights
 from planner.planning.context import HandContext
@@ -34,11 +35,17 @@ SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
 MAX_ATTEMPTS = 1 + 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
 OWN_LABEL_CHANGE = f"size offset {OWN_LABEL_OFFSET:+.2f}"
 JOINT_LINE_CHANGE = "JOINT_LINEAR instead"
-# Tried before the stop rule (nothing_held) may end a repair: each holds differently from the request.
-LEADING_CHANGES = (OWN_LABEL_CHANGE, JOINT_LINE_CHANGE)
 # A candidate is started only while at least this many times the first attempt's duration is
 # left before the deadline: its answer would otherwise come too late to be of use.
 TIME_MARGIN = 1.5
+
+
+class Candidate(NamedTuple):
+    change: str  # what differs from the request
+    request: object  # the resolved request to plan
+    # Tried before the stop rule (nothing_held) may end a repair: it holds differently from the
+    # request (the object's own label, the joint-space line), where the others refine it.
+    leading: bool = False
 
 
 @dataclass(frozen=True)
@@ -74,32 +81,33 @@ def _attempt(change: str, plan: RegraspPlan, resolved, chosen: bool = False) -> 
     )
 
 
-def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) -> list[tuple[str, object]]:
-    """(change, resolved request) per candidate, in the order they are tried."""
-    out: list[tuple[str, object]] = []
+def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) -> list[Candidate]:
+    """The candidates in the order they are tried."""
+    out: list[Candidate] = []
     conditional = resolved.planner != PlannerKind.JOINT_LINEAR and ctx.synergies[resolved.model].conditional
     lo, hi = ctx.hand.size_label_range
     offset = resolved.decode_condition.size_label - resolved.condition.size_label
     if conditional:
         if offset < OWN_LABEL_OFFSET:
             own = resolved.condition.shifted(OWN_LABEL_OFFSET)
-            out.append((OWN_LABEL_CHANGE, dataclasses.replace(resolved, decode_condition=own)))
+            out.append(Candidate(OWN_LABEL_CHANGE, dataclasses.replace(resolved, decode_condition=own), leading=True))
     if resolved.planner != PlannerKind.JOINT_LINEAR:
         # the straight line in joint space: no model, the cheapest plan there is
-        out.append((JOINT_LINE_CHANGE, dataclasses.replace(resolved, planner=PlannerKind.JOINT_LINEAR, decode_condition=resolved.condition)))
+        joint_line = dataclasses.replace(resolved, planner=PlannerKind.JOINT_LINEAR, decode_condition=resolved.condition)
+        out.append(Candidate(JOINT_LINE_CHANGE, joint_line, leading=True))
     if conditional:
         for extra in FIRMER_OFFSETS:
             label = resolved.decode_condition.size_label + extra
             if lo <= label <= hi:
                 shifted = resolved.condition.shifted(offset + extra)
-                out.append((f"size offset {offset + extra:+.2f}", dataclasses.replace(resolved, decode_condition=shifted)))
+                out.append(Candidate(f"size offset {offset + extra:+.2f}", dataclasses.replace(resolved, decode_condition=shifted)))
     if resolved.planner == PlannerKind.OPTIMISED:
         weights = resolved.weights if resolved.weights is not None else OptimiserWeights()
         for grip in GRIP_WEIGHTS:
             if grip > weights.grip:
-                out.append((f"grip weight {grip:g}", dataclasses.replace(resolved, weights=dataclasses.replace(weights, grip=grip))))
+                out.append(Candidate(f"grip weight {grip:g}", dataclasses.replace(resolved, weights=dataclasses.replace(weights, grip=grip))))
     elif resolved.model in ctx.synergies:
-        out.append(("OPTIMISED instead", dataclasses.replace(
+        out.append(Candidate("OPTIMISED instead", dataclasses.replace(
             resolved, planner=PlannerKind.OPTIMISED, weights=OptimiserWeights(), solver="osqp",
             decode_condition=resolved.decode_condition if ctx.synergies[resolved.model].conditional else resolved.condition,
         )))
@@ -107,7 +115,7 @@ def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) ->
         step_s = float(resolved.times_s[1] - resolved.times_s[0])
         slower = min(step_s * SLOWER_FACTOR, step_s_range[1])
         if slower > step_s:
-            out.append((f"step_s {slower:g} s", dataclasses.replace(resolved, times_s=resolved.times_s * (slower / step_s))))
+            out.append(Candidate(f"step_s {slower:g} s", dataclasses.replace(resolved, times_s=resolved.times_s * (slower / step_s))))
     return out
 
 
@@ -152,8 +160,8 @@ def repair(
     first_s = max(first.plan_ms / 1e3, 1e-3)
     hopeless = settle_decides(first, resolved)
     queue = [] if hopeless else candidates(resolved, ctx, step_s_range)
-    last_leading = max((i for i, (change, _) in enumerate(queue) if change in LEADING_CHANGES), default=-1)
-    for i, (change, candidate) in enumerate(queue):
+    last_leading = max((i for i, c in enumerate(queue) if c.leading), default=-1)
+    for i, (change, candidate, _) in enumerate(queue):
         left_s = stop.time_left_s()
         if left_s is not None and left_s < TIME_MARGIN * first_s:
             break
