@@ -222,8 +222,8 @@ def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, hel
     def gap(fraction: float):
         posture = opened + fraction * (held - opened)
         facing, pad_m = _thumb_and_facing(capsules, thumb, opposing, posture)
-        tip, other = _between(facing, opposing)
-        return float(np.linalg.norm(other - tip)) - 2.0 * pad_m - width_m, tip, other
+        on_thumb, other = _between(facing, opposing)
+        return float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m - width_m, on_thumb, other
 
     spanning = 0.0
     if gap(0.0)[0] >= 0.0:
@@ -236,11 +236,11 @@ def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, hel
                 spanning = low
                 break
             spanning = float(fraction)
-    _, tip, other = gap(spanning)
+    _, on_thumb, other = gap(spanning)
     span_posture = opened + spanning * (held - opened)
-    x = (other - tip) / max(float(np.linalg.norm(other - tip)), 1e-9)
+    x = (other - on_thumb) / max(float(np.linalg.norm(other - on_thumb)), 1e-9)
     frame = frame_along(x)
-    centre = 0.5 * (tip + other)
+    centre = 0.5 * (on_thumb + other)
 
     shape, in_body = object_shape(obj)
     # cached per shape: building a query copies the collision model (about a millisecond)
