@@ -346,6 +346,22 @@ def test_the_off_path_distance_is_to_the_planned_travel_segment():
     np.testing.assert_allclose(_off_path_mm(points, settled, np.zeros(3)), np.linalg.norm(points - settled, axis=1) * 1e3)
 
 
+def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, validator, data_dir):
+    """Paper-protocol pair 14 of draw 0 (small ball; the joint-space line): held in every run with
+    the bound around the planned travel, failed by displacement in every run with the fixed bound
+    around the settled start (the target grasp holds the ball elsewhere in the hand)."""
+    from planner.bench.pairs import paper_pairs
+
+    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[14]
+    obj = hand.configurations[pair.configuration_id]
+    line = np.linspace(pair.initial_deg, pair.target_deg, 11)
+    follows = validator.validate(obj, line, runs=3, seed=0, current_deg=np.asarray(pair.initial_deg))
+    assert follows.held_runs == 3, [r.failure_reason for r in follows.run_reports]
+    fixed = Validator(hand, dataclasses.replace(validator.settings, displacement_follows_plan=False))
+    runs = fixed.validate(obj, line, runs=3, seed=0, current_deg=np.asarray(pair.initial_deg)).run_reports
+    assert [r.failed_rule for r in runs] == ["displacement"] * 3, [r.failure_reason for r in runs]
+
+
 # -- the object as the held grasp grips it (planner/validate/gripped.py) ---------------------------
 
 
