@@ -53,20 +53,24 @@ class DecoderFunctions:
         self._mapped: dict[int, casadi.Function] = {}
         self._lock = threading.Lock()
 
-    def mapped(self, m: int) -> casadi.Function:
-        """decode_batch(Z, c) -> (Q, dQ_dz_0, .., dQ_dz_{d-1}) for Z (latent_dim, m), c (condition_dim, 1).
+    def mapped(self, m: int, faded: bool = False) -> casadi.Function:
+        """decode_batch(Z, c) -> Y for Z (latent_dim, m), c (condition_dim, 1); Y (n_motors (1 +
+        latent_dim), m) stacks Q and dQ/dz_0 .. dQ/dz_{d-1} (one output: each converted to numpy
+        costs about 25 us). faded: decode_faded(Z, c, c_plain, w) with w (1, m), the waypoints'
+        blend Q_plain + w (Q - Q_plain) and its derivatives, both decodes in the one call.
 
         An MX graph on the whole batch: each layer is one dense (64 x m) product, and because
         waypoint i's posture depends on z_i only, the Jacobian's d blocks per waypoint come from
         d forward directional derivatives seeded on one latent coordinate of every waypoint at
         once (casadi.jtimes). Five to seven times faster than an SX map of the per-waypoint
-        Jacobian (0.26 ms against 1.9 ms for 9 waypoints on the 2-core machine).
+        Jacobian (0.26 ms against 1.9 ms for 9 waypoints on the 2-core machine); the faded call
+        0.42 ms against 0.86 ms for two plain ones and their blend in numpy.
         """
         with self._lock:
-            function = self._mapped.get(m)
+            function = self._mapped.get((m, faded))
             if function is None:
-                function = self._build_batch(m)
-                self._mapped[m] = function
+                function = self._build_batch(m, faded)
+                self._mapped[(m, faded)] = function
             return function
 
     def decode_graph(self, z: casadi.MX, c: casadi.MX) -> casadi.MX:
@@ -86,25 +90,43 @@ class DecoderFunctions:
             h = h + casadi.repmat(c[0] * casadi.mtimes(casadi.DM(self._size_direction.T), c[1:]), 1, m)
         return h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
 
-    def _build_batch(self, m: int) -> casadi.Function:
+    def _build_batch(self, m: int, faded: bool) -> casadi.Function:
         z = casadi.MX.sym("z", self.latent_dim, m)
         c = casadi.MX.sym("c", self.condition_dim)
         q = self.decode_graph(z, c)
+        inputs, names = [z, c], ["z", "c"]
+        if faded:
+            plain_c, fade = casadi.MX.sym("c_plain", self.condition_dim), casadi.MX.sym("fade", 1, m)
+            plain = self.decode_graph(z, plain_c)
+            q = plain + casadi.repmat(fade, self.n_motors, 1) * (q - plain)
+            inputs, names = [*inputs, plain_c, fade], [*names, "c_plain", "fade"]
         derivatives = []
         for j in range(self.latent_dim):
             seed = np.zeros((self.latent_dim, m))
             seed[j] = 1.0
             derivatives.append(casadi.jtimes(q, z, casadi.DM(seed)))
-        names = [f"dq_dz{j}" for j in range(self.latent_dim)]
-        return casadi.Function("decode_batch", [z, c], [q, *derivatives], ["z", "c"], ["q", *names])
+        return casadi.Function("decode_faded" if faded else "decode_batch", inputs, [casadi.vertcat(q, *derivatives)], names, ["q_dq_dz"])
 
-    def batch(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> DecodedBatch:
-        """Positions and exact Jacobians for latent (m, latent_dim) under one condition."""
+    def batch(
+        self,
+        latent: npt.ArrayLike,
+        condition: npt.ArrayLike,
+        plain_condition: npt.ArrayLike | None = None,
+        fade: npt.ArrayLike | None = None,
+    ) -> DecodedBatch:
+        """Positions and exact Jacobians for latent (m, latent_dim) under one condition; with
+        ``plain_condition`` and ``fade`` (m,), the blend plain + fade (firm - plain) of the two."""
         z = np.asarray(latent, dtype=np.float64)
         m = z.shape[0]
-        q, *derivatives = self.mapped(m)(z.T, np.asarray(condition, dtype=np.float64))
-        positions = np.asarray(q).T
-        jacobians = np.stack([np.asarray(dq).T for dq in derivatives], axis=-1)  # (m, n_motors, d)
+        c = np.asarray(condition, dtype=np.float64)
+        if plain_condition is None:
+            stacked = self.mapped(m)(z.T, c)
+        else:
+            w = np.asarray(fade, dtype=np.float64).reshape(1, m)
+            stacked = self.mapped(m, faded=True)(z.T, c, np.asarray(plain_condition, dtype=np.float64), w)
+        blocks = np.asarray(stacked).reshape(1 + self.latent_dim, self.n_motors, m)
+        positions = blocks[0].T
+        jacobians = np.moveaxis(blocks[1:], 0, -1).transpose(1, 0, 2)  # (m, n_motors, d)
         return DecodedBatch(np.ascontiguousarray(positions), np.ascontiguousarray(jacobians))
 
 

@@ -321,13 +321,8 @@ def interior_postures(problem: PathProblem, functions: DecoderFunctions, latent:
     """The interior postures (m, n_motors) and d q_i / d z_i (m, n_motors, latent_dim) at latents (m, latent_dim)."""
     if latent.shape[0] == 0:
         return DecodedBatch(np.zeros((0, problem.n_motors)), np.zeros((0, problem.n_motors, problem.latent_dim)))
-    firm = functions.batch(latent, problem.decode_condition)
-    q, dq_dz = firm.positions_deg, firm.jacobians_deg_per_latent
-    if problem.plain_condition is not None:
-        plain = functions.batch(latent, problem.plain_condition)
-        w = problem.fade[:, None]
-        q = plain.positions_deg + w * (q - plain.positions_deg)
-        dq_dz = plain.jacobians_deg_per_latent + w[..., None] * (dq_dz - plain.jacobians_deg_per_latent)
+    decoded = functions.batch(latent, problem.decode_condition, problem.plain_condition, problem.fade)
+    q, dq_dz = decoded.positions_deg, decoded.jacobians_deg_per_latent
     if problem.offsets_deg is not None:
         q = q + problem.offsets_deg
     return DecodedBatch(q, dq_dz)
