@@ -224,9 +224,13 @@ class DistanceQuery:
                     geometry_data.oMg[self.object_index] = placement
                 else:
                     active_pairs = n_finger_pairs
-            pin.computeDistances(self.geometry, geometry_data)
-            results = geometry_data.distanceResults
             read = None if reads is None else reads[k]
+            if read is None:
+                pin.computeDistances(self.geometry, geometry_data)
+            else:  # only the pairs to read: the others' results stay stale and are not looked at
+                for p in read:
+                    pin.computeDistance(self.geometry, geometry_data, p)
+            results = geometry_data.distanceResults
             if read is None:
                 # iterating the result vector is a quarter cheaper than indexing it (Python proxies
                 # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
