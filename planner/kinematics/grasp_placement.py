@@ -31,6 +31,7 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 
 import coal
@@ -316,15 +317,14 @@ class _ContactResiduals:
         """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
         from the last evaluation's coal results (normal from the hand's geometry to the object,
         the object's nearest point): moving the object along the normal separates the pair."""
-        results = self._scratch[1].distanceResults
-        rotation_t = pose.rotation.T
-        rows = []
-        for p in range(self._query.n_pairs):
-            result = results[p]
-            normal_body = rotation_t @ np.asarray(result.normal)
-            point_body = pose.actInv(np.asarray(result.getNearestPoint2()))
-            rows.append(1000.0 * np.concatenate([normal_body, np.cross(point_body, normal_body)]))
-        return np.array(rows)
+        results = itertools.islice(self._scratch[1].distanceResults, self._query.n_pairs)
+        # read first, then one batched product: numpy per pair (np.cross above all) was most of a
+        # refinement's time
+        read = np.array([(r.normal, r.getNearestPoint2()) for r in results])  # (n_pairs, 2, 3)
+        rotation, translation = pose.rotation, pose.translation
+        normal_body = read[:, 0] @ rotation  # R^T n, row by row
+        point_body = (read[:, 1] - translation) @ rotation  # pose.actInv(p)
+        return 1000.0 * np.hstack([normal_body, np.cross(point_body, normal_body)])
 
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
