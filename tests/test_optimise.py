@@ -285,6 +285,21 @@ def test_batched_decoder_equals_the_numeric_and_symbolic_decoders_and_its_jacobi
     assert decoder_functions(synergy) is functions  # built once per synergy
 
 
+def test_faded_decode_is_the_blend_of_the_two_conditions_and_of_their_jacobians(ctx):
+    # an anchored plan decodes each iterate at the object's label and at the firmer one in one call
+    functions = decoder_functions(ctx.synergies["cvae"])
+    rng = np.random.default_rng(5)
+    z = rng.normal(scale=0.6, size=(9, functions.latent_dim))
+    firm_c, plain_c = np.array([0.0, 1.0, 0.0, 0.0]), np.array([0.5, 1.0, 0.0, 0.0])
+    fade = rng.uniform(size=9)
+    firm, plain = functions.batch(z, firm_c), functions.batch(z, plain_c)
+    faded = functions.batch(z, firm_c, plain_c, fade)
+    np.testing.assert_allclose(faded.positions_deg, plain.positions_deg + fade[:, None] * (firm.positions_deg - plain.positions_deg), atol=1e-10)
+    expected = plain.jacobians_deg_per_latent + fade[:, None, None] * (firm.jacobians_deg_per_latent - plain.jacobians_deg_per_latent)
+    np.testing.assert_allclose(faded.jacobians_deg_per_latent, expected, atol=1e-10)
+    assert not np.allclose(firm.positions_deg, plain.positions_deg)  # the two labels decode apart
+
+
 def test_aperture_and_distance_gradients_match_central_differences(ctx, requests):
     problem, functions, terms = _problem(requests[0])
     kin = ctx.hand.kinematics

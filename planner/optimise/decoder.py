@@ -50,7 +50,7 @@ class DecoderFunctions:
         box = np.asarray(synergy.info.get("metrics", {}).get("latent_box", [[-1.0, 1.0]] * self.latent_dim), dtype=np.float64)
         self.prior_centre = box.mean(axis=1)
         self.prior_scale = np.maximum(0.5 * (box[:, 1] - box[:, 0]), 1e-9)
-        self._mapped: dict[int, casadi.Function] = {}
+        self._mapped: dict[tuple[int, bool], casadi.Function] = {}  # (m, faded)
         self._lock = threading.Lock()
 
     def mapped(self, m: int, faded: bool = False) -> casadi.Function:
