@@ -149,7 +149,7 @@ def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], 
     thumb's pad radius. The thumb's pad, not its tip: in a lateral grasp the thumb presses the
     object against the side of the index along its last phalanx, and from its tip the index's
     nearest point lies past the object (the object was placed where the thumb closes onto the
-    index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, README.md)."""
+    index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, report/measurements.md)."""
     capsules.at(motors_deg)
     pad = capsules.last_capsules(thumb, 1)[0]
     facing = {}

@@ -44,7 +44,7 @@ class OptimiserWeights:
     grip:       per mm² of sum over interior waypoints and holding fingers (the thumb and its
                 opposing fingers of either grasp) of how far the finger is from the object beyond
                 the straight blend of its end distances plus settings.grip_band_mm (0 inside).
-                Off (0) by default: measured in README.md.
+                Off (0) by default: measured in report/measurements.md.
     """
 
     joint_jump: float = 1.0

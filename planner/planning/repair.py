@@ -1,7 +1,7 @@
 """Plan-validate-repair: a validated plan that drops the object is replanned with other
 candidates, each validated, and the best one answered, with every attempt's verdict.
 
-The candidates are what the simulator rewards (README.md, "Measured numbers"): for a conditional
+The candidates are what the simulator rewards (report/measurements.md): for a conditional
 model decoded below the object's label, that label itself (offset 0, which holds more than the
 paper's -0.5 on every draw measured here), the straight line in joint space (JOINT_LINEAR, which
 held more runs than OPTIMISED on every draw), then a firmer grip (the size offset lowered further),

@@ -6,7 +6,7 @@ objects of foam, fingers whose distal joints give under load: none of it is rigi
 at its nominal size, the object sits with the held fingers sunk deep into it on one side and
 barely touching on the other, and the servos push it out of the hand while it settles: of the
 training grasps placed so that the opposing finger is not at least 2 mm inside the object at the
-held posture, about one run in four held (README.md, "Measured numbers"). So the simulation
+held posture, about one run in four held (report/measurements.md). So the simulation
 narrows the object along the opposition axis to what the held fingers enclose plus a squeeze on
 each side (the pads' and the object's compression), never below a fraction of it; its mass stays
 the object's own. A regrasp must reach the object at its end too, so the wider of the two ends'

@@ -21,7 +21,7 @@ RULES = ("settle", "contact", "displacement", "at_rest", "disturbance", "diverge
 
 @dataclass(frozen=True)
 class ValidationSettings:
-    """Protocol timings, the held rule and the perturbations (README.md, "Simulation").
+    """Protocol timings, the held rule and the perturbations (robots/<hand>/README.md, "Simulation").
 
     Phases of one run: the hand closes from a pre-shape (the held posture's abduction and
     opposition, every flexion motor open) onto the object frozen in place (close_s, then
@@ -87,7 +87,7 @@ class ValidationSettings:
     margin_ramp_s: float = 0.5
     # Light viscous damping on the object during the ramp: a few-gram object pushed out at up to
     # 10 N otherwise accelerates until MuJoCo diverges (its warnings flooded the logs). Light, so
-    # the margin moves little (measured in README.md).
+    # the margin moves little (measured in report/measurements.md).
     margin_damping_n_s_per_m: float = 0.5
     margin_damping_nm_s_per_rad: float = 0.0005
     margin_directions: tuple[tuple[float, float, float], ...] = SIX_DIRECTIONS
@@ -145,7 +145,7 @@ class ValidationSettings:
     # The most simulation one request may ask for: runs x simulated seconds per run (the protocol's
     # phases, the trajectory and the grip-margin ramps). One worker's cost grows linearly with it:
     # 16 runs of a 100-step plan (570 run-seconds) took 4.0 s and peaked at 480 MB
-    # (README.md, "Limits"), so a request is bounded to a few seconds and half a gigabyte.
+    # (README.md, "Serving"), so a request is bounded to a few seconds and half a gigabyte.
     max_simulated_run_s: float = 600.0
 
     def run_seconds(self, last_time_s: float) -> float:
