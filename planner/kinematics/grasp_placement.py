@@ -196,6 +196,13 @@ def _between(facing: dict[str, tuple[np.ndarray, np.ndarray]], opposing: tuple[s
     return np.mean([facing[f][0] for f in opposing], axis=0), np.mean([facing[f][1] for f in opposing], axis=0)
 
 
+def _pad_gap_m(facing: dict[str, tuple[np.ndarray, np.ndarray]], pad_m: float, opposing: tuple[str, ...]) -> tuple[float, np.ndarray, np.ndarray]:
+    """The gap between the thumb's pad and the opposing fingers (m: their axis points' distance
+    minus two capsule radii; negative where they overlap), and those two points."""
+    on_thumb, other = _between(facing, opposing)
+    return float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m, on_thumb, other
+
+
 def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
     """The gap between the thumb's pad and its opposing fingers at the held posture (mm; the
     span search's gap at the end of the closing path, plus the object's width): what the held
@@ -210,8 +217,7 @@ def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> f
     held = np.frombuffer(held_bytes, dtype=np.float64)
     others = tuple(f for f in kinematics.fingertip_names if f != thumb)
     facing, pad_m = _thumb_and_facing(_Capsules(kinematics), thumb, others, held)
-    on_thumb, other = _between(facing, _opposing_of(facing))
-    return (float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m) * 1e3
+    return _pad_gap_m(facing, pad_m, _opposing_of(facing))[0] * 1e3
 
 
 def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray) -> GraspPlacement:
@@ -222,9 +228,8 @@ def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, hel
 
     def gap(fraction: float):
         posture = opened + fraction * (held - opened)
-        facing, pad_m = _thumb_and_facing(capsules, thumb, opposing, posture)
-        on_thumb, other = _between(facing, opposing)
-        return float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m - width_m, on_thumb, other
+        pad_gap_m, on_thumb, other = _pad_gap_m(*_thumb_and_facing(capsules, thumb, opposing, posture), opposing)
+        return pad_gap_m - width_m, on_thumb, other
 
     spanning = 0.0
     if gap(0.0)[0] >= 0.0:

@@ -225,13 +225,9 @@ class DistanceQuery:
                 else:
                     active_pairs = n_finger_pairs
             read = None if reads is None else reads[k]
-            if read is None:
-                pin.computeDistances(self.geometry, geometry_data)
-            else:  # only the pairs to read: the others' results stay stale and are not looked at
-                for p in read:
-                    pin.computeDistance(self.geometry, geometry_data, p)
             results = geometry_data.distanceResults
             if read is None:
+                pin.computeDistances(self.geometry, geometry_data)
                 # iterating the result vector is a quarter cheaper than indexing it (Python proxies
                 # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
                 dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
@@ -241,6 +237,8 @@ class DistanceQuery:
                     continue
                 below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()
             else:
+                for p in read:  # only these pairs: the others' results stay stale and are not looked at
+                    pin.computeDistance(self.geometry, geometry_data, p)
                 values = [results[p].min_distance for p in read]
                 dist[k, :active_pairs] = np.nan
                 dist[k, read] = values
