@@ -3,7 +3,7 @@
 Every run of a validation is one row of a single rollout call: MuJoCo steps the rows on its
 own C++ threads with the GIL released, so concurrent validations do not serialise on Python.
 The controls are the actuator targets, the applied object force (grip margin) and the freeze
-weld's active flag, so the whole protocol (freeze, release, waypoints) needs no Python per step.
+weld's active flag, so the whole protocol (freeze, release, settle, waypoints) needs no Python per step.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ class Schedule:
     """
 
     control: np.ndarray
-    release_step: int  # first step with the object free
+    release_step: int  # first step with the object free (the weld off)
     damped_end: int  # first step after the damped settle (the model switches to the undamped one)
     exec_start: int  # first step of the execution: the plan's time 0
     waypoint_steps: np.ndarray  # (n_waypoints,) the step at which each waypoint's time falls
@@ -99,22 +99,23 @@ def schedule(
     settings: ValidationSettings,
     lay: Layout,
 ) -> Schedule:
-    """Close onto the frozen object at the held posture -> release and settle -> send each waypoint
-    at its time -> hold the last for hold_s."""
+    """Close onto the object at the held posture (frozen while the fingers approach it, then free)
+    -> settle -> send each waypoint at its time -> hold the last for hold_s."""
     dt = settings.timestep_s
     n_close = _steps(settings.close_s, dt)
-    n_freeze = _steps(settings.freeze_hold_s, dt)
+    n_closed = _steps(settings.closed_hold_s, dt)
     n_damped = _steps(settings.damped_settle_s, dt)
     n_settle = n_damped + _steps(settings.settle_s, dt)
-    release = n_close + n_freeze
-    exec_start = release + n_settle
+    release = round(settings.close_frozen_fraction * n_close)
+    closed = n_close + n_closed
+    exec_start = closed + n_settle
     hold_start = exec_start + round(float(times_s[-1]) / dt)
     n_exec = hold_start - exec_start + _steps(settings.hold_s, dt)
     # Motor-space interpolation from open to the held posture (the coupling is affine, so this
     # is also a straight line in joint space).
     fractions = np.arange(1, n_close + 1)[:, None] / n_close
     closing_deg = open_deg + fractions * (current_deg - open_deg)
-    held_deg = np.repeat(current_deg[None], n_freeze + n_settle, axis=0)
+    held_deg = np.repeat(current_deg[None], n_closed + n_settle, axis=0)
     # Execution step j starts at time j dt (tiny slack: a waypoint due at j dt is sent at step j).
     executed_deg = commanded_motors_deg(current_deg, positions_deg, times_s, np.arange(n_exec) * dt + 1e-9)
     motors_deg = np.concatenate([closing_deg, held_deg, executed_deg])
@@ -123,7 +124,7 @@ def schedule(
     control[:release, lay.eq_active + scene.freeze_eq] = 1.0
     waypoint_steps = exec_start - 1 + np.round(times_s / dt).astype(int)
     final_ctrl = control[-1, lay.ctrl : lay.ctrl + scene.model.nu].copy()
-    return Schedule(control, release, release + n_damped, exec_start, waypoint_steps, np.asarray(times_s, dtype=np.float64).copy(), hold_start, final_ctrl, dt)
+    return Schedule(control, release, closed + n_damped, exec_start, waypoint_steps, np.asarray(times_s, dtype=np.float64).copy(), hold_start, final_ctrl, dt)
 
 
 def initial_state(scene: SceneModel, model: mujoco.MjModel, hand_qpos_rad: np.ndarray, object_pose: np.ndarray) -> np.ndarray:

@@ -24,22 +24,34 @@ class ValidationSettings:
     """Protocol timings, the held rule and the perturbations (robots/<hand>/README.md, "Simulation").
 
     Phases of one run: the hand closes from a pre-shape (the held posture's abduction and
-    opposition, every flexion motor open) onto the object frozen in place (close_s, then
-    freeze_hold_s more at the held posture, the request's `current` or initial); the object is
-    released and settles in that grasp (damped_settle_s, then settle_s). Then the plan executes:
-    time 0 is the end of the settle, waypoint k is sent to the position servos at its time
-    (time_from_start_s; k * step_s by default), and the last is held for hold_s after its time.
+    opposition, every flexion motor open) to the held posture (the request's `current` or
+    initial) in close_s, the object frozen in its placement for the first close_frozen_fraction
+    of it and free from then on, and holds that posture closed_hold_s more; the object settles
+    in that grasp (damped from its release to damped_settle_s after the close's hold, then
+    settle_s undamped). Then the plan executes: time 0 is the end of the settle, waypoint k is
+    sent to the position servos at its time (time_from_start_s; k * step_s by default), and the
+    last is held for hold_s after its time.
     """
 
     timestep_s: float = 0.002  # as hand.xml; verdicts at 1 ms agree (python -m planner.bench.validate)
     close_s: float = 0.4
-    freeze_hold_s: float = 0.1
-    # Released from the freeze, the object first settles with viscous damping on its free joint
-    # (damped_settle_s), then without (settle_s). The frozen pose is only the kinematic estimate,
-    # so the squeezing fingers' contacts are rarely antipodal there; let go at once, the preloaded
-    # contacts fling the object away (0.4 m/s seen) before the servos can follow, which a hand
-    # closing slowly on a real object never does. The damping lets it slide quasi-statically to
-    # where the fingers balance, if there is such a place; the undamped part then checks it stays.
+    # Frozen while the fingers approach it (the placement is where they will meet it), the object
+    # is let go halfway through the close, so it moves to where the closing fingers balance, as a
+    # real object under a slowly closing hand does, instead of taking their whole preload at once
+    # on release. Chosen on every third training grasp (110 grasps, 3 runs each; held / dropped
+    # opened fully / opened 20 deg): frozen through the close and closed_hold_s (the previous
+    # protocol) 306/330 = 92.7 / 99.1 / 96.7%; let go at 0 / 0.25 / 0.5 / 0.75 / 1.0 of the close
+    # 303 / 310 / 314 / 312 / 307 held (0.5: 95.2 / 99.7 / 94.5%; at 0 the balls held 72 of their
+    # 81 runs against 81); on the other two thirds, not used to choose it, 587 -> 600 of 660.
+    close_frozen_fraction: float = 0.5
+    closed_hold_s: float = 0.1
+    # Released, the object first settles with viscous damping on its free joint (from its release
+    # to damped_settle_s after the close's hold), then without (settle_s). The placement is only
+    # the kinematic estimate, so the squeezing fingers' contacts are rarely antipodal there; let go
+    # undamped, the preloaded contacts fling the object away (0.4 m/s seen) before the servos can
+    # follow, which a hand closing slowly on a real object never does. The damping lets it slide
+    # quasi-statically to where the fingers balance, if there is such a place; the undamped part
+    # then checks it stays.
     damped_settle_s: float = 0.3
     settle_damping_n_s_per_m: float = 10.0
     settle_damping_nm_s_per_rad: float = 0.01
@@ -150,7 +162,7 @@ class ValidationSettings:
 
     def run_seconds(self, last_time_s: float) -> float:
         """Simulated seconds of one run whose last waypoint is commanded at ``last_time_s``."""
-        protocol_s = self.close_s + self.freeze_hold_s + self.damped_settle_s + self.settle_s
+        protocol_s = self.close_s + self.closed_hold_s + self.damped_settle_s + self.settle_s
         return protocol_s + float(last_time_s) + self.hold_s + self.margin_ramp_s * len(self.margin_directions)
 
     def displacement_limit_mm(self, opposition_width_mm: float) -> float:
