@@ -36,14 +36,17 @@ class ValidationSettings:
     timestep_s: float = 0.002  # as hand.xml; verdicts at 1 ms agree (python -m planner.bench.validate)
     close_s: float = 0.4
     # Frozen while the fingers approach it (the placement is where they will meet it), the object
-    # is let go halfway through the close, so it moves to where the closing fingers balance, as a
-    # real object under a slowly closing hand does, instead of taking their whole preload at once
-    # on release. Chosen on every third training grasp (110 grasps, 3 runs each; held / dropped
-    # opened fully / opened 20 deg): frozen through the close and closed_hold_s (the previous
-    # protocol) 306/330 = 92.7 / 99.1 / 96.7%; let go at 0 / 0.25 / 0.5 / 0.75 / 1.0 of the close
-    # 303 / 310 / 314 / 312 / 307 held (0.5: 95.2 / 99.7 / 94.5%; at 0 the balls held 72 of their
-    # 81 runs against 81); on the other two thirds, not used to choose it, 587 -> 600 of 660.
-    close_frozen_fraction: float = 0.5
+    # is let go three quarters of the way through the close, so it moves to where the closing
+    # fingers balance, as a real object under a slowly closing hand does, instead of taking their
+    # whole preload at once on release. Chosen on every third training grasp of both hands (3 runs
+    # each, held runs): frozen through the close and closed_hold_s (the previous protocol) iCub
+    # 306/330, Shadow 254/273; let go at 0 / 0.25 / 0.4 / 0.5 / 0.6 / 0.75 / 1.0 of the close, iCub
+    # 303 / 310 / 312 / 314 / 313 / 312 / 307; the Shadow at 0.5 / 0.75: 247 / 254 (its balls lose
+    # 8 runs at 0.5). 0.75 holds the most on the two together (566 against 560 frozen, 561 at 0.5),
+    # the opened grasps still dropping (iCub opened fully / 20 deg: 99.1 / 95.8%, Shadow 100 /
+    # 100%). The settle's damping with it (iCub, 0.5): 5 / 10 / 20 N s/m 312 / 314 / 313; a close of
+    # 0.8 s 313.
+    close_frozen_fraction: float = 0.75
     closed_hold_s: float = 0.1
     # Released, the object first settles with viscous damping on its free joint (from its release
     # to damped_settle_s after the close's hold), then without (settle_s). The placement is only
