@@ -294,8 +294,13 @@ def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_l
 
 
 def test_a_plan_that_holds_needs_no_repair_and_repair_needs_validate(stub):
+    # at its own size label this tripod -> palmar pinch on the medium ball holds as requested
+    answer = stub.PlanRegrasp(plan_request(planner=pb.LINEAR, runs=1, repair=True, size_offset=0.0), timeout=60)
+    assert answer.validation.success and len(answer.repair_attempts) == 0
+    # at the default offset it drops the object: the attempts list the request first, as it failed
     answer = stub.PlanRegrasp(plan_request(planner=pb.LINEAR, runs=1, repair=True), timeout=60)
-    assert (len(answer.repair_attempts) == 0) == answer.validation.success
+    first = answer.repair_attempts[0]
+    assert first.change == "as requested" and first.held_runs < first.runs and len(answer.repair_attempts) >= 2
     with pytest.raises(grpc.RpcError) as info:
         stub.PlanRegrasp(plan_request(validate=False, repair=True), timeout=10)
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT and info.value.details().startswith("repair:")

@@ -456,3 +456,32 @@ def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator
     # a trajectory whose last waypoint is no grasp of the object (an opening hand) is simulated
     # with the object as the grasp held now grips it
     assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == alone
+
+
+def test_the_object_is_frozen_while_the_fingers_approach_and_free_before_the_close_ends(hand, validator, tripod_on_ball_deg):
+    """The weld holds the object for the first close_frozen_fraction of the close and never after."""
+    obj = hand.configurations[MEDIUM_BALL]
+    sim = validator.simulate(obj, tripod_on_ball_deg[None], [0], seed=0, current_deg=tripod_on_ball_deg)
+    plan, lay, scene, settings = sim.schedule, sim.layout, sim.scene, validator.settings
+    n_close = round(settings.close_s / settings.timestep_s)
+    assert plan.release_step == round(settings.close_frozen_fraction * n_close) < n_close
+    weld = plan.control[:, lay.eq_active + scene.freeze_eq]
+    assert np.all(weld[: plan.release_step] == 1.0) and np.all(weld[plan.release_step :] == 0.0)
+
+
+def test_a_lateral_grasp_the_frozen_close_drops_holds_when_let_go_before_the_close_ends(hand, validator, data_dir):
+    """Small box on its 29 mm side, lateral (training grasp 312): frozen until the hand has closed
+    and its hold is over (the previous protocol), the preloaded object slides out while it settles
+    in every run; let go three quarters of the way through the close, it holds in every run."""
+    from planner.data import training_subset
+
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    posture, obj = train.positions_deg[312], hand.configurations[int(train.configuration_ids[312])]
+    settings = validator.settings
+    frozen_throughout = (settings.close_s + settings.closed_hold_s) / settings.close_s
+    frozen = Validator(hand, dataclasses.replace(settings, close_frozen_fraction=frozen_throughout)).validate(
+        obj, posture[None], runs=3, seed=312, current_deg=posture
+    )
+    released = validator.validate(obj, posture[None], runs=3, seed=312, current_deg=posture)
+    assert frozen.held_runs == 0 and {r.failed_rule for r in frozen.run_reports} == {"settle"}, frozen.failure_reason
+    assert released.held_runs == 3, released.failure_reason
