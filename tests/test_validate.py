@@ -478,7 +478,7 @@ def test_a_lateral_grasp_the_frozen_close_drops_holds_when_let_go_before_the_clo
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     posture, obj = train.positions_deg[312], hand.configurations[int(train.configuration_ids[312])]
     settings = validator.settings
-    frozen_throughout = (settings.close_s + settings.closed_hold_s) / settings.close_s
+    frozen_throughout = 1.0 + settings.closed_hold_s / settings.close_s  # the previous protocol (settings.py)
     frozen = Validator(hand, dataclasses.replace(settings, close_frozen_fraction=frozen_throughout)).validate(
         obj, posture[None], runs=3, seed=312, current_deg=posture
     )

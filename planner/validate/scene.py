@@ -131,8 +131,9 @@ def build_scene(
     )
     geom.solref = [0.005, 1.0]
     geom.solimp = [0.95, 0.99, 0.001, 0.5, 2.0]
-    # Freezes the object while the hand closes onto it; the protocol switches it off through
-    # eq_active (a rollout control), so closing cannot knock the object away.
+    # Freezes the object while the fingers approach it; the protocol switches it off through
+    # eq_active (a rollout control) before the close ends (ValidationSettings.close_frozen_fraction),
+    # so the approach cannot knock the object away and the last of the close can settle it.
     weld = spec.add_equality(name=FREEZE_WELD, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY)
     weld.name1 = OBJECT_BODY
     weld.solref = [0.004, 1.0]

@@ -45,7 +45,8 @@ class ValidationSettings:
     # 8 runs at 0.5). 0.75 holds the most on the two together (566 against 560 frozen, 561 at 0.5),
     # the opened grasps still dropping (iCub opened fully / 20 deg: 99.1 / 95.8%, Shadow 100 /
     # 100%). The settle's damping with it (iCub, 0.5): 5 / 10 / 20 N s/m 312 / 314 / 313; a close of
-    # 0.8 s 313.
+    # 0.8 s 313. Above 1 the weld holds on into the closed hold: 1 + closed_hold_s / close_s is
+    # the previous protocol (frozen until the hold ends).
     close_frozen_fraction: float = 0.75
     closed_hold_s: float = 0.1
     # Released, the object first settles with viscous damping on its free joint (from its release
