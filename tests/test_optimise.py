@@ -238,6 +238,34 @@ def jump_jacobian_from_postures(q_fd: np.ndarray, problem) -> np.ndarray:
     return np.diff(np.concatenate([zero, blocks, zero]), axis=0).reshape(-1, q_fd.shape[1])
 
 
+def test_a_motor_past_its_bound_is_asked_back_inside_by_what_the_trust_region_allows(requests):
+    """An iterate a hair past a motor bound (as a trial within limit_tolerance_deg leaves it) must
+    be steered back: asked only not to go further, every step after it was rejected by the
+    decoder's curvature and the SQP stopped with its cost still falling."""
+    import osqp
+
+    problem, functions, terms = _problem(requests[1], OptimiserWeights(collision=0.0))
+    it = evaluate(problem, functions, terms, problem.z_line.copy())
+    waypoint, motor, past_deg = 3, int(np.argmax(np.abs(it.dq_dz[3]).sum(axis=1))), 0.05
+    lower = problem.lower_deg.copy()
+    lower[motor] = it.positions_deg[1 + waypoint, motor] + past_deg
+    problem = dataclasses.replace(problem, lower_deg=lower)
+    ls = least_squares(problem, it)
+    n, row = problem.n_variables, problem.n_variables + 1 + waypoint * problem.n_motors + motor
+    for radius in (0.2, 1e-4):
+        qp = build_qp(problem, it, ls, radius)
+        reach = radius * np.abs(it.dq_dz[waypoint, motor]).sum()
+        assert qp.l[row] == pytest.approx(min(past_deg, 0.5 * reach))  # > 0: move up, feasibly
+        plain = build_qp(problem, it, ls, radius, recover_limits=False)
+        assert plain.l[row] == 0.0  # the fallback only forbids going further out
+        solver = osqp.OSQP()
+        solver.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-6, eps_rel=1e-6, polishing=True, max_iter=100000)
+        result = solver.solve()
+        assert result.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        step = result.x[:n].reshape(problem.n_interior, problem.latent_dim)
+        assert it.dq_dz[waypoint, motor] @ step[waypoint] >= 0.9 * qp.l[row]
+
+
 @pytest.mark.parametrize("steps", [2, 3, 10, 40])
 def test_the_qp_lies_on_the_fixed_osqp_pattern_whose_size_grows_linearly_with_the_steps(requests, steps):
     problem, functions, terms = _problem(dict(requests[1], steps=steps))

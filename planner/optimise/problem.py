@@ -49,6 +49,9 @@ from planner.optimise.decoder import DecodedBatch, DecoderFunctions
 from planner.types import ObjectConfig
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
+# A motor past its bound is asked back by at most this fraction of the most a step inside the
+# trust region can move it (build_qp): below 1, so a single such demand is always feasible.
+LIMIT_RECOVERY = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -610,6 +613,7 @@ def build_qp(
     radius: float,
     multipliers: np.ndarray | None = None,
     pattern: QpPattern | None = None,
+    recover_limits: bool = True,
 ) -> QpMatrices:
     """The trust-region QP at ``it``, its values on the fixed pattern (QpPattern).
 
@@ -620,6 +624,8 @@ def build_qp(
     curvature of the squared jumps, sum_i y_i 2 A_i'A_i, to P (the Lagrangian's Hessian, without
     which the max-jump slack would see a linear model and bounce between trust-region corners).
     Rows: trust region on dZ (n), [s >= 0 (1)], motor limits (m x n_motors), [jumps (N)].
+    recover_limits: False only forbids a motor past its bound to go further (the fallback when
+    the demands to come back make the QP infeasible together).
     """
     pattern = QpPattern(problem) if pattern is None else pattern
     n, n_motors, steps, d = problem.n_variables, problem.n_motors, problem.steps, problem.latent_dim
@@ -632,11 +638,23 @@ def build_qp(
     q[:n] = 2.0 * ls.gradient()
 
     lo_box, hi_box = np.full(nx, -radius), np.full(nx, radius)
-    # Never demand a correction a trust region might not allow, only forbid going further out:
-    # a trial point may end up to limit_tolerance_deg past a bound through the linearisation.
+    # A trial point may end up to limit_tolerance_deg past a bound through the linearisation.
+    # A motor past its bound is asked back towards it, by at most LIMIT_RECOVERY of what the
+    # trust region lets it move (so one demand never makes the QP infeasible): asked only not
+    # to go further, an iterate left at the tolerance's edge had every step after it rejected
+    # by the decoder's curvature (0.05 deg out, cost still falling along the steps: seed 2,
+    # configuration 1 of python -m planner.bench.symbolic stopped at 5459 where IPOPT got 685).
     q_interior = it.positions_deg[1:-1]
-    lower = [lo_box, np.minimum((problem.lower_deg - q_interior).ravel(), 0.0)]
-    upper = [hi_box, np.maximum((problem.upper_deg - q_interior).ravel(), 0.0)]
+    below = problem.lower_deg - q_interior  # > 0: past the lower bound by that much
+    above = problem.upper_deg - q_interior  # < 0: past the upper bound
+    if recover_limits:
+        reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2)  # (m, n_motors)
+        lower_limit_rows = np.where(below > 0.0, np.minimum(below, reach), below)
+        upper_limit_rows = np.where(above < 0.0, np.maximum(above, -reach), above)
+    else:  # only forbid going further out
+        lower_limit_rows, upper_limit_rows = np.minimum(below, 0.0), np.maximum(above, 0.0)
+    lower = [lo_box, lower_limit_rows.ravel()]
+    upper = [hi_box, upper_limit_rows.ravel()]
     # A's columns (QpPattern): per latent variable its box entry, its waypoint's motor limits
     # (dq/dz), and the gradients of the two squared jumps it moves.
     by_column = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)

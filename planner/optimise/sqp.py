@@ -30,6 +30,7 @@ from planner.optimise.problem import (
 from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,11 @@ def solve_sqp(
             # at the deadline itself (0 would mean no limit to it).
             solver.update_settings(time_limit=max(left_s, 1e-3))
         result = solver.solve(raise_error=False)
+        if result.info.status_val in INFEASIBLE:
+            # the demands to bring several motors back inside their bounds conflict: ask none
+            qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False)
+            solver.update(l=qp.l, u=qp.u)
+            result = solver.solve(raise_error=False)
         qp_s += time.perf_counter() - qp_started
         if result.info.status_val not in USABLE:
             status, message = "failed", f"OSQP {result.info.status} at iteration {iteration}"
