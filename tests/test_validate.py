@@ -417,7 +417,7 @@ def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, va
     np.testing.assert_allclose([r.mass_kg for r in widened.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)
 
 
-@pytest.mark.parametrize("index", [15, 83])  # big ball lateral tripod, big cylinder top tripod
+@pytest.mark.parametrize("index", [15, 91])  # big ball lateral tripod, big cylinder top tip pinch
 def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand, validator, data_dir, index):
     from planner.data import training_subset
 

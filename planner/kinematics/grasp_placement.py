@@ -338,8 +338,15 @@ class _ContactResiduals:
         def pose_of(x: np.ndarray) -> pin.SE3:
             return guess.pose * pin.exp6(pin.Motion(x[1:4] * 1e-3, x[4:7]))
 
-        def residuals(x: np.ndarray) -> np.ndarray:
+        last = {}  # the latest evaluation: x's bytes and its distances
+
+        def evaluated(x: np.ndarray) -> np.ndarray:
             d = self.distances_mm(pose_of(x), float(x[0]))
+            last["x"], last["d"] = x.tobytes(), d
+            return d
+
+        def residuals(x: np.ndarray) -> np.ndarray:
+            d = evaluated(x)
             thumb_mm, opposer_mm = self._contact_mm(d)
             penetration = REFINE_PENETRATION_WEIGHT * np.maximum(0.0, -(d + REFINE_OVERLAP_MM))
             return np.concatenate(
@@ -356,7 +363,9 @@ class _ContactResiduals:
             fraction = float(x[0])
             twist = pin.Motion(x[1:4] * 1e-3, x[4:7])
             pose = guess.pose * pin.exp6(twist)
-            d = self.distances_mm(pose, fraction)
+            # least_squares asks for the Jacobian where it has just evaluated the residuals, whose
+            # coal results the scratch still holds: a third of the evaluations were that repeat
+            d = last["d"] if last.get("x") == x.tobytes() else evaluated(x)
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
             by_pose = self._pose_gradients(pose) @ pin.Jexp6(twist) @ np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
