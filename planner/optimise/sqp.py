@@ -30,6 +30,7 @@ from planner.optimise.problem import (
 from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+CREEPING_STEPS = 3  # negligible steps in a row that end a solve as converged
 INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
 
 
@@ -84,6 +85,7 @@ def solve_sqp(
     n = problem.n_variables
     status, converged, message = "max_iterations", False, ""
     accepted = 0
+    creeping = 0
     iteration = 0
     qp_s = 0.0
     for iteration in range(1, settings.max_iterations + 1):
@@ -127,10 +129,19 @@ def solve_sqp(
             accepted += 1
             if problem.uses_slack:
                 multipliers = problem.cost_scale * np.asarray(result.y[-problem.steps :])
-            if rho > 0.75 and at_boundary:
+            grows = rho > 0.75 and at_boundary
+            if grows:
                 radius = min(2.0 * radius, settings.max_trust_radius)
             elif rho < 0.25:
                 radius *= 0.5
+            # Creeping: steps cut short by a trust region that does not grow back (the model is
+            # poor at a kink of the max-jump or a hinge), each decreasing the cost by a negligible
+            # amount; one pair took 190 such steps, 1e-7 of its cost each.
+            creeping = creeping + 1 if predicted <= tiny and actual <= tiny and not grows else 0
+            if creeping >= CREEPING_STEPS:
+                status, converged = "converged", True
+                message = f"{CREEPING_STEPS} steps in a row each decreased the cost by under relative_tolerance"
+                break
             ls = least_squares(problem, current)
         else:
             radius = 0.25 * float(np.max(np.abs(step)))
