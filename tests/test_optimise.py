@@ -565,3 +565,22 @@ def test_ipopt_stops_when_asked_and_the_cached_solver_serves_the_next_request(re
     # the stop belonged to that request only: the same (cached) IPOPT runs the next one to the end
     again = optimise_path(**requests[2], settings=OptimiserSettings(method="ipopt"))
     assert again.report.status == "converged" and again.report.iterations > stopped.report.iterations
+
+
+def test_steps_that_no_longer_lower_the_cost_end_the_solve(ctx, data_dir):
+    """Paper pair 45 of draw 0 crept: 190 steps of 2.3e-4 latent units cut short by a trust region
+    that never grew back, each lowering a cost of about 45,700 by under 0.01, until the cap."""
+    from planner.bench.optimise import conditions
+    from planner.bench.pairs import paper_pairs
+    from planner.data import load_grasp_data
+
+    hand = ctx.hand
+    pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[45]
+    enc, dec = conditions(hand, pair)
+    report = optimise_path(
+        hand, ctx.synergies["cvae"], hand.configurations[pair.configuration_id], pair.initial_deg, pair.target_deg,
+        enc, dec, STEPS, settings=OptimiserSettings(max_iterations=200),
+        initial_grasp_type=pair.initial_type, target_grasp_type=pair.target_type,
+    ).report
+    assert report.status == "converged" and report.iterations < 100, (report.status, report.iterations, report.message)
+    assert report.cost_after["total"] < report.cost_before["total"]
