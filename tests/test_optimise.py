@@ -266,6 +266,30 @@ def test_a_motor_past_its_bound_is_asked_back_inside_by_what_the_trust_region_al
         assert it.dq_dz[waypoint, motor] @ step[waypoint] >= 0.9 * qp.l[row]
 
 
+def test_a_motor_asked_back_against_a_nearly_parallel_one_at_its_bound_does_not_fail_the_solve(ctx, requests):
+    """Two motors of one waypoint whose dq/dz rows are nearly parallel, one 0.05 deg past its lower
+    bound (asked back up), the other 0.001 deg under its upper (it may barely rise): the demand
+    conflicts with the other row, and the QP is infeasible or ill-conditioned (OSQP runs out of
+    iterations). The solve must carry on (without the demand, in a smaller trust region), not fail."""
+    from planner.optimise.sqp import solve_sqp
+
+    problem, functions, terms = _problem(requests[1], OptimiserWeights(collision=0.0))
+    it = evaluate(problem, functions, terms, problem.z_line.copy())
+    waypoint = 3
+    rows = it.dq_dz[waypoint] / np.linalg.norm(it.dq_dz[waypoint], axis=1, keepdims=True)
+    cosines = rows @ rows.T
+    np.fill_diagonal(cosines, -2.0)
+    up, down = np.unravel_index(np.argmax(cosines), cosines.shape)
+    assert cosines[up, down] > 0.999
+    lower, upper = problem.lower_deg.copy(), problem.upper_deg.copy()
+    lower[up] = it.positions_deg[1 + waypoint, up] + 0.05
+    upper[down] = it.positions_deg[1 + waypoint, down] + 0.001
+    problem = dataclasses.replace(problem, lower_deg=lower, upper_deg=upper)
+    result = solve_sqp(problem, functions, terms, OptimiserSettings().for_hand(ctx.hand))
+    assert result.status != "failed", result.message
+    assert result.best.costs["total"] <= problem.line.costs["total"]
+
+
 @pytest.mark.parametrize("steps", [2, 3, 10, 40])
 def test_the_qp_lies_on_the_fixed_osqp_pattern_whose_size_grows_linearly_with_the_steps(requests, steps):
     problem, functions, terms = _problem(dict(requests[1], steps=steps))

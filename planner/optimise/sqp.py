@@ -31,7 +31,6 @@ from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 CREEPING_STEPS = 3  # negligible steps in a row that end a solve as converged
-INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -44,6 +43,12 @@ class SqpResult:
     converged: bool
     message: str = ""
     qp_s: float = 0.0  # OSQP's update and solve calls, summed (the bench's per-iteration breakdown)
+
+
+def _past_a_bound(problem: PathProblem, it: Iterate) -> bool:
+    """Whether a motor of an interior waypoint is past its bound (build_qp then asks it back)."""
+    interior = it.positions_deg[1:-1]
+    return bool(np.any(interior < problem.lower_deg) or np.any(interior > problem.upper_deg))
 
 
 def solve_sqp(
@@ -102,12 +107,26 @@ def solve_sqp(
             # at the deadline itself (0 would mean no limit to it).
             solver.update_settings(time_limit=max(left_s, 1e-3))
         result = solver.solve(raise_error=False)
-        if result.info.status_val in INFEASIBLE:
-            # the demands to bring several motors back inside their bounds conflict: ask none
+        if result.info.status_val not in USABLE and _past_a_bound(problem, current):
+            # The demand to bring a motor back inside its bound conflicts with another motor's
+            # row (their dq/dz nearly parallel): OSQP finds the QP infeasible or runs out of
+            # iterations on it. Ask none: only forbid going further out, as before the demands.
             qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False)
             solver.update(l=qp.l, u=qp.u)
+            solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
             result = solver.solve(raise_error=False)
         qp_s += time.perf_counter() - qp_started
+        if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
+            # An ill-conditioned QP (limit rows nearly parallel in a small box) rather than a bad
+            # model: a smaller trust region, as after a rejected step, from a clean warm start.
+            radius *= 0.25
+            if radius < settings.min_trust_radius:
+                status, converged = "converged", True
+                message = f"OSQP reached its iteration limit down to the smallest trust region (iteration {iteration})"
+                break
+            qp = build_qp(problem, current, ls, radius, multipliers, pattern)
+            solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))
+            continue
         if result.info.status_val not in USABLE:
             status, message = "failed", f"OSQP {result.info.status} at iteration {iteration}"
             break
