@@ -260,7 +260,7 @@ def test_a_motor_past_its_bound_is_asked_back_inside_by_what_the_trust_region_al
         assert plain.l[row] == 0.0  # the fallback only forbids going further out
         solver = osqp.OSQP()
         solver.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-6, eps_rel=1e-6, polishing=True, max_iter=100000)
-        result = solver.solve()
+        result = solver.solve(raise_error=False)
         assert result.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
         step = result.x[:n].reshape(problem.n_interior, problem.latent_dim)
         assert it.dq_dz[waypoint, motor] @ step[waypoint] >= 0.9 * qp.l[row]
