@@ -53,6 +53,7 @@ class GplvmConfig:
 
 def train_gplvm(positions_deg: npt.ArrayLike, condition_dim: int, config: GplvmConfig) -> GpSynergy:
     import GPy
+    from threadpoolctl import threadpool_limits
 
     x_deg = np.asarray(positions_deg, dtype=np.float64)
     mean_deg, std_deg = x_deg.mean(axis=0), x_deg.std(axis=0)
@@ -70,7 +71,12 @@ def train_gplvm(positions_deg: npt.ArrayLike, condition_dim: int, config: GplvmC
         raise ValueError(f"unknown back constraint {config.mapping!r}")
     kernel = GPy.kern.RBF(d, ARD=True) + GPy.kern.Bias(d)
     model = GPy.models.BCGPLVM(y, d, kernel=kernel, mapping=mapping)
-    model.optimize(max_iters=config.max_iters, messages=False)
+    # One BLAS thread: with OpenBLAS's default (one per core) the optimiser's result depended on
+    # the machine's core count (the same seed on 1 and 2 threads: different models, latents up to
+    # 0.19 apart), and on this 2-core machine one thread is also 3x faster (14.5 s against 43 s
+    # for the RBF back constraint at d = 1).
+    with threadpool_limits(limits=1, user_api="blas"):
+        model.optimize(max_iters=config.max_iters, messages=False)
 
     rbf, bias = model.kern.parts
     if config.mapping == "linear":
