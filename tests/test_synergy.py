@@ -289,3 +289,23 @@ def test_pca_export_equals_scikit_learn(training):
     np.testing.assert_allclose(synergy.encode(train.positions_deg, ()), reference.transform(train.positions_deg), atol=1e-9)
     z = reference.transform(train.positions_deg)
     np.testing.assert_allclose(synergy.decode(z, ()), reference.inverse_transform(z), atol=1e-9)
+
+
+
+@pytest.mark.slow
+def test_a_gplvm_is_the_same_model_whatever_blas_thread_count_the_machine_gives(training):
+    """GPy's optimiser runs on OpenBLAS, whose default is a thread per core, and OpenBLAS threads
+    only products above a size: on all 330 training grasps the RBF back constraint at d = 1 ended
+    up to 6.4 latent units apart on 1 and 2 threads, so a seed did not give the same model on a
+    machine with another core count. (Slow: about a minute; subsets never reach the threaded sizes.)"""
+    from threadpoolctl import threadpool_limits
+
+    from planner.synergy.train_others import GplvmConfig, train_gplvm
+
+    _, train, _ = training
+    models = []
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            models.append(train_gplvm(train.positions_deg, 4, GplvmConfig(mapping="rbf", latent_dim=1, max_iters=1000))[0])
+    np.testing.assert_array_equal(models[0].latent_points, models[1].latent_points)
+    np.testing.assert_array_equal(models[0].alpha, models[1].alpha)
