@@ -116,9 +116,10 @@ def solve_sqp(
             solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
             result = solver.solve(raise_error=False)
         qp_s += time.perf_counter() - qp_started
-        if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
+        if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and _past_a_bound(problem, current):
             # An ill-conditioned QP (limit rows nearly parallel in a small box) rather than a bad
             # model: a smaller trust region, as after a rejected step, from a clean warm start.
+            # (Only there: elsewhere, a long plan's QP that runs out of iterations still fails.)
             radius *= 0.25
             if radius < settings.min_trust_radius:
                 status, converged = "converged", True
