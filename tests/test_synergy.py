@@ -291,7 +291,6 @@ def test_pca_export_equals_scikit_learn(training):
     np.testing.assert_allclose(synergy.decode(z, ()), reference.inverse_transform(z), atol=1e-9)
 
 
-
 @pytest.mark.slow
 def test_a_gplvm_is_the_same_model_whatever_blas_thread_count_the_machine_gives(training):
     """GPy's optimiser runs on OpenBLAS, whose default is a thread per core, and OpenBLAS threads

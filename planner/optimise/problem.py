@@ -647,12 +647,10 @@ def build_qp(
     q_interior = it.positions_deg[1:-1]
     below = problem.lower_deg - q_interior  # > 0: past the lower bound by that much
     above = problem.upper_deg - q_interior  # < 0: past the upper bound
-    if recover_limits:
-        reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2)  # (m, n_motors)
-        lower_limit_rows = np.where(below > 0.0, np.minimum(below, reach), below)
-        upper_limit_rows = np.where(above < 0.0, np.maximum(above, -reach), above)
-    else:  # only forbid going further out
-        lower_limit_rows, upper_limit_rows = np.minimum(below, 0.0), np.maximum(above, 0.0)
+    # how far a motor past its bound is asked back (m, n_motors); 0: only not to go further out
+    reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2) if recover_limits else 0.0
+    lower_limit_rows = np.where(below > 0.0, np.minimum(below, reach), below)
+    upper_limit_rows = np.where(above < 0.0, np.maximum(above, -reach), above)
     lower = [lo_box, lower_limit_rows.ravel()]
     upper = [hi_box, upper_limit_rows.ravel()]
     # A's columns (QpPattern): per latent variable its box entry, its waypoint's motor limits

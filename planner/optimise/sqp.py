@@ -45,12 +45,6 @@ class SqpResult:
     qp_s: float = 0.0  # OSQP's update and solve calls, summed (the bench's per-iteration breakdown)
 
 
-def _past_a_bound(problem: PathProblem, it: Iterate) -> bool:
-    """Whether a motor of an interior waypoint is past its bound (build_qp then asks it back)."""
-    interior = it.positions_deg[1:-1]
-    return bool(np.any(interior < problem.lower_deg) or np.any(interior > problem.upper_deg))
-
-
 def solve_sqp(
     problem: PathProblem,
     functions: DecoderFunctions,
@@ -107,7 +101,9 @@ def solve_sqp(
             # at the deadline itself (0 would mean no limit to it).
             solver.update_settings(time_limit=max(left_s, 1e-3))
         result = solver.solve(raise_error=False)
-        if result.info.status_val not in USABLE and _past_a_bound(problem, current):
+        # a QP that failed where build_qp asked a motor past its bound back inside
+        failed_past_a_bound = result.info.status_val not in USABLE and limit_excess_deg(problem, current.positions_deg) > 0.0
+        if failed_past_a_bound:
             # The demand to bring a motor back inside its bound conflicts with another motor's
             # row (their dq/dz nearly parallel): OSQP finds the QP infeasible or runs out of
             # iterations on it. Ask none: only forbid going further out, as before the demands.
@@ -116,7 +112,7 @@ def solve_sqp(
             solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
             result = solver.solve(raise_error=False)
         qp_s += time.perf_counter() - qp_started
-        if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and _past_a_bound(problem, current):
+        if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and failed_past_a_bound:
             # An ill-conditioned QP (limit rows nearly parallel in a small box) rather than a bad
             # model: a smaller trust region, as after a rejected step, from a clean warm start.
             # (Only there: elsewhere, a long plan's QP that runs out of iterations still fails.)

@@ -72,9 +72,9 @@ def train_gplvm(positions_deg: npt.ArrayLike, condition_dim: int, config: GplvmC
     kernel = GPy.kern.RBF(d, ARD=True) + GPy.kern.Bias(d)
     model = GPy.models.BCGPLVM(y, d, kernel=kernel, mapping=mapping)
     # One BLAS thread: with OpenBLAS's default (one per core) the optimiser's result depended on
-    # the machine's core count (the same seed on 1 and 2 threads: different models, latents up to
-    # 0.19 apart), and on this 2-core machine one thread is also 3x faster (14.5 s against 43 s
-    # for the RBF back constraint at d = 1).
+    # the machine's core count (the same seed on 1 and 2 threads: the RBF back constraint at d = 1
+    # on all 330 iCub training grasps ended up to 6.4 latent units apart), and on this 2-core
+    # machine one thread is also 3x faster (14.5 s against 43 s for that model).
     with threadpool_limits(limits=1, user_api="blas"):
         model.optimize(max_iters=config.max_iters, messages=False)
 
