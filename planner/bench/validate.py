@@ -14,7 +14,8 @@
    its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
    held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
    size_offset 0 and -0.5, JOINT_LINEAR, OPTIMISED (-0.5, the default, and 0) and OPTIMISED with
-   repair (planner/planning/repair.py).
+   repair (planner/planning/repair.py); first, as their ceiling, the pairs' two recorded grasps
+   each held still, and per planner how many of the runs whose two ends hold it holds.
 """
 
 from __future__ import annotations
@@ -146,6 +147,29 @@ def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: in
     )
 
 
+def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
+    """The ceiling of any anchored plan: each pair's two recorded grasps held still (current =
+    the grasp, one waypoint: the same posture), run by run with the pair's seed. A plan starts by
+    holding its initial grasp, so it cannot hold where that grasp alone drops the object; and it
+    ends holding the target. Returns (pairs, runs): True where both ends held in that run."""
+    both = np.zeros((len(pairs), runs), dtype=bool)
+    initial = target = 0
+    for k, pair in enumerate(pairs):
+        obj = validator.hand.configurations[pair.configuration_id]
+        start = validator.validate(obj, pair.initial_deg[None], runs=runs, seed=k, current_deg=pair.initial_deg)
+        end = validator.validate(obj, pair.target_deg[None], runs=runs, seed=k, current_deg=pair.target_deg)
+        initial += start.held_runs
+        target += end.held_runs
+        both[k] = [a.held and b.held for a, b in zip(start.run_reports, end.run_reports)]
+    total = both.size
+    print(
+        f"  {'the two ends kept still':<24} initial grasp held {initial}/{total} = {initial / total:.1%}, target "
+        f"{target}/{total} = {target / total:.1%}, both in the same run {int(both.sum())}/{total} = {both.mean():.1%} "
+        f"(a reference, not a planner: no plan holds where its initial grasp drops the object)"
+    )
+    return both
+
+
 def bench_pairs(
     ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED, without_repair: bool = False
 ) -> None:
@@ -165,8 +189,9 @@ def bench_pairs(
         f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed}, "
         f"models {ctx.models_dir / ctx.hand.name})"
     )
+    ends_hold = bench_pair_ends(validator, pairs, runs)
     for label, planner, offset, repair in variants:
-        held_runs = total_runs = all_held = mixed = 0
+        held_runs = total_runs = all_held = mixed = held_where_ends_hold = 0
         margins, rules, plan_ms, chosen = [], defaultdict(int), [], defaultdict(int)
         for k, pair in enumerate(pairs):
             request = RegraspRequest(
@@ -189,6 +214,7 @@ def bench_pairs(
                 chosen[attempt.change] += attempt.chosen
             held_runs += report.held_runs
             total_runs += report.runs
+            held_where_ends_hold += sum(r.held for r, ok in zip(report.run_reports, ends_hold[k]) if ok)
             all_held += report.success
             mixed += 0 < report.held_runs < report.runs
             margins.extend(r.grip_margin_n for r in report.run_reports)
@@ -200,6 +226,7 @@ def bench_pairs(
             f"{all_held}/{len(pairs)}; mixed outcomes {mixed}/{len(pairs)}; median grip margin {np.median(margins):.2f} N "
             f"(dropped = 0); failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1]))
             + f"; plan + validation p50 {np.percentile(plan_ms, 50):.0f} ms, p95 {np.percentile(plan_ms, 95):.0f} ms"
+            + f"; held {held_where_ends_hold}/{int(ends_hold.sum())} of the runs whose two ends hold when kept still"
         )
         if repair:
             print(f"    repaired plans chosen by change: {dict(chosen)}")
