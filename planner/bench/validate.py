@@ -148,10 +148,12 @@ def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: in
 
 
 def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
-    """The ceiling of any anchored plan: each pair's two recorded grasps held still (current =
-    the grasp, one waypoint: the same posture), run by run with the pair's seed. A plan starts by
-    holding its initial grasp, so it cannot hold where that grasp alone drops the object; and it
-    ends holding the target. Returns (pairs, runs): True where both ends held in that run."""
+    """About the ceiling of any anchored plan: each pair's two recorded grasps held still
+    (current = the grasp, one waypoint: the same posture), run by run with the pair's seed. A
+    plan starts by holding its initial grasp, so it cannot hold where that grasp drops the
+    object, and it ends holding the target. Not exact: held still, each grasp sizes the object
+    alone (planner/validate/gripped.py), where a regrasp sizes it by the wider of its two ends.
+    Returns (pairs, runs): True where both ends held in that run."""
     both = np.zeros((len(pairs), runs), dtype=bool)
     initial = target = 0
     for k, pair in enumerate(pairs):
@@ -165,7 +167,8 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
     print(
         f"  {'the two ends kept still':<24} initial grasp held {initial}/{total} = {initial / total:.1%}, target "
         f"{target}/{total} = {target / total:.1%}, both in the same run {int(both.sum())}/{total} = {both.mean():.1%} "
-        f"(a reference, not a planner: no plan holds where its initial grasp drops the object)"
+        f"(a reference, not a planner: no plan holds where its initial grasp drops the object; each grasp sizes the "
+        f"object alone here)"
     )
     return both
 
