@@ -362,7 +362,7 @@ class _ContactResiduals:
             a finite difference along the closing path (one more evaluation)."""
             fraction = float(x[0])
             twist = pin.Motion(x[1:4] * 1e-3, x[4:7])
-            pose = guess.pose * pin.exp6(twist)
+            pose = pose_of(x)
             # least_squares asks for the Jacobian where it has just evaluated the residuals, whose
             # coal results the scratch still holds: a third of the evaluations were that repeat
             d = last["d"] if last.get("x") == x.tobytes() else evaluated(x)
