@@ -34,6 +34,16 @@ def firmness_weights(times: npt.ArrayLike) -> np.ndarray:
     return np.clip(np.minimum(t, 1.0 - t) / FIRMNESS_RAMP, 0.0, 1.0)
 
 
+def faded(plain, firm, weight):
+    """plain + weight (firm - plain): the firmer grip faded in by ``weight`` (0: plain, 1: firm).
+
+    The one definition of the blend, for the plans (numpy arrays, the weight broadcast along the
+    motors) and for the optimiser's decoder graphs (CasADi expressions of equal shapes), so the
+    decoded postures the optimiser sees are the ones the plan is made of.
+    """
+    return plain + weight * (firm - plain)
+
+
 def end_offsets_deg(
     plain_first_deg: npt.ArrayLike, plain_last_deg: npt.ArrayLike, initial_deg: npt.ArrayLike, target_deg: npt.ArrayLike,
     times: npt.ArrayLike,
@@ -53,7 +63,7 @@ def anchored_positions_deg(
     plain = np.asarray(plain_deg, dtype=np.float64)
     firm = np.asarray(firm_deg, dtype=np.float64)
     t = interpolation_times(plain.shape[0] - 1)
-    positions = plain + firmness_weights(t)[:, None] * (firm - plain) + end_offsets_deg(plain[0], plain[-1], initial_deg, target_deg, t)
+    positions = faded(plain, firm, firmness_weights(t)[:, None]) + end_offsets_deg(plain[0], plain[-1], initial_deg, target_deg, t)
     # Exact ends, not within rounding: the first command is the posture the hand holds.
     positions[0], positions[-1] = initial_deg, target_deg
     return positions

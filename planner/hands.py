@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.errors import InvalidRequest
-from planner.types import Motor, ObjectConfig
+from planner.types import Material, Motor, ObjectConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_ROBOTS_DIR = REPO_ROOT / "robots"
@@ -98,16 +98,25 @@ class Hand:
         return tuple(i for i, c in self.configurations.items() if c.in_training)
 
     @cached_property
+    def coupling(self):  # -> planner.kinematics.Coupling
+        """Motors to chain joints (hand.toml [[motors]] and [[joints]]), built once per hand."""
+        from planner.kinematics import Coupling  # with Pinocchio: not every user of a Hand needs it
+
+        return Coupling.from_toml(self.hand_toml)
+
+    @cached_property
     def kinematics(self):  # -> planner.kinematics.HandKinematics
         # Loaded on first use (once per hand): Pinocchio parsing costs tens of ms and not
         # every user of a Hand (the data loader, the trainer) needs it.
-        from planner.kinematics import Coupling, HandKinematics
+        from planner.kinematics import HandKinematics
 
-        return HandKinematics(
-            self.mjcf_path,
-            Coupling.from_toml(self.hand_toml),
-            self.hand_toml["fingertips"]["frames"],
-        )
+        return HandKinematics(self.mjcf_path, self.coupling, self.hand_toml["fingertips"]["frames"])
+
+    @cached_property
+    def materials(self) -> dict[str, Material]:
+        """The object materials by name (materials.toml; none when the folder has no such file)."""
+        path = self.folder / "materials.toml"
+        return load_materials(path) if path.is_file() else {}
 
     def limit_excess_deg(self, positions_deg: npt.ArrayLike) -> np.ndarray:
         """How far each motor is past this hand's limits (0 inside), same shape as the input."""
@@ -139,6 +148,21 @@ def limit_excess_deg(positions_deg: npt.ArrayLike, lower_deg: npt.ArrayLike, upp
     widened bounds alike."""
     q = np.asarray(positions_deg, dtype=np.float64)
     return np.maximum(0.0, np.maximum(np.asarray(lower_deg) - q, q - np.asarray(upper_deg)))
+
+
+def load_materials(path: Path) -> dict[str, Material]:
+    """Materials by name from a hand folder's materials.toml."""
+    with open(path, "rb") as f:
+        table = tomllib.load(f)
+    return {
+        name: Material(
+            float(v["density_kg_m3"]),
+            float(v["friction"]),
+            float(v["torsional_friction_m"]),
+            float(v["rolling_friction_m"]),
+        )
+        for name, v in table.items()
+    }
 
 
 def available_hands(robots_dir: Path = DEFAULT_ROBOTS_DIR) -> tuple[str, ...]:

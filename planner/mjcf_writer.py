@@ -19,18 +19,36 @@ from scipy.spatial.transform import Rotation
 OBJECT_BIT = 0  # bit of MuJoCo's default contype/conaffinity = 1: objects and the world
 
 
+# The solver and contact settings every hand shares: the prototype's measurements on the iCub
+# (../shared/reference/simulation_notes.md; robots/icub/README.md, "Sources of the numbers"),
+# kept for the Shadow (robots/shadow/README.md, "Dynamics").
+TIMESTEP_S = 0.002
+ARMATURE_KGM2 = 1e-4
+CONDIM = 4
+SOLREF = (0.005, 1.0)
+SOLIMP = (0.95, 0.99, 0.001)
+IMPRATIO = 30  # the soft friction's creep
+
+
 @dataclass(frozen=True)
 class Dynamics:
-    """Joint, actuator and solver settings of a hand (each robot's README gives their reasons)."""
+    """Joint, actuator and solver settings of a hand (each robot's README gives their reasons);
+    the solver and contact settings default to the ones every hand shares."""
 
     kp_nm_per_rad: float
     damping_nms_per_rad: float
-    armature_kgm2: float
     force_limit_nm: float
-    timestep_s: float
-    condim: int
-    solref: tuple[float, float]
-    solimp: tuple[float, float, float]
+    armature_kgm2: float = ARMATURE_KGM2
+    timestep_s: float = TIMESTEP_S
+    condim: int = CONDIM
+    solref: tuple[float, float] = SOLREF
+    solimp: tuple[float, float, float] = SOLIMP
+    impratio: float = IMPRATIO
+
+
+def add_option(root: ET.Element, dynamics: Dynamics) -> ET.Element:
+    """The <option> element: the timestep, the implicit-fast integrator, elliptic friction cones."""
+    return sub(root, "option", timestep=fmt(dynamics.timestep_s), integrator="implicitfast", cone="elliptic", impratio=fmt(dynamics.impratio))
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.planning import load_context, plan_regrasp
-from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
+from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest, ValidationSpec
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -58,9 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     validator = ctx.validator
     # From the grasp the hand holds (the request's initial posture), at the plan's times, the
     # object sized by both grasps, as PlanRegrasp validates it.
-    timing = dict(times_s=plan.times_s, current_deg=plan.initial_deg, last_grips=True)
-    report = validator.validate(plan.object, plan.positions_deg, runs=1, seed=args.seed, **timing)
-    sim = validator.simulate(plan.object, plan.positions_deg, [0], args.seed, **timing)
+    spec = ValidationSpec(plan.object, plan.positions_deg, plan.times_s, plan.initial_deg, 1, args.seed, last_grips=True)
+    report = validator.validate(spec)
+    sim = validator.simulate(spec, [0])
     width, height = (int(v) for v in args.size.split("x"))
     every = max(1, round(1.0 / (args.fps * validator.settings.timestep_s)))
     frames = render_frames(sim.models[0], sim.states[0], every, width, height)

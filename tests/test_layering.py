@@ -37,6 +37,62 @@ def _importers(prefixes: tuple[str, ...]) -> set[str]:
     }
 
 
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(REPO_ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the project modules it imports, at any depth (function-local and type-only
+    imports included), each import of a name resolved to the module that defines it."""
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py") if "generated" not in p.parts}
+
+    def owner(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for name, path in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                found.update(owner(alias.name) for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.update(owner(f"{node.module}.{alias.name}") for alias in node.names)
+        graph[name] = {m for m in found if m and m != name}
+    return graph
+
+
+def test_the_import_graph_has_no_cycle_type_only_imports_included():
+    graph = _import_graph()
+    state: dict[str, str] = {}  # "open" while on the path, "done" after
+
+    def walk(module: str, path: list[str]) -> None:
+        state[module] = "open"
+        for target in sorted(graph[module]):
+            assert state.get(target) != "open", " -> ".join([*path[path.index(target):], module, target]) if target in path else target
+            if target not in state:
+                walk(target, [*path, module])
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            walk(module, [])
+
+
+# The ground floor: values, errors and caches every stage uses; they name no stage. The hand
+# loads its kinematic model (planner.kinematics) and nothing else above it.
+GROUND_FLOOR = {"planner", "planner.types", "planner.errors", "planner.cache", "planner.anchor"}
+
+
+def test_the_ground_floor_imports_nothing_of_the_stages_above_it():
+    graph = _import_graph()
+    for module in GROUND_FLOOR:
+        assert graph[module] <= GROUND_FLOOR, (module, graph[module] - GROUND_FLOOR)
+    assert graph["planner.hands"] <= GROUND_FLOOR | {"planner.kinematics"}
+
+
 def _run_fresh(code: str) -> dict:
     """Run ``code`` in a new interpreter (nothing imported yet) and return the JSON it prints last."""
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
@@ -101,6 +157,6 @@ def test_concurrent_first_validations_build_one_validator(ctx):
     assert seen[0].settings == ctx.validation_settings
 
 
-@pytest.mark.parametrize("module", ["planner.planning", "planner.validate.report", "planner.service.client"])
+@pytest.mark.parametrize("module", ["planner.planning", "planner.validate", "planner.service.client"])
 def test_importing_does_not_load_mujoco(module):
     assert _run_fresh(f"import json, sys, {module}\nprint(json.dumps('mujoco' in sys.modules))") is False

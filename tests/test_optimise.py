@@ -487,7 +487,7 @@ def test_osqp_and_ipopt_reach_comparable_costs(requests):
     ratios = []
     for request in requests:
         sqp = optimise_path(**request)
-        ipopt = optimise_path(**request, settings=OptimiserSettings(method="ipopt"))
+        ipopt = optimise_path(**request, settings=OptimiserSettings(solver="ipopt"))
         assert ipopt.report.converged and not ipopt.report.fell_back_to_linear, ipopt.report.message
         assert ipopt.report.cost_after["total"] < ipopt.report.cost_before["total"]
         assert sqp.report.cost_after["total"] < sqp.report.cost_before["total"]
@@ -518,7 +518,7 @@ def test_negative_or_non_finite_weights_name_the_field(requests, name, value):
 
 def test_an_unknown_method_is_refused_with_the_valid_ones(requests):
     with pytest.raises(InvalidRequest, match="osqp, ipopt"):
-        optimise_path(**requests[0], settings=OptimiserSettings(method="newton"))
+        optimise_path(**requests[0], settings=OptimiserSettings(solver="newton"))
 
 
 def test_a_stop_before_the_first_iteration_returns_the_straight_line_as_cancelled(requests):
@@ -584,10 +584,10 @@ def test_ipopt_stops_when_asked_and_the_cached_solver_serves_the_next_request(re
         calls.append(1)
         return len(calls) > 3
 
-    stopped = optimise_path(**requests[2], settings=OptimiserSettings(method="ipopt"), should_stop=stop_after_three)
+    stopped = optimise_path(**requests[2], settings=OptimiserSettings(solver="ipopt"), should_stop=stop_after_three)
     assert stopped.report.status == "cancelled" and stopped.report.iterations <= 4
     # the stop belonged to that request only: the same (cached) IPOPT runs the next one to the end
-    again = optimise_path(**requests[2], settings=OptimiserSettings(method="ipopt"))
+    again = optimise_path(**requests[2], settings=OptimiserSettings(solver="ipopt"))
     assert again.report.status == "converged" and again.report.iterations > stopped.report.iterations
 
 

@@ -9,8 +9,7 @@ import pytest
 from planner.optimise import SolverReport
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
-from planner.types import PlanMetrics
-from planner.validate.report import PrecheckReport, RunReport, ValidationReport, WaypointContact
+from planner.types import PlanMetrics, PrecheckReport, RunReport, ValidationReport, WaypointContact
 
 
 @pytest.mark.parametrize(

@@ -257,23 +257,33 @@ def test_a_custom_object_the_validator_cannot_simulate_is_invalid_and_says_the_r
 
 def test_repair_candidates_come_cheapest_first_with_the_objects_own_label_leading(ctx):
     from planner.planning.repair import candidates
-    from planner.planning.resolve import STEP_S_RANGE, resolve
+    from planner.planning.spec import resolve
     from planner.service.convert import request_from_pb
     from planner.types import PlannerKind
 
     resolved = resolve(request_from_pb(plan_request(planner=pb.OPTIMISED, runs=2, repair=True)), ctx)
-    changes = [c.change for c in candidates(resolved, ctx, STEP_S_RANGE)]
+    changes = [c.change for c in candidates(resolved, ctx)]
     # the object's own label first (the request decodes at the default -0.5), the joint-space
     # line, then firmer labels, the grip term, a slower execution
     assert changes == [
         "size offset +0.00", "JOINT_LINEAR instead", "size offset -0.75", "size offset -1.00", "grip weight 5", "grip weight 50", "step_s 0.45 s",
     ]
     # the two that hold differently from the request lead; a stop rule may end the repair after them
-    assert [c.leading for c in candidates(resolved, ctx, STEP_S_RANGE)] == [True, True] + [False] * 5
-    joint_line = candidates(resolved, ctx, STEP_S_RANGE)[1].request
+    assert [c.leading for c in candidates(resolved, ctx)] == [True, True] + [False] * 5
+    joint_line = candidates(resolved, ctx)[1].request
     assert joint_line.planner == PlannerKind.JOINT_LINEAR and joint_line.decode_condition == resolved.condition
-    slower = candidates(resolved, ctx, STEP_S_RANGE)[-1].request
+    slower = candidates(resolved, ctx)[-1].request
     assert slower.times_s[1] - slower.times_s[0] == pytest.approx(1.5 * 0.3)
+
+
+@pytest.mark.parametrize("planner", [pb.OPTIMISED, pb.LINEAR, pb.JOINT_LINEAR])
+def test_no_repair_runs_more_validations_than_the_cost_limit_counts(ctx, planner):
+    from planner.planning.repair import candidates
+    from planner.planning.spec import MAX_REPAIR_ATTEMPTS, resolve
+    from planner.service.convert import request_from_pb
+
+    resolved = resolve(request_from_pb(plan_request(planner=planner, runs=2, repair=True)), ctx)
+    assert 1 + len(candidates(resolved, ctx)) <= MAX_REPAIR_ATTEMPTS
 
 
 def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_leading_candidates_hold(stub, ctx):

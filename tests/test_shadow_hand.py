@@ -17,6 +17,7 @@ import pytest
 
 from planner.hands import load_hand
 from planner.kinematics import Coupling
+from planner.types import ValidationSpec
 
 from tests.conftest import REPO_ROOT, TOLERANCE_M
 from tests.geometry_checks import assert_pinocchio_places_the_collision_geoms_as_mujoco
@@ -407,5 +408,5 @@ def test_the_validator_builds_every_object_scene_and_a_recorded_pinch_holds(hand
         assert {"palm", "object", *hand.fingers.names} <= parts, obj.name
     # a recorded palmar pinch (type 2) of the medium ball (configuration 2)
     row = int(np.flatnonzero((labels[:, 1] == 2) & (labels[:, 0] == 2))[0])
-    report = validator.validate(hand.configurations[2], grasps[row][None, :], runs=2, seed=0)
+    report = validator.validate(ValidationSpec.of(hand.configurations[2], grasps[row][None, :], 2, 0, validator.settings.step_s))
     assert report.held_runs == 2, report

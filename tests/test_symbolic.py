@@ -1,4 +1,4 @@
-"""The symbolic reference (planner/optimise/symbolic.py) against Pinocchio, coal and problem.py."""
+"""The symbolic reference (planner/optimise/symbolic/) against Pinocchio, coal and problem.py."""
 
 from __future__ import annotations
 

@@ -11,9 +11,11 @@ import pytest
 from planner.data import load_grasp_data
 from planner.errors import InvalidRequest
 from planner.hands import load_hand
+from planner.planning.spec import DEFAULT_RUNS, resolve_validation
+from planner.types import ConfigurationRef, ValidateRequest, ValidationSpec
 from planner.validate import Validator
+from planner.validate.settings import ValidationSettings
 from planner.validate.scene import build_scene, material_of
-from planner.validate.settings import load_materials
 
 BIG_BALL = 1
 MEDIUM_BALL = 2
@@ -51,8 +53,7 @@ def test_scene_xml_compiles_and_steps_one_second_without_warnings(hand):
 
 
 def test_every_data_set_object_builds_a_scene_that_steps_without_warnings(hand, validator):
-    materials = load_materials(hand.folder / "materials.toml")
-    coupling = validator._coupling
+    materials, coupling = hand.materials, hand.coupling
     for obj in hand.configurations.values():
         scene = build_scene(str(hand.folder / "scene.xml"), obj, material_of(obj, materials), coupling, hand.fingers)
         data = mujoco.MjData(scene.model)
@@ -93,7 +94,7 @@ def test_scene_names_each_collision_geom_by_the_finger_whose_tip_it_carries(hand
 
 
 def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
-    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=3, seed=0)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, 3, 0, validator.settings.step_s))
     assert report.success and report.held_runs == 3 and report.first_failing_step == -1
     assert report.failed_rule == "" and report.failure_time_s == -1.0
     assert report.grip_margin_n > 1.0
@@ -123,8 +124,8 @@ def test_margins_are_reported_in_the_order_of_the_directions(validator, hand, tr
     six = validator.settings.margin_directions
     two = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))
     both = Validator(hand, dataclasses.replace(validator.settings, margin_directions=two), workers=2)
-    full = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1, seed=3).run_reports[0]
-    pair = both.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1, seed=3).run_reports[0]
+    full = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, 1, 3, validator.settings.step_s)).run_reports[0]
+    pair = both.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, 1, 3, both.settings.step_s)).run_reports[0]
     expected = [full.margin_by_direction_n[six.index(d)] for d in two]
     assert expected[0] != expected[1]  # the order is visible
     ramp_step_n = validator.settings.margin_max_force_n * validator.settings.timestep_s / validator.settings.margin_ramp_s
@@ -133,7 +134,7 @@ def test_margins_are_reported_in_the_order_of_the_directions(validator, hand, tr
 
 
 def test_an_opening_hand_drops_the_object(validator, hand, tripod_on_ball_deg):
-    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg, hand.lower_deg], runs=1)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg, hand.lower_deg], 1, 0, validator.settings.step_s))
     assert not report.success and report.held_runs == 0
     # waypoint 1 (the open hand) is sent at 0.3 s; the grip goes within a few contact samples
     assert report.first_failing_step == 1 and report.failed_rule == "contact"
@@ -144,7 +145,7 @@ def test_an_opening_hand_drops_the_object(validator, hand, tripod_on_ball_deg):
 
 def test_a_trajectory_that_opens_midway_fails_at_that_waypoint(validator, hand, tripod_on_ball_deg):
     waypoints = [tripod_on_ball_deg] * 5 + [hand.lower_deg] + [tripod_on_ball_deg] * 5
-    report = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=1)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], waypoints, 1, 0, validator.settings.step_s))
     assert report.first_failing_step == 5
     assert report.failure_time_s >= 5 * validator.settings.step_s
     run = report.run_reports[0]
@@ -158,8 +159,8 @@ def test_stopping_once_every_run_has_failed_changes_no_verdict(validator, hand, 
     opening = [tripod_on_ball_deg, hand.lower_deg] + [hand.lower_deg] * 10
     holding = [tripod_on_ball_deg] * 4
     for waypoints, all_fail in ((opening, True), (holding, False)):
-        full = validator.simulate(obj, np.array(waypoints), range(3), 0)
-        early = validator.simulate(obj, np.array(waypoints), range(3), 0, until_all_failed=True)
+        full = validator.simulate(ValidationSpec.of(obj, np.array(waypoints), 0, 0, validator.settings.step_s), range(3))
+        early = validator.simulate(ValidationSpec.of(obj, np.array(waypoints), 0, 0, validator.settings.step_s), range(3), until_all_failed=True)
         if all_fail:
             assert early.states.shape[1] < full.states.shape[1] == full.schedule.nstep
         else:  # a run still holding is simulated to the end
@@ -182,14 +183,14 @@ def test_plans_from_the_same_grasp_share_its_settle_and_get_what_a_fresh_validat
     # ends grip), different paths between
     first = [tripod_on_ball_deg, tripod_on_ball_deg + 3.0, tripod_on_ball_deg]
     second = [tripod_on_ball_deg, hand.lower_deg, tripod_on_ball_deg]
-    shared.validate(obj, first, runs=2, seed=4)
+    shared.validate(ValidationSpec.of(obj, first, 2, 4, shared.settings.step_s))
     assert len(shared._settles) == 1
-    again = shared.validate(obj, second, runs=2, seed=4)
+    again = shared.validate(ValidationSpec.of(obj, second, 2, 4, shared.settings.step_s))
     assert len(shared._settles) == 1  # the second plan's settle was the first's
-    fresh = Validator(hand, workers=1).validate(obj, second, runs=2, seed=4)
+    fresh = Validator(hand, workers=1).validate(ValidationSpec.of(obj, second, 2, 4, ValidationSettings().step_s))
     assert again.run_reports == fresh.run_reports
     assert not again.success  # the open hand midway drops it: the shared settle is not a shared verdict
-    shared.validate(obj, second, runs=2, seed=5)  # other perturbations: another settle
+    shared.validate(ValidationSpec.of(obj, second, 2, 5, shared.settings.step_s))  # other perturbations: another settle
     assert len(shared._settles) == 2
 
 
@@ -199,7 +200,7 @@ def test_a_lifted_thumb_fails_the_contact_rule(validator, hand, tripod_on_ball_d
     lifted = tripod_on_ball_deg.copy()
     thumb_motors = [k for k, m in enumerate(hand.motors) if m.name.startswith("thumb")]
     lifted[thumb_motors] = hand.lower_deg[thumb_motors]
-    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 3 + [lifted] * 3, runs=3)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 3 + [lifted] * 3, 3, 0, validator.settings.step_s))
     assert report.held_runs == 0
     for run in report.run_reports:
         # the grip goes, or the ball slides out of it first
@@ -210,9 +211,7 @@ def test_a_lifted_thumb_fails_the_contact_rule(validator, hand, tripod_on_ball_d
 
 def test_a_start_jump_the_grip_cannot_follow_fails_at_the_first_waypoint(validator, hand, tripod_on_ball_deg):
     # the hand holds the tripod; the plan's first waypoint is the open hand, sent at time 0
-    report = validator.validate(
-        hand.configurations[MEDIUM_BALL], [hand.lower_deg, tripod_on_ball_deg], runs=3, current_deg=tripod_on_ball_deg
-    )
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [hand.lower_deg, tripod_on_ball_deg], 3, 0, validator.settings.step_s, current_deg=tripod_on_ball_deg))
     assert report.held_runs == 0 and report.first_failing_step == 0
     assert 0.0 < report.failure_time_s < validator.settings.step_s
 
@@ -221,7 +220,7 @@ def test_the_fully_opened_hand_drops_the_big_ball_it_once_wedged(validator, hand
     # the lenient rule reported this tripod held 3/3 while the ball slid slowly out of the open hand
     data = load_grasp_data(hand, data_dir)
     tripod = np.array(data.positions_deg[np.flatnonzero((data.configuration_ids == BIG_BALL) & (data.grasp_type_ids == TRIPOD))[0]])
-    report = validator.validate(hand.configurations[BIG_BALL], [hand.lower_deg], runs=3, current_deg=tripod)
+    report = validator.validate(ValidationSpec.of(hand.configurations[BIG_BALL], [hand.lower_deg], 3, 0, validator.settings.step_s, current_deg=tripod))
     assert report.held_runs == 0
 
 
@@ -229,7 +228,7 @@ def test_a_grip_still_sliding_at_the_end_fails_the_at_rest_rule(hand, tripod_on_
     # Every grip creeps a little under gravity; a bound below the held ball's creep catches it
     # at the end of the hold, and the documented bound lets it pass.
     strict = Validator(hand, dataclasses.replace(Validator(hand).settings, rest_speed_mm_s=1e-4), workers=2)
-    report = strict.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=1)
+    report = strict.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], 1, 0, strict.settings.step_s))
     run = report.run_reports[0]
     assert run.failed_rule == "at_rest" and "still sliding" in run.failure_reason
     settings = strict.settings
@@ -239,7 +238,7 @@ def test_a_grip_still_sliding_at_the_end_fails_the_at_rest_rule(hand, tripod_on_
 def test_a_grasp_too_weak_for_the_required_disturbance_fails(hand, tripod_on_ball_deg):
     # the ball (about 20-60 g) held by a tripod resists several newtons; ask for 100 x its weight
     heavy = Validator(hand, dataclasses.replace(Validator(hand).settings, disturbance_weight_factor=100.0), workers=2)
-    report = heavy.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=1)
+    report = heavy.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], 1, 0, heavy.settings.step_s))
     run = report.run_reports[0]
     assert run.failed_rule == "disturbance" and not run.held
     assert run.required_margin_n == pytest.approx(100.0 * run.mass_kg * 9.81)
@@ -248,32 +247,41 @@ def test_a_grasp_too_weak_for_the_required_disturbance_fails(hand, tripod_on_bal
 
 def test_a_posture_too_open_for_the_object_fails_before_the_plan_starts(validator, hand, tripod_on_ball_deg):
     too_open = hand.preshape_deg(tripod_on_ball_deg)  # flexions open
-    report = validator.validate(hand.configurations[MEDIUM_BALL], [too_open] * 2, runs=1)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [too_open] * 2, 1, 0, validator.settings.step_s))
     assert not report.success and report.first_failing_step == 0 and report.failed_rule == "settle"
 
 
 def test_validation_is_deterministic_for_a_seed(validator, hand, tripod_on_ball_deg):
     waypoints = np.linspace(tripod_on_ball_deg, tripod_on_ball_deg + 3.0, 4)
-    a = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=7)
-    b = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=7)
-    c = validator.validate(hand.configurations[MEDIUM_BALL], waypoints, runs=2, seed=8)
+    a = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], waypoints, 2, 7, validator.settings.step_s))
+    b = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], waypoints, 2, 7, validator.settings.step_s))
+    c = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], waypoints, 2, 8, validator.settings.step_s))
     assert a.run_reports == b.run_reports and a.precheck == b.precheck
     assert [r.mass_kg for r in a.run_reports] != [r.mass_kg for r in c.run_reports]
     assert a.run_reports[0].mass_kg != a.run_reports[1].mass_kg  # each run its own perturbation
 
 
 def test_the_precheck_reports_distances_along_the_trajectory(validator, hand, tripod_on_ball_deg):
-    report = validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, runs=1)
+    report = validator.validate(ValidationSpec.of(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg] * 2, 1, 0, validator.settings.step_s))
     # The recorded tripod closes tighter than the ball: the fingers enter its starting pose.
     assert report.precheck.min_finger_object_distance_mm < 0
     assert np.isfinite(report.precheck.min_finger_finger_distance_mm)
 
 
-@pytest.mark.parametrize("runs", [0, -1, 17])
-def test_runs_outside_the_documented_range_are_rejected(validator, hand, tripod_on_ball_deg, runs):
+@pytest.mark.parametrize("runs", [-1, 17])
+def test_runs_outside_the_documented_range_are_rejected_by_the_request_checks(ctx, tripod_on_ball_deg, runs):
+    request = ValidateRequest("icub", ConfigurationRef(MEDIUM_BALL), (tuple(tripod_on_ball_deg),), runs=runs)
     with pytest.raises(InvalidRequest) as error:
-        validator.validate(hand.configurations[MEDIUM_BALL], [tripod_on_ball_deg], runs=runs)
+        resolve_validation(request, ctx)
     assert error.value.field == "runs"
+
+
+def test_unset_runs_and_times_are_defaulted_once_by_the_request_checks(ctx, tripod_on_ball_deg):
+    request = ValidateRequest("icub", ConfigurationRef(MEDIUM_BALL), (tuple(tripod_on_ball_deg),) * 3)
+    simulated = resolve_validation(request, ctx).simulation
+    assert simulated.runs == DEFAULT_RUNS
+    assert simulated.times_s.tolist() == [0.0, ctx.validation_settings.step_s, 2 * ctx.validation_settings.step_s]
+    assert np.array_equal(simulated.current_deg, tripod_on_ball_deg)  # the hand holds waypoint 0
 
 
 def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, hand, tripod_on_ball_deg, ctx):
@@ -281,7 +289,7 @@ def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, 
     from planner.optimise.path import object_placer
 
     obj = hand.configurations[MEDIUM_BALL]
-    sim = validator.simulate(obj, [tripod_on_ball_deg], [0], 0)
+    sim = validator.simulate(ValidationSpec.of(obj, [tripod_on_ball_deg], 0, 0, validator.settings.step_s), [0])
     # the simulated ball is what the tripod grips (gripped.py), the one OPTIMISED plans around
     simulated = sim.gripped.obj
     assert simulated.geometry_mm[0] < obj.geometry_mm[0]
@@ -355,10 +363,10 @@ def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_un
     pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[14]
     obj = hand.configurations[pair.configuration_id]
     line = np.linspace(pair.initial_deg, pair.target_deg, 11)
-    follows = validator.validate(obj, line, runs=3, seed=0, current_deg=np.asarray(pair.initial_deg))
+    follows = validator.validate(ValidationSpec.of(obj, line, 3, 0, validator.settings.step_s, current_deg=np.asarray(pair.initial_deg)))
     assert follows.held_runs == 3, [r.failure_reason for r in follows.run_reports]
     fixed = Validator(hand, dataclasses.replace(validator.settings, displacement_follows_plan=False))
-    runs = fixed.validate(obj, line, runs=3, seed=0, current_deg=np.asarray(pair.initial_deg)).run_reports
+    runs = fixed.validate(ValidationSpec.of(obj, line, 3, 0, fixed.settings.step_s, current_deg=np.asarray(pair.initial_deg))).run_reports
     assert [r.failed_rule for r in runs] == ["displacement"] * 3, [r.failure_reason for r in runs]
 
 
@@ -407,10 +415,8 @@ def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, va
 
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
-    widened = validator.validate(obj, posture[None], runs=3, seed=0, current_deg=posture)
-    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_max_width_fraction=1.0)).validate(
-        obj, posture[None], runs=3, seed=0, current_deg=posture
-    )
+    widened = validator.validate(ValidationSpec.of(obj, posture[None], 3, 0, validator.settings.step_s, current_deg=posture))
+    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_max_width_fraction=1.0)).validate(ValidationSpec.of(obj, posture[None], 3, 0, ValidationSettings().step_s, current_deg=posture))
     assert widened.held_runs == 3, widened.failure_reason
     assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
     assert widened.simulated_width_mm > obj.opposition_width_mm == nominal.simulated_width_mm
@@ -423,10 +429,8 @@ def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand,
 
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
-    gripped = validator.validate(obj, posture[None], runs=3, seed=0, current_deg=posture)
-    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_width=False)).validate(
-        obj, posture[None], runs=3, seed=0, current_deg=posture
-    )
+    gripped = validator.validate(ValidationSpec.of(obj, posture[None], 3, 0, validator.settings.step_s, current_deg=posture))
+    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_width=False)).validate(ValidationSpec.of(obj, posture[None], 3, 0, ValidationSettings().step_s, current_deg=posture))
     assert gripped.held_runs == 3, gripped.failure_reason
     assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
     assert gripped.simulated_width_mm < 0.8 * obj.opposition_width_mm
@@ -452,16 +456,16 @@ def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator
     assert alone < both == obj.opposition_width_mm
     assert validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm > both
     line = np.linspace(tight, loose, 5)
-    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight, last_grips=True).simulated_width_mm == both
+    assert validator.validate(ValidationSpec.of(obj, line, 1, 0, validator.settings.step_s, current_deg=tight, last_grips=True)).simulated_width_mm == both
     # a trajectory whose last waypoint is no grasp of the object (an opening hand) is simulated
     # with the object as the grasp held now grips it
-    assert validator.validate(obj, line, runs=1, seed=0, current_deg=tight).simulated_width_mm == alone
+    assert validator.validate(ValidationSpec.of(obj, line, 1, 0, validator.settings.step_s, current_deg=tight)).simulated_width_mm == alone
 
 
 def test_the_object_is_frozen_while_the_fingers_approach_and_free_before_the_close_ends(hand, validator, tripod_on_ball_deg):
     """The weld holds the object for the first close_frozen_fraction of the close and never after."""
     obj = hand.configurations[MEDIUM_BALL]
-    sim = validator.simulate(obj, tripod_on_ball_deg[None], [0], seed=0, current_deg=tripod_on_ball_deg)
+    sim = validator.simulate(ValidationSpec.of(obj, tripod_on_ball_deg[None], 0, 0, validator.settings.step_s, current_deg=tripod_on_ball_deg), [0])
     plan, lay, scene, settings = sim.schedule, sim.layout, sim.scene, validator.settings
     n_close = round(settings.close_s / settings.timestep_s)
     assert plan.release_step == round(settings.close_frozen_fraction * n_close) < n_close
@@ -479,9 +483,7 @@ def test_a_lateral_grasp_the_frozen_close_drops_holds_when_let_go_before_the_clo
     posture, obj = train.positions_deg[312], hand.configurations[int(train.configuration_ids[312])]
     settings = validator.settings
     frozen_throughout = 1.0 + settings.closed_hold_s / settings.close_s  # the previous protocol (settings.py)
-    frozen = Validator(hand, dataclasses.replace(settings, close_frozen_fraction=frozen_throughout)).validate(
-        obj, posture[None], runs=3, seed=312, current_deg=posture
-    )
-    released = validator.validate(obj, posture[None], runs=3, seed=312, current_deg=posture)
+    frozen = Validator(hand, dataclasses.replace(settings, close_frozen_fraction=frozen_throughout)).validate(ValidationSpec.of(obj, posture[None], 3, 312, ValidationSettings().step_s, current_deg=posture))
+    released = validator.validate(ValidationSpec.of(obj, posture[None], 3, 312, validator.settings.step_s, current_deg=posture))
     assert frozen.held_runs == 0 and {r.failed_rule for r in frozen.run_reports} == {"settle"}, frozen.failure_reason
     assert released.held_runs == 3, released.failure_reason

@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             enc, dec = conditions(hand, pair)
             common = (hand, synergy, obj, pair.initial_deg, pair.target_deg, enc, dec, args.steps, weights)
             a = optimise_path(*common, settings, pair.initial_type, pair.target_type)
-            b = optimise_path(*common, OptimiserSettings(method="ipopt"), pair.initial_type, pair.target_type)
+            b = optimise_path(*common, OptimiserSettings(solver="ipopt"), pair.initial_type, pair.target_type)
             osqp_ms.append(a.report.solve_ms)
             ipopt_ms.append(b.report.solve_ms)
             ipopt_own_ms.append(b.extras["ipopt_ms"])

@@ -1,4 +1,4 @@
-"""Our OSQP SQP against the symbolic reference (planner/optimise/symbolic.py) on paper 000's pairs.
+"""Our OSQP SQP against the symbolic reference (planner/optimise/symbolic/) on paper 000's pairs.
 
     python -m planner.bench.symbolic [--data DIR] [--seeds 0 1] [--pairs 2] [--steps 10]
                                      [--qpsol qpoases] [--memory-steps 10 20 50] [--no-memory]
@@ -67,7 +67,7 @@ def _ours(ctx, pair: PaperPair, request, steps: int, weights: OptimiserWeights) 
     obj, enc, dec = request
     path = optimise_path(
         ctx.hand, ctx.synergies["cvae"], obj, pair.initial_deg, pair.target_deg, enc, dec, steps, weights,
-        OptimiserSettings(method="osqp"), pair.initial_type, pair.target_type,
+        OptimiserSettings(solver="osqp"), pair.initial_type, pair.target_type,
     )
     r = path.report
     return Outcome(r.cost_after["total"], r.solve_ms, r.status, r.converged, r.iterations)

@@ -33,13 +33,20 @@ from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_
 from planner.bench.pairs import PAIR_SEED, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
-from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
+from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
 from planner.validate.settings import ValidationSettings
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)
 
+
+
+def _spec(
+    validator: Validator, obj: ObjectConfig, waypoints: np.ndarray, seed: int = 0, runs: int = 3, current_deg: np.ndarray | None = None
+) -> ValidationSpec:
+    """The waypoints at the validator's default step, from ``current_deg`` (None: waypoint 0)."""
+    return ValidationSpec.of(obj, waypoints, runs, seed, validator.settings.step_s, current_deg)
 
 
 def timing_trajectory(hand: Hand, data: GraspData) -> tuple[int, np.ndarray]:
@@ -53,8 +60,8 @@ def bench_timing(hand: Hand, data: GraspData, repeats: int) -> None:
     obj = hand.configurations[config]
     for workers in (1, 2):
         validator = Validator(hand, workers=workers)
-        validator.validate(obj, waypoints)  # warm-up
-        times = [validator.validate(obj, waypoints, seed=k).sim_ms for k in range(repeats)]
+        validator.validate(_spec(validator, obj, waypoints))  # warm-up
+        times = [validator.validate(_spec(validator, obj, waypoints, k)).sim_ms for k in range(repeats)]
         print(f"validation 10 steps x 3 runs, workers={workers}: median {np.median(times):.1f} ms, min {min(times):.1f} ms (n={repeats})")
 
 
@@ -63,14 +70,14 @@ def bench_concurrency(hand: Hand, data: GraspData, n_requests: int = 4) -> None:
     obj = hand.configurations[config]
     for workers in (1, 2):
         validator = Validator(hand, workers=workers)
-        validator.validate(obj, waypoints)
+        validator.validate(_spec(validator, obj, waypoints))
         started = time.perf_counter()
         for k in range(n_requests):
-            validator.validate(obj, waypoints, seed=k)
+            validator.validate(_spec(validator, obj, waypoints, k))
         serial_ms = (time.perf_counter() - started) * 1e3
         with ThreadPoolExecutor(n_requests) as pool:
             started = time.perf_counter()
-            list(pool.map(lambda k: validator.validate(obj, waypoints, seed=k), range(n_requests)))
+            list(pool.map(lambda k: validator.validate(_spec(validator, obj, waypoints, k)), range(n_requests)))
             concurrent_ms = (time.perf_counter() - started) * 1e3
         print(
             f"{n_requests} validations, workers={workers}: one after another {serial_ms:.0f} ms, "
@@ -97,7 +104,7 @@ def static_reports(hand: Hand, data: GraspData, validator: Validator, stride: in
         posture = train.positions_deg[i]
         waypoint = posture if opened_by == "held" else opened_deg(hand, posture, opened_by)
         obj = hand.configurations[int(train.configuration_ids[i])]
-        report = validator.validate(obj, waypoint[None], runs=3, seed=i, current_deg=posture)
+        report = validator.validate(_spec(validator, obj, waypoint[None], i, 3, posture))
         out.append((hand.grasp_types[int(train.grasp_type_ids[i])], report))
     return out
 
@@ -158,8 +165,8 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
     initial = target = 0
     for k, pair in enumerate(pairs):
         obj = validator.hand.configurations[pair.configuration_id]
-        start = validator.validate(obj, pair.initial_deg[None], runs=runs, seed=k, current_deg=pair.initial_deg)
-        end = validator.validate(obj, pair.target_deg[None], runs=runs, seed=k, current_deg=pair.target_deg)
+        start = validator.validate(_spec(validator, obj, pair.initial_deg[None], k, runs, pair.initial_deg))
+        end = validator.validate(_spec(validator, obj, pair.target_deg[None], k, runs, pair.target_deg))
         initial += start.held_runs
         target += end.held_runs
         both[k] = [a.held and b.held for a, b in zip(start.run_reports, end.run_reports)]

@@ -21,7 +21,7 @@ import itertools
 import threading
 import weakref
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple, Protocol
 
 import coal
 import numpy as np
@@ -30,8 +30,30 @@ import pinocchio as pin
 
 from planner.cache import LruCache
 
-if TYPE_CHECKING:
-    from planner.kinematics.model import HandKinematics
+
+
+class KinematicTree(Protocol):
+    """What a query reads of a hand's kinematics (planner.kinematics.model.HandKinematics): named
+    here, not imported, so the model (which builds its queries) and the queries do not import
+    each other."""
+
+    model: pin.Model
+    collision_model: pin.GeometryModel
+    fingertip_frames: tuple[str, ...]
+
+    @property
+    def n_motors(self) -> int: ...
+
+    @property
+    def fingertip_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def geometry_parts(self) -> tuple[str, ...]: ...
+
+    @property
+    def q_per_motor_rad_per_deg(self) -> np.ndarray: ...
+
+    def configuration(self, motors_deg: npt.ArrayLike) -> np.ndarray: ...
 
 LEVI_CIVITA = np.zeros((3, 3, 3))
 LEVI_CIVITA[0, 1, 2] = LEVI_CIVITA[1, 2, 0] = LEVI_CIVITA[2, 0, 1] = 1.0
@@ -63,7 +85,7 @@ class DistanceQuery:
 
     def __init__(
         self,
-        kinematics: "HandKinematics",
+        kinematics: KinematicTree,
         finger_pairs: Sequence[tuple[str, str]] = (),
         object_geometry: coal.CollisionGeometry | None = None,
         object_parts: Sequence[str] | None = None,
@@ -381,7 +403,7 @@ class QueryCache:
 
     def get(
         self,
-        kinematics: "HandKinematics",
+        kinematics: KinematicTree,
         finger_pairs: Sequence[tuple[str, str]],
         shape_key: tuple | None,
         make_shape,

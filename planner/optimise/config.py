@@ -1,69 +1,19 @@
-"""The optimiser's inputs and outputs as frozen values: weights, settings, report, path.
-
-Units of the weights: the cost is a sum of squared residuals, each in its own unit, so a weight
-is "cost per unit squared" of its term (per deg², mm² or latent unit²). The defaults were chosen
-on the paper-protocol benchmark (python -m planner.bench.optimise): with them the jump terms and
-the aperture term of a typical straight line are of the same order (about 1e3 each), and the
-prior and collision terms act as guards (about 1e1-1e2). Aperture 4 -> 10 took the median
-aperture deviation from 0.50x to 0.32x the straight line's at the same max-jump ratio (0.56x).
+"""The optimiser's settings and its path (the weights and the solver report cross the stages: planner/types.py).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner.errors import InvalidRequest
+from planner.types import SOLVERS, SolverReport
 
 if TYPE_CHECKING:
     from planner.hands import Hand
-
-METHODS = ("osqp", "ipopt")
-# The largest weight accepted: 1e5 times the largest default, ample to make one term dominate.
-# Beyond it the QP's matrices lose the other terms to rounding, and near 1e308 their entries
-# overflow to inf and OSQP's setup fails.
-MAX_WEIGHT = 1e6
-
-
-@dataclass(frozen=True)
-class OptimiserWeights:
-    """Weights of the latent-waypoint objective; every one in [0, MAX_WEIGHT] (0 switches a term off).
-
-    joint_jump: per deg² of sum_i ||q_{i+1} - q_i||² (all N jumps).
-    max_jump:   per deg² of max_i ||q_{i+1} - q_i||², through a slack s >= every squared jump,
-                so no single step dominates; 0 drops the slack and its constraints.
-    aperture:   per mm² of sum over interior waypoints and opposing fingers of (D - D*)², D the
-                thumb-to-fingertip distance, D* its linear blend between the endpoints' values.
-    prior:      per latent unit² of sum over interior waypoints of ||z_i||² (the N(0, I) prior's
-                negative log density up to a factor 2): keeps waypoints where the CVAE saw data.
-    collision:  per mm² of sum of squared penetrations deeper than the endpoints' own (finger-
-                object and finger-finger; see collision_thresholds_mm in planner/optimise/problem.py for why "deeper").
-    grip:       per mm² of sum over interior waypoints and holding fingers (the thumb and its
-                opposing fingers of either grasp) of how far the finger is from the object beyond
-                the straight blend of its end distances plus settings.grip_band_mm (0 inside).
-                Off (0) by default: measured in report/measurements.md.
-    """
-
-    joint_jump: float = 1.0
-    max_jump: float = 2.0
-    aperture: float = 10.0
-    prior: float = 10.0
-    collision: float = 2.0
-    grip: float = 0.0
-
-    def validated(self, field_prefix: str = "weights") -> "OptimiserWeights":
-        """self, or InvalidRequest naming the first weight that is negative, not finite or above MAX_WEIGHT."""
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be a number, got {type(value).__name__}")
-            if not (math.isfinite(value) and 0 <= value <= MAX_WEIGHT):
-                raise InvalidRequest(f"{field_prefix}.{f.name}", f"must be in [0, {MAX_WEIGHT:g}], got {value}")
-        return self
-
 
 # Grasp types whose thumb opposes other fingers than the hand's opposing_default (hand.toml
 # [fingers]). Empty by default: the issue's default is the hand's default for every type, which
@@ -80,7 +30,7 @@ class OptimiserSettings:
     they are filled by for_hand, which optimise_path calls; set, they override the hand's.
     """
 
-    method: str = "osqp"  # "osqp": SQP / Gauss-Newton with a trust region; "ipopt": the symbolic NLP (symbolic.py) by IPOPT
+    solver: str = "osqp"  # SOLVERS: "osqp", SQP / Gauss-Newton with a trust region; "ipopt", the symbolic NLP (symbolic/) by IPOPT
     # SQP iterations (QPs solved, accepted or rejected steps). At 25, 11-13 of the 60 pairs of
     # draws 1 and 2 stopped there, up to 6% above where 50 ends them (3-4 still stop at 50);
     # an iteration costs about 2.5 ms at 10 steps.
@@ -128,8 +78,8 @@ class OptimiserSettings:
         return tuple(self.default_opposing)
 
     def validated(self, field_prefix: str = "settings") -> "OptimiserSettings":
-        if self.method not in METHODS:
-            raise InvalidRequest(f"{field_prefix}.method", f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.solver not in SOLVERS:
+            raise InvalidRequest(f"{field_prefix}.solver", f"unknown solver {self.solver!r}; valid: {', '.join(SOLVERS)}")
         for name in ("trust_radius", "min_trust_radius", "max_trust_radius", "relative_tolerance", "osqp_eps", "ipopt_tolerance"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -142,27 +92,6 @@ class OptimiserSettings:
             if getattr(self, name) < 0:
                 raise InvalidRequest(f"{field_prefix}.{name}", "must be >= 0")
         return self
-
-
-@dataclass(frozen=True)
-class SolverReport:
-    """What the solver did; cost dicts have one entry per term (OptimiserWeights names) and "total"."""
-
-    method: str
-    # converged | max_iterations | cancelled | no_improvement | failed. "failed": OSQP returned a
-    # status other than solved, or IPOPT did not succeed; the plan is then the straight line
-    # unless the SQP had already accepted decreasing steps (fell_back_to_linear tells which).
-    status: str
-    iterations: int
-    converged: bool
-    fell_back_to_linear: bool  # True: positions are the straight line (Algorithm 1)
-    cost_before: dict[str, float]  # the straight line's
-    cost_after: dict[str, float]  # the returned plan's
-    solve_ms: float
-    min_finger_object_distance_mm: float  # along the returned plan; +inf when the object has no geometry
-    min_finger_finger_distance_mm: float  # over settings.finger_pairs along the returned plan
-    accepted_steps: int = 0
-    message: str = ""
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import casadi
 import numpy as np
 import numpy.typing as npt
 
+from planner.anchor import faded
 from planner.synergy.exported import Synergy as ExportedCVAE
 
 
@@ -50,13 +51,13 @@ class DecoderFunctions:
         box = np.asarray(synergy.info.get("metrics", {}).get("latent_box", [[-1.0, 1.0]] * self.latent_dim), dtype=np.float64)
         self.prior_centre = box.mean(axis=1)
         self.prior_scale = np.maximum(0.5 * (box[:, 1] - box[:, 0]), 1e-9)
-        self._mapped: dict[tuple[int, bool], casadi.Function] = {}  # (m, faded)
+        self._mapped: dict[tuple[int, bool], casadi.Function] = {}  # (m, fade_in)
         self._lock = threading.Lock()
 
-    def mapped(self, m: int, faded: bool = False) -> casadi.Function:
+    def mapped(self, m: int, fade_in: bool = False) -> casadi.Function:
         """decode_batch(Z, c) -> Y for Z (latent_dim, m), c (condition_dim, 1); Y (n_motors (1 +
         latent_dim), m) stacks Q and dQ/dz_0 .. dQ/dz_{d-1} (one output: each converted to numpy
-        costs about 25 us). faded: decode_faded(Z, c, c_plain, w) with w (1, m), the waypoints'
+        costs about 25 us). fade_in: decode_faded(Z, c, c_plain, w) with w (1, m), the waypoints'
         blend Q_plain + w (Q - Q_plain) and its derivatives, both decodes in the one call.
 
         An MX graph on the whole batch: each layer is one dense (64 x m) product, and because
@@ -67,10 +68,10 @@ class DecoderFunctions:
         0.42 ms against 0.86 ms for two plain ones and their blend in numpy.
         """
         with self._lock:
-            function = self._mapped.get((m, faded))
+            function = self._mapped.get((m, fade_in))
             if function is None:
-                function = self._build_batch(m, faded)
-                self._mapped[(m, faded)] = function
+                function = self._build_batch(m, fade_in)
+                self._mapped[(m, fade_in)] = function
             return function
 
     def decode_graph(self, z: casadi.MX, c: casadi.MX) -> casadi.MX:
@@ -90,22 +91,28 @@ class DecoderFunctions:
             h = h + casadi.repmat(c[0] * casadi.mtimes(casadi.DM(self._size_direction.T), c[1:]), 1, m)
         return h * casadi.repmat(casadi.DM(self._std_deg), 1, m) + casadi.repmat(casadi.DM(self._mean_deg), 1, m)
 
-    def _build_batch(self, m: int, faded: bool) -> casadi.Function:
+    def faded_graph(self, z: casadi.MX, c: casadi.MX, plain_c: casadi.MX, fade: casadi.MX) -> casadi.MX:
+        """Q (n_motors, m) decoded at ``plain_c`` with the firmer ``c`` faded in by ``fade`` (1, m):
+        the anchored plan's interior (planner/anchor.py), as an MX graph."""
+        plain = self.decode_graph(z, plain_c)
+        return faded(plain, self.decode_graph(z, c), casadi.repmat(fade, self.n_motors, 1))
+
+    def _build_batch(self, m: int, fade_in: bool) -> casadi.Function:
         z = casadi.MX.sym("z", self.latent_dim, m)
         c = casadi.MX.sym("c", self.condition_dim)
-        q = self.decode_graph(z, c)
         inputs, names = [z, c], ["z", "c"]
-        if faded:
+        if fade_in:
             plain_c, fade = casadi.MX.sym("c_plain", self.condition_dim), casadi.MX.sym("fade", 1, m)
-            plain = self.decode_graph(z, plain_c)
-            q = plain + casadi.repmat(fade, self.n_motors, 1) * (q - plain)
+            q = self.faded_graph(z, c, plain_c, fade)
             inputs, names = [*inputs, plain_c, fade], [*names, "c_plain", "fade"]
+        else:
+            q = self.decode_graph(z, c)
         derivatives = []
         for j in range(self.latent_dim):
             seed = np.zeros((self.latent_dim, m))
             seed[j] = 1.0
             derivatives.append(casadi.jtimes(q, z, casadi.DM(seed)))
-        return casadi.Function("decode_faded" if faded else "decode_batch", inputs, [casadi.vertcat(q, *derivatives)], names, ["q_dq_dz"])
+        return casadi.Function("decode_faded" if fade_in else "decode_batch", inputs, [casadi.vertcat(q, *derivatives)], names, ["q_dq_dz"])
 
     def batch(
         self,
@@ -123,7 +130,7 @@ class DecoderFunctions:
             stacked = self.mapped(m)(z.T, c)
         else:
             w = np.asarray(fade, dtype=np.float64).reshape(1, m)
-            stacked = self.mapped(m, faded=True)(z.T, c, np.asarray(plain_condition, dtype=np.float64), w)
+            stacked = self.mapped(m, fade_in=True)(z.T, c, np.asarray(plain_condition, dtype=np.float64), w)
         blocks = np.asarray(stacked).reshape(1 + self.latent_dim, self.n_motors, m)
         positions = blocks[0].T
         jacobians = np.moveaxis(blocks[1:], 0, -1).transpose(1, 0, 2)  # (m, n_motors, d)

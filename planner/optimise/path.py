@@ -13,13 +13,13 @@ from planner.hands import Hand
 from planner.kinematics import DistanceQuery
 from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import object_shape, shape_key
-from planner.optimise.config import OptimisedPath, OptimiserSettings, OptimiserWeights, SolverReport
+from planner.optimise.config import OptimisedPath, OptimiserSettings
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.problem import Iterate, build_problem, min_distances_mm
 from planner.optimise.symbolic import SolverChoice, solve_symbolic
 from planner.optimise.sqp import solve_sqp
 from planner.synergy.exported import ExportedCVAE
-from planner.types import ObjectConfig, frozen_array
+from planner.types import ObjectConfig, OptimiserWeights, SolverReport, frozen_array
 
 
 def kinematic_terms(hand: Hand, settings: OptimiserSettings, obj: ObjectConfig | None) -> DistanceQuery:
@@ -100,14 +100,14 @@ def optimise_path(
         object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
     )
     extras: dict = {}
-    if settings.method == "osqp":
+    if settings.solver == "osqp":
         sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch, time_left_s)
         start, best, iterations = sqp.start, sqp.best, sqp.iterations
         status, converged, message = sqp.status, sqp.converged, sqp.message
         failed = status == "failed"
         extras.update(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3)
     else:
-        # the symbolic NLP (planner/optimise/symbolic.py), built once per structure and cached
+        # the symbolic NLP (planner/optimise/symbolic/), built once per structure and cached
         choice = SolverChoice("ipopt", max_iterations=settings.ipopt_max_iterations, tolerance=settings.ipopt_tolerance)
         ipopt = solve_symbolic(problem, functions, terms, choice, scratch, settings, should_stop)
         start, best, iterations = ipopt.start, ipopt.best, ipopt.iterations
@@ -122,7 +122,7 @@ def optimise_path(
     chosen: Iterate = best
     if failed and not improved:
         fell_back, chosen = True, start
-    elif not improved or (settings.method == "ipopt" and failed):
+    elif not improved or (settings.solver == "ipopt" and failed):
         # IPOPT's point after a failure is not a trusted optimum; nor is any non-improvement.
         fell_back, chosen = True, start
         if status not in ("failed", "cancelled"):
@@ -131,7 +131,7 @@ def optimise_path(
         message = (message + "; " if message else "") + "returned the straight line"
     min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
     report = SolverReport(
-        method=settings.method,
+        method=settings.solver,
         status=status,
         iterations=iterations,
         converged=converged,

@@ -44,9 +44,9 @@ from planner.anchor import end_offsets_deg, firmness_weights, interpolation_time
 from planner.hands import limit_excess_deg as hand_limit_excess_deg
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery
 from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
-from planner.optimise.config import OptimiserSettings, OptimiserWeights
+from planner.optimise.config import OptimiserSettings
 from planner.optimise.decoder import DecodedBatch, DecoderFunctions
-from planner.types import ObjectConfig
+from planner.types import ObjectConfig, OptimiserWeights
 
 TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
 # A motor past its bound is asked back by at most this fraction of the most a step inside the
@@ -137,7 +137,7 @@ class Residuals(NamedTuple):
     """Every least-squares term, weighted, as a function of the interior postures and latents.
 
     The objective's sum-of-squares part as the SQP evaluates it (Pinocchio/coal), chained through
-    the decoder Jacobians (least_squares). symbolic.py writes the same terms as a CasADi graph
+    the decoder Jacobians (least_squares). symbolic/ writes the same terms as a CasADi graph
     for IPOPT; tests/test_symbolic.py holds the two equal at the straight line.
     Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint its kinematic residuals
     (n_kin), then sqrt(w_prior) (z - centre) / scale (m x latent_dim). Their derivatives are

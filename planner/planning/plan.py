@@ -10,17 +10,16 @@ from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
 from planner.planning.repair import repair
-from planner.planning.resolve import STEP_S_RANGE, ResolvedRequest, resolve, resolve_validation
+from planner.planning.spec import ResolvedRequest, resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
-from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, frozen_array
+from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, frozen_array
 from planner.validate.gripped import object_as_gripped
-from planner.validate.report import ValidationReport
 
 
 def plan_regrasp(
     request: RegraspRequest, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None
 ) -> RegraspPlan:
-    """Plan ``request`` on the hand of ``ctx``.
+    """Plan ``request`` on the hand of ``ctx`` (the service picks the context by ``request.hand``).
 
     Raises InvalidRequest, or DeadlineExceeded/Cancelled when ``stop`` fires.
     ``sim_threads``: rollout threads for the validation (None: the validator's default).
@@ -34,7 +33,7 @@ def plan_regrasp(
 
     plan = plan_resolved(r)
     if r.repair and not plan.validation.success:
-        plan = repair(plan, r, ctx, stop, plan_resolved, STEP_S_RANGE)
+        plan = repair(plan, r, ctx, stop, plan_resolved)
     return replace(plan, plan_ms=(time.perf_counter() - started) * 1e3)
 
 
@@ -46,21 +45,19 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
     if r.planner == PlannerKind.JOINT_LINEAR:
         latent = None
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
-        decode_condition = r.condition
     elif r.planner == PlannerKind.OPTIMISED:
         # The object as the validator simulates it: sized to what the plan's two ends grip
         obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
         path = optimise_path(
             ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,
             r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
-            weights=r.weights, settings=replace(OptimiserSettings(), method=r.solver),
+            weights=r.weights, settings=OptimiserSettings(solver=r.solver),
             initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
             anchored=r.anchored, time_left_s=stop.time_left_s,
         )
         # a deadline or cancellation cut the solve short: answer that, not a half-optimised plan
         stop.raise_if_stopped("optimisation")
         latent, positions, solver = path.latent, path.positions_deg, path.report
-        decode_condition = r.decode_condition
     else:
         synergy = ctx.synergies[r.model]
         latent, positions = synergy_line(
@@ -72,17 +69,11 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
             r.steps,
             anchored=r.anchored,
         )
-        decode_condition = r.decode_condition
     stop.raise_if_stopped("planning")
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
     validation = None
     if r.validate:
-        # The simulation starts from the grasp the hand holds (the requested initial posture), not
-        # from the decoded first waypoint: the move onto the plan is part of the verdict.
-        validation = ctx.validator.validate(
-            r.object, positions, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
-            times_s=r.times_s, current_deg=r.initial_deg, last_grips=True,
-        )
+        validation = ctx.validator.validate(r.validation(positions), stop=stop.raise_if_stopped, threads=sim_threads)
     return RegraspPlan(
         planner=r.planner,
         model=r.model if latent is not None else "",
@@ -93,7 +84,7 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         target_deg=r.target_deg,
         object=r.object,
         condition=r.condition,
-        decode_condition=decode_condition,
+        decode_condition=r.decode_condition,
         metrics=metrics,
         solver=solver,
         plan_ms=(time.perf_counter() - started) * 1e3,
@@ -107,7 +98,4 @@ def validate_trajectory(
     """Simulate a client's waypoints on the hand holding the object. Raises InvalidRequest."""
     stop.raise_if_stopped("request checks")
     r = resolve_validation(request, ctx)
-    return ctx.validator.validate(
-        r.object, r.positions_deg, r.runs, r.seed, stop=stop.raise_if_stopped, threads=sim_threads,
-        times_s=r.times_s, current_deg=r.current_deg, last_grips=r.last_waypoint_grips,
-    )
+    return ctx.validator.validate(r.simulation, stop=stop.raise_if_stopped, threads=sim_threads)

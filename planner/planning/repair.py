@@ -16,23 +16,20 @@ every candidate would lose it too (settle_decides), nothing is tried: no plan ca
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import NamedTuple
 
-from planner.optimise import OptimiserWeights
 from planner.planning.context import HandContext
+from planner.planning.spec import STEP_S_RANGE, ResolvedRequest
 from planner.planning.stop import StopSignal
-from planner.types import PlannerKind, RegraspPlan
+from planner.types import OptimiserWeights, PlannerKind, RegraspPlan, RepairAttempt
 
 # The candidates' changes, relative to the request.
 OWN_LABEL_OFFSET = 0.0  # tried first when the request decodes below the object's label
 FIRMER_OFFSETS = (-0.25, -0.5)  # added to the request's size offset
 GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
 SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
-# The most attempts one request can make (the one as requested included): the cost limits count it.
-MAX_ATTEMPTS = 1 + 1 + 1 + len(FIRMER_OFFSETS) + len(GRIP_WEIGHTS) + 1
 OWN_LABEL_CHANGE = f"size offset {OWN_LABEL_OFFSET:+.2f}"
 JOINT_LINE_CHANGE = "JOINT_LINEAR instead"
 # A candidate is started only while at least this many times the first attempt's duration is
@@ -42,37 +39,21 @@ TIME_MARGIN = 1.5
 
 class Candidate(NamedTuple):
     change: str  # what differs from the request
-    request: object  # the resolved request to plan
+    request: ResolvedRequest  # the resolved request to plan
     # Tried before the stop rule (nothing_held) may end a repair: it holds differently from the
     # request (the object's own label, the joint-space line), where the others refine it.
     leading: bool = False
 
 
-@dataclass(frozen=True)
-class RepairAttempt:
-    """One candidate tried, with its verdict."""
-
-    change: str  # what differs from the request ("as requested", "size offset -0.75", ...)
-    planner: PlannerKind
-    size_offset: float
-    grip_weight: float
-    step_s: float
-    held_runs: int
-    runs: int
-    failed_rule: str  # of the run that failed earliest; "" when every run held
-    grip_margin_n: float
-    chosen: bool = False
-
-
-def _attempt(change: str, plan: RegraspPlan, resolved, chosen: bool = False) -> RepairAttempt:
+def _attempt(change: str, plan: RegraspPlan, resolved: ResolvedRequest, chosen: bool = False) -> RepairAttempt:
     validation = plan.validation
     weights = resolved.weights if resolved.weights is not None else OptimiserWeights()
     return RepairAttempt(
         change=change,
         planner=plan.planner,
-        size_offset=plan.decode_condition.size_label - plan.condition.size_label,
+        size_offset=resolved.decode_offset,
         grip_weight=weights.grip if plan.planner == PlannerKind.OPTIMISED else 0.0,
-        step_s=float(resolved.times_s[1] - resolved.times_s[0]) if len(resolved.times_s) > 1 else 0.0,
+        step_s=resolved.step_s,
         held_runs=validation.held_runs,
         runs=validation.runs,
         failed_rule=validation.failed_rule,
@@ -81,41 +62,37 @@ def _attempt(change: str, plan: RegraspPlan, resolved, chosen: bool = False) -> 
     )
 
 
-def candidates(resolved, ctx: HandContext, step_s_range: tuple[float, float]) -> list[Candidate]:
-    """The candidates in the order they are tried."""
+def candidates(resolved: ResolvedRequest, ctx: HandContext) -> list[Candidate]:
+    """The candidates in the order they are tried, each the request with what it changes replaced;
+    with the request itself at most spec.MAX_REPAIR_ATTEMPTS, which the cost limit counts."""
     out: list[Candidate] = []
     conditional = resolved.planner != PlannerKind.JOINT_LINEAR and ctx.synergies[resolved.model].conditional
     lo, hi = ctx.hand.size_label_range
-    offset = resolved.decode_condition.size_label - resolved.condition.size_label
-    if conditional:
-        if offset < OWN_LABEL_OFFSET:
-            own = resolved.condition.shifted(OWN_LABEL_OFFSET)
-            out.append(Candidate(OWN_LABEL_CHANGE, dataclasses.replace(resolved, decode_condition=own), leading=True))
+    offset = resolved.size_offset
+    if conditional and offset < OWN_LABEL_OFFSET:
+        out.append(Candidate(OWN_LABEL_CHANGE, replace(resolved, size_offset=OWN_LABEL_OFFSET), leading=True))
     if resolved.planner != PlannerKind.JOINT_LINEAR:
         # the straight line in joint space: no model, the cheapest plan there is
-        joint_line = dataclasses.replace(resolved, planner=PlannerKind.JOINT_LINEAR, decode_condition=resolved.condition)
-        out.append(Candidate(JOINT_LINE_CHANGE, joint_line, leading=True))
+        out.append(Candidate(JOINT_LINE_CHANGE, replace(resolved, planner=PlannerKind.JOINT_LINEAR), leading=True))
     if conditional:
         for extra in FIRMER_OFFSETS:
-            label = resolved.decode_condition.size_label + extra
-            if lo <= label <= hi:
-                shifted = resolved.condition.shifted(offset + extra)
-                out.append(Candidate(f"size offset {offset + extra:+.2f}", dataclasses.replace(resolved, decode_condition=shifted)))
+            firmer = replace(resolved, size_offset=offset + extra)
+            if lo <= firmer.decode_condition.size_label <= hi:
+                out.append(Candidate(f"size offset {offset + extra:+.2f}", firmer))
     if resolved.planner == PlannerKind.OPTIMISED:
         weights = resolved.weights if resolved.weights is not None else OptimiserWeights()
         for grip in GRIP_WEIGHTS:
             if grip > weights.grip:
-                out.append(Candidate(f"grip weight {grip:g}", dataclasses.replace(resolved, weights=dataclasses.replace(weights, grip=grip))))
+                out.append(Candidate(f"grip weight {grip:g}", replace(resolved, weights=replace(weights, grip=grip))))
     elif resolved.model in ctx.synergies:
-        out.append(Candidate("OPTIMISED instead", dataclasses.replace(
+        # a JOINT_LINEAR request keeps its size offset for the model to decode at; a model the
+        # size label does not condition was resolved at offset 0
+        out.append(Candidate("OPTIMISED instead", replace(
             resolved, planner=PlannerKind.OPTIMISED, weights=OptimiserWeights(), solver="osqp",
-            decode_condition=resolved.decode_condition if ctx.synergies[resolved.model].conditional else resolved.condition,
         )))
-    if len(resolved.times_s) > 1:
-        step_s = float(resolved.times_s[1] - resolved.times_s[0])
-        slower = min(step_s * SLOWER_FACTOR, step_s_range[1])
-        if slower > step_s:
-            out.append(Candidate(f"step_s {slower:g} s", dataclasses.replace(resolved, times_s=resolved.times_s * (slower / step_s))))
+    slower = min(resolved.step_s * SLOWER_FACTOR, STEP_S_RANGE[1])
+    if resolved.steps > 0 and slower > resolved.step_s:
+        out.append(Candidate(f"step_s {slower:g} s", replace(resolved, step_s=slower)))
     return out
 
 
@@ -129,7 +106,7 @@ def nothing_held(tried: list) -> bool:
     return all(plan.validation.held_runs == 0 for _, plan, _ in tried)
 
 
-def settle_decides(first: RegraspPlan, resolved) -> bool:
+def settle_decides(first: RegraspPlan, resolved: ResolvedRequest) -> bool:
     """Whether the settle, before the plan starts, already rules out every candidate.
 
     A run's settle depends on the grasp held now, the object as simulated (sized to what the
@@ -147,19 +124,18 @@ def settle_decides(first: RegraspPlan, resolved) -> bool:
 
 def repair(
     first: RegraspPlan,
-    resolved,
+    resolved: ResolvedRequest,
     ctx: HandContext,
     stop: StopSignal,
-    plan_resolved: Callable[[object], RegraspPlan],
-    step_s_range: tuple[float, float],
+    plan_resolved: Callable[[ResolvedRequest], RegraspPlan],
 ) -> RegraspPlan:
     """``first``: the plan as requested, validated and not held by every run. ``plan_resolved``
     plans and validates a resolved request (plan.py). Returns the chosen plan with
     ``repair_attempts`` listing every attempt, the chosen one marked."""
-    tried: list[tuple[str, RegraspPlan, object]] = [("as requested", first, resolved)]
+    tried: list[tuple[str, RegraspPlan, ResolvedRequest]] = [("as requested", first, resolved)]
     first_s = max(first.plan_ms / 1e3, 1e-3)
     hopeless = settle_decides(first, resolved)
-    queue = [] if hopeless else candidates(resolved, ctx, step_s_range)
+    queue = [] if hopeless else candidates(resolved, ctx)
     last_leading = max((i for i, c in enumerate(queue) if c.leading), default=-1)
     for i, (change, candidate, _) in enumerate(queue):
         left_s = stop.time_left_s()
@@ -175,4 +151,4 @@ def repair(
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
     chosen = tried[best][1]
-    return dataclasses.replace(chosen, repair_attempts=attempts)
+    return replace(chosen, repair_attempts=attempts)

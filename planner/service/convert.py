@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from planner.optimise import OptimiserWeights, SolverReport
 from planner.planning.context import HandContext
-from planner.planning.resolve import MAX_IPOPT_STEPS, MAX_STEPS
+from planner.planning.spec import MAX_IPOPT_STEPS, MAX_STEPS
 from planner.service.enums import PLANNER_FROM_PB, PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.errors import InvalidRequest
@@ -18,12 +17,15 @@ from planner.types import (
     JointsGrasp,
     LibraryGrasp,
     ObjectSpec,
+    OptimiserWeights,
     PlannerKind,
     RegraspPlan,
     RegraspRequest,
+    RunReport,
+    SolverReport,
     ValidateRequest,
+    ValidationReport,
 )
-from planner.validate.report import RunReport, ValidationReport
 
 SHAPE_TO_PB = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
 SHAPE_FROM_PB = {v: k for k, v in SHAPE_TO_PB.items()}

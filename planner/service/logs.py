@@ -10,6 +10,8 @@ import sys
 import threading
 import time
 
+from planner.errors import MAX_QUOTED_CHARS, clipped
+
 # A line is bounded: client strings in it are already cut (planner.errors.quoted); a message or
 # a traceback longer than these is cut too, keeping a traceback's end (where the error is).
 MAX_MESSAGE_CHARS = 4000
@@ -72,3 +74,29 @@ def configure_logging(as_json: bool) -> None:
 
     sys.excepthook = log_uncaught
     threading.excepthook = log_thread_uncaught
+
+
+def log_value(value: object) -> str:
+    """A value for a key=value line: as is when it is a plain token, else clipped and quoted as
+    logfmt does (a JSON string: control characters and non-ASCII escaped), so spaces, "=" or a
+    newline in a client's string cannot forge a field or a line."""
+    text = str(value)
+    if text and len(text) <= MAX_QUOTED_CHARS and all(c.isascii() and c.isprintable() and not c.isspace() and c not in "='\"\\" for c in text):
+        return text
+    return json.dumps(clipped(text))
+
+
+class RequestLog:
+    """One structured line per request: key=value by default (client strings quoted and cut,
+    log_value), with --log-json the fields of one JSON object (JsonFormatter), on the servicer's logger."""
+
+    def __init__(self, as_json: bool) -> None:
+        self.as_json = as_json
+        self._logger = logging.getLogger("regrasp.service")
+
+    def emit(self, **fields: object) -> None:
+        if self.as_json:
+            # JSON escapes control characters itself; a long client string is only cut
+            self._logger.info("request", extra={"fields": {k: clipped(v) if isinstance(v, str) else v for k, v in fields.items()}})
+        else:
+            self._logger.info(" ".join(f"{k}={log_value(v)}" for k, v in fields.items()))

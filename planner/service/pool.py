@@ -47,6 +47,16 @@ MAIN_WORKER_NICENESS = 10
 JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
 
 
+def run_job(
+    request: RegraspRequest | ValidateRequest, hands: ServedHands, flags, slot: int, deadline_monotonic_s: float | None, sim_threads: int
+):
+    """plan_regrasp or validate_trajectory (by the request's type) on the request's hand, stopped
+    by the deadline or by ``flags[slot]`` (the front's cancel): the one way a job runs, in a
+    worker process or, with no workers, in the front's."""
+    stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
+    return JOBS[type(request)](request, hands.get(request.hand), stop, sim_threads)
+
+
 @dataclass(frozen=True)
 class PoolConfig:
     hands: tuple[str, ...]  # every worker loads each of these hands; a request picks its own
@@ -156,9 +166,7 @@ def _worker_main(config: PoolConfig, flags, fast_lane: bool, conn) -> None:
 def _run_in_worker(
     request: RegraspRequest | ValidateRequest, deadline_monotonic_s: float | None, slot: int, sim_threads: int
 ):
-    flags = _worker_flags
-    stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
-    return JOBS[type(request)](request, _worker_hands.get(request.hand), stop, sim_threads)
+    return run_job(request, _worker_hands, _worker_flags, slot, deadline_monotonic_s, sim_threads)
 
 
 CHEAP_MAX_STEPS = 100
@@ -510,10 +518,8 @@ class PlanningPool:
         sim_threads = self.config.sim_threads if alone else 1
         future: Future = Future()
         if self.config.workers == 0:
-            flags, slot = self._flags, admission.slot
-            stop = StopSignal(deadline_monotonic_s, lambda: flags[slot] != 0)
             try:
-                future.set_result(JOBS[type(request)](request, self._local_hands.get(request.hand), stop, sim_threads))
+                future.set_result(run_job(request, self._local_hands, self._flags, admission.slot, deadline_monotonic_s, sim_threads))
             except BaseException as error:  # handed to the caller through the future, as a worker's is
                 future.set_exception(error)
             return future

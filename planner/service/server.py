@@ -16,7 +16,8 @@ from planner.planning import ServedHands
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 from planner.service.pool import PlanningPool
-from planner.service.servicer import RegraspPlannerServicer, RequestLog
+from planner.service.logs import RequestLog
+from planner.service.servicer import RegraspPlannerServicer
 
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["RegraspPlanner"].full_name
 HEALTH_NAME = health_pb2.DESCRIPTOR.services_by_name["Health"].full_name

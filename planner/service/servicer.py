@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from concurrent.futures import TimeoutError as FutureTimeout
 
 import grpc
 
-from planner.errors import MAX_QUOTED_CHARS, DeadlineExceeded, InvalidRequest, PlanningError, clipped
+from planner.errors import DeadlineExceeded, InvalidRequest, PlanningError
 from planner.planning import ServedHands
 from planner.service import convert
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.service.logs import RequestLog
 from planner.service.pool import PlanningPool, is_cheap
 from planner.service.status import status_for
 from planner.types import PlannerKind
@@ -36,31 +36,6 @@ MAX_DETAILS_CHARS = 1000
 def _details(error: Exception) -> str:
     text = str(error)
     return text if len(text) <= MAX_DETAILS_CHARS else text[:MAX_DETAILS_CHARS] + "..."
-
-
-def log_value(value: object) -> str:
-    """A value for a key=value line: as is when it is a plain token, else clipped and quoted as
-    logfmt does (a JSON string: control characters and non-ASCII escaped), so spaces, "=" or a
-    newline in a client's string cannot forge a field or a line."""
-    text = str(value)
-    if text and len(text) <= MAX_QUOTED_CHARS and all(c.isascii() and c.isprintable() and not c.isspace() and c not in "='\"\\" for c in text):
-        return text
-    return json.dumps(clipped(text))
-
-
-class RequestLog:
-    """One structured line per request: key=value by default (client strings quoted and cut,
-    log_value), with --log-json the fields of one JSON object (planner.service.logs)."""
-
-    def __init__(self, as_json: bool) -> None:
-        self.as_json = as_json
-
-    def emit(self, **fields: object) -> None:
-        if self.as_json:
-            # JSON escapes control characters itself; a long client string is only cut
-            log.info("request", extra={"fields": {k: clipped(v) if isinstance(v, str) else v for k, v in fields.items()}})
-        else:
-            log.info(" ".join(f"{k}={log_value(v)}" for k, v in fields.items()))
 
 
 def _planner_name(value: int) -> str:

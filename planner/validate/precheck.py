@@ -8,8 +8,7 @@ import pinocchio as pin
 from planner.hands import Hand
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT
 from planner.kinematics.placement import object_shape, shape_key
-from planner.types import ObjectConfig
-from planner.validate.report import PrecheckReport
+from planner.types import ObjectConfig, PrecheckReport
 
 
 def precheck(hand: Hand, obj: ObjectConfig, positions_deg: np.ndarray, object_pose: np.ndarray, penetration_mm: float) -> PrecheckReport:

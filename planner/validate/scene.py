@@ -15,8 +15,7 @@ import numpy as np
 from planner.errors import InvalidRequest
 from planner.hands import FingerRoles
 from planner.kinematics import Coupling
-from planner.types import ObjectConfig
-from planner.validate.settings import Material
+from planner.types import Material, ObjectConfig
 
 OBJECT_BODY = "object"
 FREEZE_WELD = "freeze"

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
-from pathlib import Path
 
 # Directions (palm frame) along which the grip margin force is ramped. The palm frame is the
 # world frame of the scene and gravity pulls along +z there (palm down), so +z is "pulled out
@@ -171,26 +169,3 @@ class ValidationSettings:
 
     def displacement_limit_mm(self, opposition_width_mm: float) -> float:
         return max(self.displacement_bound_mm, self.displacement_bound_width_fraction * opposition_width_mm)
-
-
-@dataclass(frozen=True)
-class Material:
-    density_kg_m3: float
-    friction: float
-    torsional_friction_m: float
-    rolling_friction_m: float
-
-
-def load_materials(path: Path) -> dict[str, Material]:
-    """Materials by name from a hand folder's materials.toml."""
-    with open(path, "rb") as f:
-        table = tomllib.load(f)
-    return {
-        name: Material(
-            float(v["density_kg_m3"]),
-            float(v["friction"]),
-            float(v["torsional_friction_m"]),
-            float(v["rolling_friction_m"]),
-        )
-        for name, v in table.items()
-    }

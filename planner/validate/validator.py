@@ -21,13 +21,10 @@ from dataclasses import dataclass
 import mujoco
 import mujoco.rollout
 import numpy as np
-import numpy.typing as npt
 
 from planner.cache import LruCache
-from planner.errors import InvalidRequest
 from planner.hands import Hand
-from planner.kinematics import Coupling
-from planner.types import ObjectConfig
+from planner.types import ObjectConfig, RunReport, ValidationReport, ValidationSpec, WaypointContact
 from planner.validate.contacts import object_contacts
 from planner.kinematics.grasp_placement import opposition_width_mm, place_object
 from planner.validate.gripped import GrippedObject, object_as_gripped
@@ -41,7 +38,6 @@ from planner.validate.protocol import (
     margin_control,
     schedule,
 )
-from planner.validate.report import RunReport, ValidationReport, WaypointContact
 
 _mujoco_log = logging.getLogger("regrasp.mujoco")
 
@@ -56,7 +52,7 @@ def _log_mujoco_warning(message: str) -> None:
 
 mujoco.set_mju_user_warning(_log_mujoco_warning)
 from planner.validate.scene import SceneModel, build_scene, damped_model, joint_ctrl_rad, material_of, perturbed_model
-from planner.validate.settings import GRAVITY_M_S2, RULES, ValidationSettings, load_materials
+from planner.validate.settings import GRAVITY_M_S2, RULES, ValidationSettings
 
 DEFAULT_WORKERS = 2  # this machine's cores; see README.md "Simulation" for the measurement
 
@@ -162,8 +158,6 @@ class Validator:
         self.hand = hand
         self.settings = settings
         self.workers = workers
-        self._coupling = Coupling.from_toml(hand.hand_toml)
-        self._materials = load_materials(hand.folder / "materials.toml")
         self._scene_xml = str(hand.folder / "scene.xml")
         self._scenes: dict[tuple, SceneModel] = {}  # the data set's objects, kept
         self._custom_scenes: LruCache[SceneModel] = LruCache(MAX_CUSTOM_SCENES)  # clients' objects
@@ -182,93 +176,44 @@ class Validator:
         return len(self._custom_scenes)
 
     def _build(self, obj: ObjectConfig) -> SceneModel:
-        built = build_scene(self._scene_xml, obj, material_of(obj, self._materials), self._coupling, self.hand.fingers)
+        built = build_scene(self._scene_xml, obj, material_of(obj, self.hand.materials), self.hand.coupling, self.hand.fingers)
         built.model.opt.timestep = self.settings.timestep_s
         return built
 
     def validate(
-        self,
-        obj: ObjectConfig,
-        positions_deg: npt.ArrayLike,
-        runs: int = 3,
-        seed: int = 0,
-        grasp_type: str | None = None,
-        stop: Callable[[str], None] | None = None,
-        threads: int | None = None,
-        times_s: npt.ArrayLike | None = None,
-        current_deg: npt.ArrayLike | None = None,
-        last_grips: bool = False,
+        self, spec: ValidationSpec, stop: Callable[[str], None] | None = None, threads: int | None = None
     ) -> ValidationReport:
-        """Simulate ``runs`` perturbed executions of the waypoints (n_waypoints, n_motors), degrees.
+        """Simulate ``spec.runs`` perturbed executions of the waypoints: the hand closes onto the
+        object in ``spec.current_deg`` and settles, then each waypoint is commanded at its time.
 
-        current_deg: the posture the hand holds the object in before the plan starts (None: the
-        first waypoint); the hand closes onto the object there and settles, then executes.
-        times_s: each waypoint's time from the start of execution (None: k * settings.step_s);
-        finite, times_s[0] >= 0, strictly increasing.
-        last_grips: the last waypoint is a grasp of the object (a regrasp's target), so the object
-        is sized to reach it too (planner/validate/gripped.py); False: the grasp held now alone
-        sizes it, as for any trajectory (an opening hand must not carry a wider object with it).
-        grasp_type is accepted for the caller's records; the placement rule is geometric
-        (planner/kinematics/grasp_placement.py) and does not need it. ``stop(where)`` is called between
-        the phases and rollout chunks, and raises to abandon the run.
-        ``threads``: rollout threads for this call (None: the validator's ``workers``).
+        ``spec`` is checked and defaulted where it was made (planner/planning/spec.py); nothing
+        here checks it again. ``stop(where)`` is called between the phases and rollout chunks,
+        and raises to abandon the run. ``threads``: rollout threads for this call (None: the
+        validator's ``workers``).
         """
         stop = stop or (lambda where: None)
         threads = threads or self.workers
         started = time.perf_counter()
-        settings = self.settings
-        if not 1 <= runs <= settings.max_runs:
-            raise InvalidRequest("runs", f"{runs} is outside [1, {settings.max_runs}]")
-        positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
-        if positions.shape[1] != self.hand.n_motors or positions.shape[0] < 1:
-            raise InvalidRequest("waypoints", f"need (n >= 1, {self.hand.n_motors}) motor angles, got {positions.shape}")
-        if not obj.geometry_mm:
-            raise InvalidRequest("object", f"object {obj.name!r} has no geometry_mm to simulate")
-        current = self._current(positions, current_deg)
-        times = self._times(positions.shape[0], times_s)
         stop("validation set-up")
-        sim = self.simulate(obj, positions, range(runs), seed, stop, threads, times, current, until_all_failed=True, last_grips=last_grips)
-        reports = [self._analyse_run(sim, r) for r in range(runs)]
+        sim = self.simulate(spec, range(spec.runs), stop, threads, until_all_failed=True)
+        reports = [self._analyse_run(sim, r) for r in range(spec.runs)]
         reports = self._with_margins(sim, reports, threads)
         stop("grip margin")
-        executed = np.vstack([current, positions])  # the pre-check covers the start transition too
-        check = precheck(self.hand, sim.gripped.obj, executed, sim.nominal_pose, settings.precheck_penetration_mm)
+        executed = np.vstack([spec.current_deg, spec.positions_deg])  # the pre-check covers the start transition too
+        check = precheck(self.hand, sim.gripped.obj, executed, sim.nominal_pose, self.settings.precheck_penetration_mm)
         return _summarise(reports, check, (time.perf_counter() - started) * 1e3, sim.gripped.width_mm)
-
-    def _current(self, positions: np.ndarray, current_deg: npt.ArrayLike | None) -> np.ndarray:
-        if current_deg is None:
-            return positions[0].copy()
-        current = np.asarray(current_deg, dtype=np.float64)
-        if current.shape != (self.hand.n_motors,) or not np.all(np.isfinite(current)):
-            raise InvalidRequest("current", f"need {self.hand.n_motors} finite motor angles, got shape {current.shape}")
-        return current
-
-    def _times(self, n_waypoints: int, times_s: npt.ArrayLike | None) -> np.ndarray:
-        if times_s is None:
-            return np.arange(n_waypoints, dtype=np.float64) * self.settings.step_s
-        times = np.asarray(times_s, dtype=np.float64)
-        if times.shape != (n_waypoints,) or not np.all(np.isfinite(times)):
-            raise InvalidRequest("times_s", f"need {n_waypoints} finite times, got shape {times.shape}")
-        if times[0] < 0 or np.any(np.diff(times) <= 0):
-            raise InvalidRequest("times_s", "must start at >= 0 s and increase strictly")
-        return times
 
     # --- simulation ---------------------------------------------------------------------------
 
     def simulate(
         self,
-        obj: ObjectConfig,
-        positions_deg: np.ndarray,
+        spec: ValidationSpec,
         runs: "range | list[int]",
-        seed: int,
         stop: Callable[[str], None] | None = None,
         threads: int | None = None,
-        times_s: np.ndarray | None = None,
-        current_deg: np.ndarray | None = None,
         until_all_failed: bool = False,
-        last_grips: bool = False,
     ) -> "Simulation":
-        """Roll out the protocol for the given run indices; also used by the renderer.
+        """Roll out the protocol for the given run indices (of ``spec``'s seed); also used by the renderer.
 
         The execution runs in chunks of ROLLOUT_CHUNK_STEPS so that ``stop`` (a deadline or a
         cancellation) is honoured within one chunk's wall time, even on long trajectories.
@@ -278,15 +223,13 @@ class Validator:
         """
         stop = stop or (lambda where: None)
         settings = self.settings
-        positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
-        current = self._current(positions, current_deg)
-        times = self._times(positions.shape[0], times_s)
-        gripped = self.gripped(obj, current, positions[-1] if last_grips else None)
+        positions, current = spec.positions_deg, spec.current_deg
+        gripped = self.gripped(spec.object, current, positions[-1] if spec.last_grips else None)
         simulated = gripped.obj
         scene = self.scene(simulated)
         lay = layout(scene.model)
         open_deg = self.hand.preshape_deg(current)
-        open_qpos = joint_ctrl_rad(scene, self._coupling, open_deg)
+        open_qpos = joint_ctrl_rad(scene, self.hand.coupling, open_deg)
         # The placement the optimiser and the pre-check use too (planner/kinematics/grasp_placement.py).
         thumb = self.hand.fingers.thumb
         nominal_pose = place_object(self.hand.kinematics, thumb, simulated, current, open_deg).position_quat_wxyz
@@ -295,9 +238,9 @@ class Validator:
             last = positions[-1]
             last_pose = place_object(self.hand.kinematics, thumb, simulated, last, self.hand.preshape_deg(last))
             travel_m = last_pose.pose.translation - nominal_pose[:3]
-        plan = schedule(scene, self._coupling, current, positions, times, open_deg, settings, lay)
+        plan = schedule(scene, self.hand.coupling, current, positions, spec.times_s, open_deg, settings, lay)
         nu = scene.model.nu
-        perturbations = [perturbation(nominal_pose, settings, seed, r, nu) for r in runs]
+        perturbations = [perturbation(nominal_pose, settings, spec.seed, r, nu) for r in runs]
         models = [
             perturbed_model(scene, p.mass_factor * gripped.mass_factor, p.friction_factor, p.pose, p.gain_factors)
             for p in perturbations

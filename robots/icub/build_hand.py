@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, fmt, fmt_vec, quat_wxyz, sub
+from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, add_option, fmt, fmt_vec, quat_wxyz, sub
 
 
 @dataclass(frozen=True)
@@ -153,16 +153,8 @@ GEOMETRY = Geometry(
     site_radius_m=0.002,
 )
 
-DYNAMICS = Dynamics(
-    kp_nm_per_rad=1.0,
-    damping_nms_per_rad=0.02,
-    armature_kgm2=1e-4,
-    force_limit_nm=0.25,
-    timestep_s=0.002,
-    condim=4,
-    solref=(0.005, 1.0),
-    solimp=(0.95, 0.99, 0.001),
-)
+# The solver and contact settings are mjcf_writer's shared ones (README.md, "Sources of the numbers").
+DYNAMICS = Dynamics(kp_nm_per_rad=1.0, damping_nms_per_rad=0.02, force_limit_nm=0.25)
 
 def rot_x(angle_rad: float) -> np.ndarray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
@@ -277,14 +269,7 @@ def build_mjcf(
     # Radians everywhere (MJCF's default is degrees); orientations only as quat, never
     # eulerseq, which Pinocchio's MJCF parser misreads (simulation_notes.md).
     sub(root, "compiler", angle="radian", autolimits="true")
-    sub(
-        root,
-        "option",
-        timestep=fmt(dynamics.timestep_s),
-        integrator="implicitfast",
-        cone="elliptic",
-        impratio="30",  # the soft friction's creep: README.md, "Sources of the numbers"
-    )
+    add_option(root, dynamics)
     add_defaults(root, hand_defaults(fingers, joint_ranges_deg(hand_toml), geometry), dynamics)
 
     worldbody = sub(root, "worldbody")

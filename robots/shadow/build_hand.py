@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, axis_angle_matrix, fmt, fmt_vec, quat_to_matrix, quat_wxyz, sub
+from planner.mjcf_writer import Dynamics, HandDefaults, add_defaults, add_option, axis_angle_matrix, fmt, fmt_vec, quat_to_matrix, quat_wxyz, sub
 
 PACKAGE = "gymnasium_robotics"
 DISTRIBUTION = "gymnasium-robotics"
@@ -51,16 +51,7 @@ PREFIX = "robot0:"
 # is 0.030 (J1) to 0.050 (THJ4) N m s/rad with the link inertias of MuJoCo's mass matrix at the
 # open hand (J3 1.5e-4 kg m^2: 0.044). Armature and every solver and contact setting are the
 # iCub's (simulation_notes.md, the prototype's measurements). README.md, "Dynamics".
-DYNAMICS = Dynamics(
-    kp_nm_per_rad=2.0,
-    damping_nms_per_rad=0.04,
-    armature_kgm2=1e-4,
-    force_limit_nm=0.5,
-    timestep_s=0.002,
-    condim=4,
-    solref=(0.005, 1.0),
-    solimp=(0.95, 0.99, 0.001),
-)
+DYNAMICS = Dynamics(kp_nm_per_rad=2.0, damping_nms_per_rad=0.04, force_limit_nm=0.5)
 
 SITE_RADIUS_M = 0.002
 
@@ -282,7 +273,7 @@ def build_mjcf(source: Source, dynamics: Dynamics) -> str:
     # Radians everywhere (MJCF's default is degrees); orientations only as quat, never euler
     # or eulerseq, which Pinocchio's MJCF parser can misread (simulation_notes.md).
     sub(root, "compiler", angle="radian", autolimits="true")
-    sub(root, "option", timestep=fmt(dynamics.timestep_s), integrator="implicitfast", cone="elliptic", impratio="30")  # as the iCub's (README.md, Dynamics)
+    add_option(root, dynamics)  # as the iCub's (README.md, Dynamics)
     joints = source.joints()
     add_defaults(root, hand_defaults(joints), dynamics)
 

@@ -1,23 +1,26 @@
-"""Check a request field by field and turn it into concrete postures and conditions.
+"""The checked request: every field of a client's request checked and defaulted here, once, and
+the API's limits (the .proto and README state the same numbers).
 
-Every rejection names the field as the proto spells it, so a gRPC client can find it.
+``resolve`` turns a RegraspRequest into a ResolvedRequest, ``resolve_validation`` a
+ValidateRequest into a ResolvedValidation. Both keep the user's scalars (``size_offset``,
+``step_s``, ``runs``) as fields and derive the rest from them (``decode_condition``,
+``times_s``, the validator's ValidationSpec) as properties, so a repair's candidate is
+``dataclasses.replace(spec, ...)`` of one field, and nothing downstream checks a value again or
+recovers one by arithmetic from another. Every rejection names the field as the proto spells it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
-from pathlib import Path
+from functools import cached_property
 
 import numpy as np
 
 from planner.errors import InvalidRequest, quoted
-from planner.optimise import OptimiserWeights
-from planner.optimise.config import METHODS
 from planner.planning.context import HandContext
-from planner.planning.repair import MAX_ATTEMPTS
 from planner.types import (
+    SOLVERS,
     Condition,
     ConfigurationRef,
     CustomObject,
@@ -25,64 +28,109 @@ from planner.types import (
     JointsGrasp,
     LibraryGrasp,
     ObjectConfig,
+    OptimiserWeights,
     PlannerKind,
     RegraspRequest,
     ValidateRequest,
+    ValidationSpec,
     frozen_array,
+    uniform_times_s,
 )
-from planner.validate.settings import load_materials  # plain TOML reading: no MuJoCo
 
 MAX_STEPS = 1000
 DEFAULT_STEPS = 10
 DEFAULT_RUNS = 3  # paper 000 ran each trajectory 3 times
-# Waypoint timing accepted from a client; the .proto and README state the same numbers, so a
-# change here is a change of the API. 0.05 s is 25 simulator steps at the 2 ms timestep.
+DEFAULT_MODEL = "cvae"
+# Waypoint timing accepted from a client. 0.05 s is 25 simulator steps at the 2 ms timestep.
 STEP_S_RANGE = (0.05, 5.0)
 MIN_TIME_GAP_S = 0.01  # between consecutive given times: five simulator steps
 MAX_TIME_S = 600.0  # the last given time
-# IPOPT, the reference solver, on the symbolic NLP (planner/optimise/symbolic.py): its memory is
+# IPOPT, the reference solver, on the symbolic NLP (planner/optimise/symbolic/): its memory is
 # bounded (peak RSS 148 MB at 10 steps, 168 MB at 300, 219 MB at 1000), but one of its
 # iterations takes about 0.3 s at 300 steps and 1.4 s at 1000, and a deadline is honoured only
 # between iterations. Past this it is refused.
 MAX_IPOPT_STEPS = 300
+# The most validations one repaired request may run, the one as requested included: the
+# simulation cost limit counts them all. planner/planning/repair.py keeps to it (a test checks).
+MAX_REPAIR_ATTEMPTS = 8
 
 
 @dataclass(frozen=True)
 class ResolvedRequest:
+    """A PlanRegrasp request, checked: the user's values, defaulted, and what follows from them."""
+
     planner: PlannerKind
     model: str
     steps: int
     object: ObjectConfig
-    condition: Condition
-    decode_condition: Condition
+    condition: Condition  # the object's own (encoding)
     initial_deg: np.ndarray
     target_deg: np.ndarray
     validate: bool
     runs: int
     seed: int
-    weights: object | None  # OptimiserWeights, checked; None unless OPTIMISED
-    solver: str
-    times_s: np.ndarray  # when each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)
+    weights: OptimiserWeights | None  # None unless OPTIMISED
+    solver: str  # one of SOLVERS (OPTIMISED)
+    step_s: float  # s between consecutive waypoints
+    size_offset: float  # added to the size label when decoding (0 for a model that is not conditional)
     anchored: bool  # the plan's ends are the requested postures (not the decoded ones)
     repair: bool  # a validated plan that drops the object is replanned (planner/planning/repair.py)
     initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
     target_type: str | None
+
+    @property
+    def decode_offset(self) -> float:
+        """The size offset the plan is decoded at: the request's, or 0 for JOINT_LINEAR, which decodes nothing."""
+        return 0.0 if self.planner == PlannerKind.JOINT_LINEAR else self.size_offset
+
+    @property
+    def decode_condition(self) -> Condition:
+        return self.condition.shifted(self.decode_offset)
+
+    @cached_property
+    def times_s(self) -> np.ndarray:
+        """When each waypoint is commanded, s from the start: k * step_s, shape (steps + 1,)."""
+        return uniform_times_s(self.steps + 1, self.step_s)
+
+    def validation(self, positions_deg: np.ndarray) -> ValidationSpec:
+        """What the validator simulates for the plan ``positions_deg``: from the grasp the hand
+        holds (the requested initial posture, not the first waypoint: the move onto the plan is
+        part of the verdict), the last waypoint gripping the object (a regrasp ends in a grasp)."""
+        return ValidationSpec(
+            self.object, frozen_array(positions_deg), self.times_s, self.initial_deg, self.runs, self.seed, last_grips=True
+        )
+
+
+@dataclass(frozen=True)
+class ResolvedValidation:
+    """A ValidateTrajectory request, checked."""
+
+    object: ObjectConfig
+    positions_deg: np.ndarray  # (n_waypoints, n_motors)
+    runs: int
+    seed: int
+    step_s: float  # s between waypoints where the client gave no times
+    given_times_s: np.ndarray | None  # the client's waypoint times, (n_waypoints,); None: k * step_s
+    current_deg: np.ndarray | None  # the posture held before waypoint 0, (n_motors,); None = waypoint 0
+    last_waypoint_grips: bool = False  # the last waypoint is a grasp of the object (sizes it too)
+
+    @cached_property
+    def simulation(self) -> ValidationSpec:
+        """What the validator simulates: the client's times, or k * step_s; from ``current_deg``, or waypoint 0."""
+        return ValidationSpec.of(
+            self.object, self.positions_deg, self.runs, self.seed, self.step_s, self.current_deg, self.given_times_s,
+            self.last_waypoint_grips,
+        )
 
 
 def _finite(value: float) -> bool:
     return math.isfinite(value)
 
 
-@lru_cache(maxsize=8)
-def _material_names(path: Path) -> tuple[str, ...]:
-    """The materials a hand folder's materials.toml defines (read once per file)."""
-    return tuple(load_materials(path)) if path.is_file() else ()
-
-
 def check_material(material: str, field: str, ctx: HandContext) -> None:
     """A custom object's material among the hand's (robots/<hand>/materials.toml); "" means the
     validator's default. Checked here, where the field's proto name is known."""
-    names = _material_names(ctx.hand.folder / "materials.toml")
+    names = tuple(ctx.hand.materials)
     if material and names and material not in names:
         raise InvalidRequest(field, f"unknown material {quoted(material)}; valid: {', '.join(names)}")
 
@@ -186,11 +234,6 @@ def check_step_s(step_s: float | None, ctx: HandContext) -> float:
     return float(step_s)
 
 
-def uniform_times_s(n_waypoints: int, step_s: float) -> np.ndarray:
-    """k * step_s for k = 0 .. n_waypoints - 1: waypoint 0 at the start. Shape (n_waypoints,)."""
-    return frozen_array(np.arange(n_waypoints) * step_s)
-
-
 def check_times_s(times_s: tuple[float, ...], n_waypoints: int) -> np.ndarray:
     """A client's waypoint times: one per waypoint, finite, from >= 0, increasing by >= MIN_TIME_GAP_S, up to MAX_TIME_S."""
     if len(times_s) != n_waypoints:
@@ -230,14 +273,46 @@ def resolve_grasp(spec: GraspSpec | None, field: str, obj: ObjectConfig, ctx: Ha
     raise InvalidRequest(field, f"unsupported grasp spec {type(spec).__name__}")
 
 
-def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
+def check_size_offset(request: RegraspRequest, model: str, obj: ObjectConfig, ctx: HandContext) -> float:
+    """The offset the request decodes at: its own, the hand's default when unset, 0 for a model
+    the size label does not condition; the offset label within the hand's range."""
     hand = ctx.hand
-    if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; planning here is for the {hand.name!r} hand")
+    if request.planner != PlannerKind.JOINT_LINEAR and not ctx.synergies[model].conditional:
+        # The size label conditions nothing in PCA, AE, VAE or a GPLVM: an offset would be a no-op.
+        if request.size_offset is not None and request.size_offset != 0.0:
+            raise InvalidRequest("size_offset", f"model {model!r} is not conditional; leave size_offset unset or 0")
+        return 0.0
+    size_offset = hand.default_size_offset if request.size_offset is None else request.size_offset
+    if not _finite(size_offset):
+        raise InvalidRequest("size_offset", "must be finite")
+    # JOINT_LINEAR decodes nothing, but a repair may decode it (OPTIMISED instead): checked alike.
+    label = obj.size_label + size_offset
+    lo, hi = hand.size_label_range
+    if not lo <= label <= hi:
+        raise InvalidRequest("size_offset", f"size label {obj.size_label} + offset {size_offset} = {label} is outside [{lo}, {hi}]")
+    return size_offset
+
+
+def check_optimiser(request: RegraspRequest, steps: int) -> OptimiserWeights | None:
+    """OPTIMISED's weights (the documented defaults when unset) and solver; None for the other planners."""
+    if request.planner != PlannerKind.OPTIMISED:
+        return None
+    weights = (request.weights or OptimiserWeights()).validated("weights")
+    if request.solver not in SOLVERS:
+        raise InvalidRequest("solver", f"unknown solver {quoted(request.solver)}; valid: {', '.join(SOLVERS)}")
+    if request.solver == "ipopt" and steps > MAX_IPOPT_STEPS:
+        raise InvalidRequest(
+            "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (one iteration takes seconds beyond); use OSQP"
+        )
+    return weights
+
+
+def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
+    """``request`` checked on the hand of ``ctx`` (the service picks the context by request.hand)."""
     if request.steps < 0 or request.steps > MAX_STEPS:
         raise InvalidRequest("steps", f"{request.steps} is outside [0, {MAX_STEPS}] (0 means {DEFAULT_STEPS})")
     steps = request.steps or DEFAULT_STEPS
-    model = request.model or "cvae"
+    model = request.model or DEFAULT_MODEL
     if model not in ctx.synergies:
         raise InvalidRequest("model", f"unknown model {quoted(model)}; valid: {', '.join(ctx.synergies)}")
     obj = resolve_object(request.object, ctx)
@@ -245,48 +320,19 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         check_simulatable(request.object, obj, ctx)
     initial = resolve_grasp(request.initial, "initial", obj, ctx)
     target = resolve_grasp(request.target, "target", obj, ctx)
-
-    condition = Condition(obj.size_label, obj.shape)
     if request.decoded_ends and request.planner == PlannerKind.JOINT_LINEAR:
         raise InvalidRequest("decoded_ends", "JOINT_LINEAR decodes nothing: its ends are the requested postures")
-    if request.planner != PlannerKind.JOINT_LINEAR and not ctx.synergies[model].conditional:
-        # The size label conditions nothing in PCA, AE, VAE or a GPLVM: an offset would be a no-op.
-        if request.size_offset is not None and request.size_offset != 0.0:
-            raise InvalidRequest("size_offset", f"model {model!r} is not conditional; leave size_offset unset or 0")
-        size_offset = 0.0
-    else:
-        size_offset = hand.default_size_offset if request.size_offset is None else request.size_offset
-    if not _finite(size_offset):
-        raise InvalidRequest("size_offset", "must be finite")
-    decode_condition = condition.shifted(size_offset)
-    lo, hi = hand.size_label_range
-    if not lo <= decode_condition.size_label <= hi:
-        raise InvalidRequest(
-            "size_offset",
-            f"size label {obj.size_label} + offset {size_offset} = {decode_condition.size_label} is outside [{lo}, {hi}]",
-        )
-    weights = None
-    if request.planner == PlannerKind.OPTIMISED:
-        weights = (request.weights or OptimiserWeights()).validated("weights")
-        if request.solver not in METHODS:
-            raise InvalidRequest("solver", f"unknown solver {quoted(request.solver)}; valid: {', '.join(METHODS)}")
-        if request.solver == "ipopt" and steps > MAX_IPOPT_STEPS:
-            raise InvalidRequest(
-                "steps", f"{steps} steps: the IPOPT reference takes at most {MAX_IPOPT_STEPS} (one iteration takes seconds beyond); use OSQP"
-            )
+    size_offset = check_size_offset(request, model, obj, ctx)
+    weights = check_optimiser(request, steps)
     runs = check_runs(request.runs, ctx)
     if request.repair and not request.validate:
         raise InvalidRequest("repair", "repairs what validation finds: set validate too")
-    times_s = uniform_times_s(steps + 1, check_step_s(request.step_s, ctx))
-    if request.validate:
-        check_simulation_cost(runs, times_s, ctx, "runs", MAX_ATTEMPTS if request.repair else 1)
-    return ResolvedRequest(
+    resolved = ResolvedRequest(
         planner=request.planner,
         model=model,
         steps=steps,
         object=obj,
-        condition=condition,
-        decode_condition=decode_condition,
+        condition=Condition(obj.size_label, obj.shape),
         initial_deg=initial,
         target_deg=target,
         validate=request.validate,
@@ -294,29 +340,20 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         seed=request.seed,
         weights=weights,
         solver=request.solver,
-        times_s=times_s,
+        step_s=check_step_s(request.step_s, ctx),
+        size_offset=size_offset,
         anchored=not request.decoded_ends,
         repair=request.repair,
         initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
         target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
     )
-
-
-@dataclass(frozen=True)
-class ResolvedValidation:
-    object: ObjectConfig
-    positions_deg: np.ndarray  # (n_waypoints, n_motors)
-    runs: int
-    seed: int
-    times_s: np.ndarray  # when each waypoint is commanded, s from the start, shape (n_waypoints,)
-    current_deg: np.ndarray | None  # the posture held before waypoint 0, (n_motors,); None = waypoint 0
-    last_waypoint_grips: bool = False  # the last waypoint is a grasp of the object (sizes it too)
+    if request.validate:
+        check_simulation_cost(runs, resolved.times_s, ctx, "runs", MAX_REPAIR_ATTEMPTS if request.repair else 1)
+    return resolved
 
 
 def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedValidation:
-    hand = ctx.hand
-    if request.hand != hand.name:
-        raise InvalidRequest("hand", f"unknown hand {quoted(request.hand)}; planning here is for the {hand.name!r} hand")
+    """``request`` checked on the hand of ``ctx``."""
     obj = resolve_object(request.object, ctx)
     check_simulatable(request.object, obj, ctx)
     if not request.waypoints:
@@ -327,15 +364,16 @@ def resolve_validation(request: ValidateRequest, ctx: HandContext) -> ResolvedVa
         [check_posture(w, f"waypoints[{i}].positions_deg", ctx) for i, w in enumerate(request.waypoints)]
     )
     current = None if request.current_deg is None else check_posture(request.current_deg, "current.positions_deg", ctx)
-    # step_s is checked even when the waypoints carry times: a wrong value is wrong either way.
-    step_s = check_step_s(request.step_s, ctx)
-    if request.times_s is None:
-        times_s = uniform_times_s(len(positions), step_s)
-    else:
-        times_s = check_times_s(request.times_s, len(positions))
-    runs = check_runs(request.runs, ctx)
-    check_simulation_cost(runs, times_s, ctx, "runs")
-    return ResolvedValidation(
-        obj, frozen_array(positions), runs, request.seed, times_s=times_s, current_deg=current,
+    resolved = ResolvedValidation(
+        obj,
+        frozen_array(positions),
+        check_runs(request.runs, ctx),
+        request.seed,
+        # step_s is checked even when the waypoints carry times: a wrong value is wrong either way.
+        step_s=check_step_s(request.step_s, ctx),
+        given_times_s=None if request.times_s is None else check_times_s(request.times_s, len(positions)),
+        current_deg=current,
         last_waypoint_grips=request.last_waypoint_grips,
     )
+    check_simulation_cost(resolved.runs, resolved.simulation.times_s, ctx, "runs")
+    return resolved

@@ -1,0 +1,501 @@
+"""The latent-waypoint NLP as a CasADi graph: its structure, parameter layout, costs, the exact
+structured Hessian, and the cache of built NLPs."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import casadi
+import numpy as np
+
+from planner.cache import LruCache
+from planner.kinematics import (
+    FINGER_FINGER,
+    FINGER_OBJECT,
+    DistanceQuery,
+    HandKinematics,
+)
+from planner.optimise.decoder import DecoderFunctions
+from planner.optimise.problem import TERMS, PathProblem
+from planner.optimise.symbolic.callbacks import _CoalDistances
+from planner.optimise.symbolic.distances import (
+    N_DIMENSIONS,
+    NUMERICAL_SHAPES,
+    SHAPE_NONE,
+    _norm,
+    _pose_from_vector,
+    capsule_object_distance_m,
+    object_dimensions_m,
+    object_kind,
+    pose_vector,
+    segment_segment_distance_m,
+)
+from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+
+
+@dataclass(frozen=True)
+class NlpStructure:
+    """What an nlpsol is built for: everything about a request that is not a number in p."""
+
+    steps: int
+    latent_dim: int
+    condition_dim: int
+    n_motors: int
+    thumb_tip: int
+    n_tips: int
+    finger_pairs: tuple[tuple[int, int], ...]  # capsule columns (SymbolicKinematics) per finger-finger pair
+    object_capsules: tuple[int, ...]  # capsule column per finger-object pair
+    object_fingers: tuple[int, ...]  # the fingertip (finger) index owning each finger-object pair
+    kind: str  # SHAPE_*
+    fade: bool  # anchored with a plain condition: q = plain + fade (firm - plain) + offsets
+
+    @property
+    def n_interior(self) -> int:
+        return self.steps - 1
+
+
+def _pair_structure(terms: DistanceQuery) -> tuple[tuple[tuple[int, int], ...], tuple[int, ...], tuple[int, ...]]:
+    """(finger-finger capsule column pairs, finger-object capsule columns, their fingertip indices)."""
+    kin = symbolic_kinematics(terms.kinematics)
+    column = {g: k for k, g in enumerate(kin.capsule_geometries)}
+    kinds = terms.pair_kinds
+    if np.any(np.diff(kinds) < 0):
+        raise ValueError("the query's finger-finger pairs must come before its finger-object pairs")
+    finger_pairs, object_capsules, object_fingers = [], [], []
+    for (i, j), kind, label in zip(terms.pairs, kinds, terms.pair_labels):
+        if i not in column or (kind == FINGER_FINGER and j not in column):
+            raise NotImplementedError(f"pair {label}: only capsules of the hand have symbolic distances")
+        if kind == FINGER_FINGER:
+            finger_pairs.append((column[i], column[j]))
+        else:
+            object_capsules.append(column[i])
+            object_fingers.append(terms.tip_names.index(label[0]) if label[0] in terms.tip_names else -1)
+    return tuple(finger_pairs), tuple(object_capsules), tuple(object_fingers)
+
+
+def nlp_structure(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery) -> NlpStructure:
+    finger_pairs, object_capsules, object_fingers = _pair_structure(terms)
+    placed = [p is not None for p in problem.object_placements]
+    if any(placed) and not all(placed):
+        raise NotImplementedError("an object at some interior waypoints only")
+    has_object = bool(placed) and all(placed)
+    kind = object_kind(terms) if has_object else SHAPE_NONE
+    if kind == SHAPE_NONE:
+        object_capsules, object_fingers = (), ()
+    return NlpStructure(
+        steps=problem.steps,
+        latent_dim=problem.latent_dim,
+        condition_dim=functions.condition_dim,
+        n_motors=problem.n_motors,
+        thumb_tip=problem.thumb_tip,
+        n_tips=len(terms.tip_names),
+        finger_pairs=finger_pairs,
+        object_capsules=object_capsules,
+        object_fingers=object_fingers,
+        kind=kind,
+        fade=problem.plain_condition is not None,
+    )
+
+
+class _Layout:
+    """Named blocks of one flat parameter vector."""
+
+    def __init__(self) -> None:
+        self.blocks: dict[str, tuple[int, tuple[int, int]]] = {}
+        self.size = 0
+
+    def add(self, name: str, rows: int, columns: int = 1) -> None:
+        self.blocks[name] = (self.size, (rows, columns))
+        self.size += rows * columns
+
+    def symbols(self, p: casadi.MX) -> dict[str, casadi.MX]:
+        return {name: casadi.reshape(p[o : o + r * c], r, c) for name, (o, (r, c)) in self.blocks.items()}
+
+    def pack(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        p = np.zeros(self.size)
+        for name, (o, (r, c)) in self.blocks.items():
+            value = np.asarray(values[name], dtype=np.float64)
+            p[o : o + r * c] = np.reshape(value, (r, c)).ravel(order="F")  # column-major, as casadi.reshape
+        return p
+
+
+def _layout(s: NlpStructure) -> _Layout:
+    m, n_ff, n_fo = s.n_interior, len(s.finger_pairs), len(s.object_capsules)
+    layout = _Layout()
+    layout.add("q_first_deg", s.n_motors)
+    layout.add("q_last_deg", s.n_motors)
+    layout.add("firm_condition", s.condition_dim)
+    layout.add("plain_condition", s.condition_dim)
+    layout.add("fade", 1, m)
+    layout.add("offsets_deg", s.n_motors, m)
+    layout.add("aperture_targets_mm", s.n_tips, m)  # one row per fingertip (the thumb's unused)
+    layout.add("aperture_mask", s.n_tips)
+    layout.add("finger_thresholds_mm", n_ff, m)
+    layout.add("object_thresholds_mm", n_fo, m)
+    layout.add("object_poses", 12, m)
+    layout.add("object_dimensions_m", N_DIMENSIONS)
+    layout.add("grip_limits_mm", s.n_tips, m)
+    layout.add("grip_mask", s.n_tips)
+    layout.add("weights", len(TERMS))  # TERMS order: joint_jump, max_jump, aperture, prior, collision, grip
+    layout.add("prior_centre", s.latent_dim)
+    layout.add("prior_scale", s.latent_dim)
+    layout.add("cost_scale", 1)
+    layout.add("slack_scale_deg2", 1)
+    return layout
+
+
+def _postures(s: NlpStructure, functions: DecoderFunctions, latents: casadi.MX, v: dict[str, casadi.MX]) -> casadi.MX:
+    """The interior postures (n_motors, m): problem.interior_postures on the symbols."""
+    if s.fade:
+        q = functions.faded_graph(latents, v["firm_condition"], v["plain_condition"], v["fade"])
+    else:
+        q = functions.decode_graph(latents, v["firm_condition"])
+    return q + v["offsets_deg"]
+
+
+def _finger_distances_mm(pairs: tuple[tuple[int, int], ...], kin: SymbolicKinematics, starts, ends) -> list:
+    radii = kin.capsule_radii_m
+    return [1000.0 * (segment_segment_distance_m(starts[:, i], ends[:, i], starts[:, j], ends[:, j]) - radii[i] - radii[j])
+            for i, j in pairs]
+
+
+def _object_distances_mm(kind: str, capsules: tuple[int, ...], kin: SymbolicKinematics, starts, ends, pose, dimensions) -> list:
+    rotation, translation = _pose_from_vector(pose)
+    radii = kin.capsule_radii_m
+    return [1000.0 * capsule_object_distance_m(kind, starts[:, i], ends[:, i], radii[i], rotation, translation, dimensions)
+            for i in capsules]
+
+
+def distance_function(terms: DistanceQuery) -> casadi.Function:
+    """(motors_deg, object pose (12: rotation column-major, translation), dimensions (3)) -> distances_mm
+    (n_pairs,) in the query's pair order: terms.evaluate's distances, for analytic object kinds."""
+    kin = symbolic_kinematics(terms.kinematics)
+    finger_pairs, capsules, _ = _pair_structure(terms)
+    kind = object_kind(terms)
+    motors = casadi.SX.sym("motors_deg", terms.n_motors)
+    pose, dimensions = casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
+    _, starts, ends = kin.function(motors)
+    distances = _finger_distances_mm(finger_pairs, kin, starts, ends)
+    if kind != SHAPE_NONE:
+        distances += _object_distances_mm(kind, capsules, kin, starts, ends, pose, dimensions)
+    return casadi.Function("pair_distances", [motors, pose, dimensions], [casadi.vertcat(*distances)],
+                           ["motors_deg", "pose", "dimensions_m"], ["distances_mm"])
+
+
+def _stage_function(s: NlpStructure, kin: SymbolicKinematics) -> casadi.Function:
+    """One interior waypoint's weighted kinematic costs (aperture, collision, grip) from its posture.
+
+    Inputs: q, aperture targets and mask, finger and object thresholds, object pose and
+    dimensions, grip limits and mask, weights, and (numerical shapes only) the object distances.
+    """
+    q = casadi.SX.sym("q_deg", s.n_motors)
+    targets, mask = casadi.SX.sym("targets_mm", s.n_tips), casadi.SX.sym("mask", s.n_tips)
+    n_ff, n_fo = len(s.finger_pairs), len(s.object_capsules)
+    ff_threshold, fo_threshold = casadi.SX.sym("ff_mm", n_ff), casadi.SX.sym("fo_mm", n_fo)
+    pose, dimensions = casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
+    grip_limits, grip_mask = casadi.SX.sym("grip_mm", s.n_tips), casadi.SX.sym("grip_mask", s.n_tips)
+    weights = casadi.SX.sym("weights", len(TERMS))
+    numeric = casadi.SX.sym("object_mm", n_fo if s.kind in NUMERICAL_SHAPES else 0)
+    w = dict(zip(TERMS, casadi.vertsplit(weights)))
+    tips, starts, ends = kin.function(q)
+
+    thumb = tips[:, s.thumb_tip]
+    aperture = 0
+    for f in range(s.n_tips):
+        if f != s.thumb_tip:
+            aperture += mask[f] * (1000.0 * _norm(tips[:, f] - thumb) - targets[f]) ** 2
+
+    ff = _finger_distances_mm(s.finger_pairs, kin, starts, ends)
+    if s.kind in NUMERICAL_SHAPES:
+        fo = casadi.vertsplit(numeric) if n_fo else []
+    else:
+        fo = _object_distances_mm(s.kind, s.object_capsules, kin, starts, ends, pose, dimensions)
+    collision = 0
+    for distance, threshold in zip(ff + fo, casadi.vertsplit(ff_threshold) + casadi.vertsplit(fo_threshold)):
+        collision += casadi.fmax(threshold - distance, 0.0) ** 2
+    grip = 0
+    for f in range(s.n_tips):
+        own = [d for d, owner in zip(fo, s.object_fingers) if owner == f]
+        if own:  # a holding finger's distance is its nearest capsule's (problem.py's grip term)
+            grip += grip_mask[f] * casadi.fmax(casadi.mmin(casadi.vertcat(*own)) - grip_limits[f], 0.0) ** 2
+    costs = casadi.vertcat(w["aperture"] * aperture, w["collision"] * collision, w["grip"] * grip)
+    distances = casadi.vertcat(*ff, *fo)
+    return casadi.Function(
+        "stage", [q, targets, mask, ff_threshold, fo_threshold, pose, dimensions, grip_limits, grip_mask, weights, numeric],
+        [costs, distances],
+    )
+
+
+def _stage_curvature_function(s: NlpStructure, stage: casadi.Function) -> casadi.Function:
+    """(q, q_ref, stage parameters, D, dD, V) -> (grad_q c, (hess_q c) V), c the stage's summed costs.
+
+    V (n_motors, latent_dim) is the waypoint's dq/dz: IPOPT's Hessian needs the stage's
+    curvature only along the latent directions, latent_dim forward sweeps instead of the
+    n_motors a 9 x 9 Hessian would take. Numerical shapes: the object distances enter as their
+    linearisation D + dD (q - q_ref) at q_ref = q (coal's value and gradient, zero curvature,
+    as CasADi differentiates the callback).
+    """
+    q, q_ref = casadi.SX.sym("q_deg", s.n_motors), casadi.SX.sym("q_ref_deg", s.n_motors)
+    parameters = [casadi.SX.sym(stage.name_in(i), stage.sparsity_in(i)) for i in range(1, stage.n_in() - 1)]
+    n_numeric = stage.sparsity_in(stage.n_in() - 1).nnz()
+    distances, slopes = casadi.SX.sym("D_mm", n_numeric), casadi.SX.sym("dD", n_numeric, s.n_motors)
+    directions = casadi.SX.sym("V", s.n_motors, s.latent_dim)
+    numeric = distances + casadi.mtimes(slopes, q - q_ref) if n_numeric else casadi.SX(0, 1)
+    cost = casadi.sum1(stage(q, *parameters, numeric)[0])
+    gradient = casadi.gradient(cost, q)
+    return casadi.Function(
+        "stage_curvature", [q, q_ref, *parameters, distances, slopes, directions],
+        [gradient, casadi.jtimes(gradient, q, directions)],
+    )
+
+
+def _upper_triangle(n: int, entries: list[tuple[int, int, casadi.MX]]) -> casadi.MX:
+    """The upper triangle of an n x n matrix from (row, column, value) entries, no duplicates."""
+    rows = np.array([r for r, _, _ in entries], dtype=np.int64)
+    columns = np.array([c for _, c, _ in entries], dtype=np.int64)
+    order = np.lexsort((rows, columns))  # column-major, as CasADi stores nonzeros
+    sparsity = casadi.Sparsity.triplet(n, n, rows[order].tolist(), columns[order].tolist())
+    values = casadi.vertcat(*[entries[k][2] for k in order])
+    return casadi.MX(sparsity, values)
+
+
+@dataclass(frozen=True, eq=False)
+class SymbolicNlp:
+    """The CasADi NLP of one NlpStructure; solvers are built from it on demand and cached."""
+
+    structure: NlpStructure
+    layout: _Layout
+    nlp: dict  # {"x", "p", "f", "g"} (MX)
+    costs: casadi.Function  # (x, p) -> (TERMS costs (6,), distances_mm (n_pairs, m))
+    hessian: casadi.Function  # (x, p, lam_f, lam_g) -> the Lagrangian's Hessian, upper triangle (IPOPT's hess_lag)
+    build_ms: float  # building the graph (not the solvers)
+    callback: _CoalDistances | None  # numerical shapes only; kept alive for CasADi
+    solvers: dict  # SolverChoice -> (nlpsol, build ms)
+    lock: threading.Lock
+
+    @property
+    def n_x(self) -> int:
+        return int(self.nlp["x"].shape[0])
+
+    @property
+    def n_g(self) -> int:
+        return int(self.nlp["g"].shape[0])
+
+
+def _hessian_function(
+    s: NlpStructure, functions: DecoderFunctions, layout: _Layout, x: casadi.MX, p: casadi.MX, v: dict,
+    postures: casadi.MX, jumps: casadi.MX, stage: casadi.Function, stage_inputs: list,
+    numeric: casadi.MX, slopes: casadi.MX,
+) -> casadi.Function:
+    """The exact Hessian of L = lam_f f + lam_g' g in x, assembled from its structure.
+
+    CasADi's own Hessian of the whole graph colours the block-tridiagonal pattern with ~3
+    latent blocks per colour and pushes every colour through every waypoint's stage (6 forward
+    sweeps of each for a 2-d latent); this one needs latent_dim per waypoint. With q_i = q(z_i),
+    c_i the stage costs, B = sum_k mu_k ||jump_k||^2 (mu_k = lam_f w_jump / cost_scale +
+    lam_jump_k / slack_scale) and W_i = dL/dq_i (held fixed):
+
+        H_ii     = J_i' (lam_f / cost_scale) hess(c_i) J_i + sum_k W_ik hess(q_ik)
+                   + 2 (mu_i + mu_{i+1}) J_i' J_i + 2 lam_f w_prior / cost_scale diag(1 / scale^2)
+        H_i,i+1  = -2 mu_{i+1} J_i' J_{i+1}
+
+    J_i = dq_i / dz_i; the slack enters linearly and has no row. Checked against CasADi's in
+    tests/test_symbolic.py.
+    """
+    m, d, n_motors = s.n_interior, s.latent_dim, s.n_motors
+    Z = x[: m * d]
+    lam_f, lam_g = casadi.MX.sym("lam_f"), casadi.MX.sym("lam_g", m * n_motors + s.steps)
+    w = dict(zip(TERMS, casadi.vertsplit(v["weights"])))
+    scale_f = lam_f / v["cost_scale"]
+    seeds = []
+    for a in range(d):
+        seed = np.zeros((d, m))
+        seed[a] = 1.0
+        seeds.append(casadi.DM(seed.ravel(order="F")))
+    J = [casadi.jtimes(postures, Z, seed) for seed in seeds]  # J[a][:, i] = dq_i / dz_i[a]
+    directions = casadi.horzcat(*J)[:, [a * m + i for i in range(m) for a in range(d)]]  # per waypoint (n_motors, d)
+    curvature = _stage_curvature_function(s, stage).map(m)
+    stage_gradient, stage_hv = curvature(postures, postures, *stage_inputs, numeric, slopes, directions)
+    mu = scale_f * w["joint_jump"] + lam_g[m * n_motors :].T / v["slack_scale_deg2"]  # (1, steps)
+    jump_gradient = 2 * (casadi.repmat(mu[:, :m], n_motors, 1) * jumps[:, :m] - casadi.repmat(mu[:, 1:], n_motors, 1) * jumps[:, 1:])
+    W = scale_f * stage_gradient + casadi.reshape(lam_g[: m * n_motors], n_motors, m) + jump_gradient
+
+    # sum_k W_ik hess(q_ik): forward over reverse through the decoder, W an input so that it is not differentiated
+    Z_s, W_s, p_s = casadi.MX.sym("Z", m * d), casadi.MX.sym("W", n_motors, m), casadi.MX.sym("p", layout.size)
+    q_s = _postures(s, functions, casadi.reshape(Z_s, d, m), layout.symbols(p_s))
+    contracted = casadi.gradient(casadi.sum1(casadi.sum2(W_s * q_s)), Z_s)
+    curvatures = [casadi.reshape(casadi.jtimes(contracted, Z_s, seed), d, m) for seed in seeds]
+    decoder = casadi.Function("decoder_curvature", [Z_s, W_s, p_s], curvatures)
+    K = decoder(Z, W, p)  # K[b][a, i] = d^2 (W_i' q_i) / dz_i[a] dz_i[b]
+
+    prior_curvature = 2 * scale_f * w["prior"] / v["prior_scale"] ** 2  # (d,)
+    entries = []
+    for a in range(d):
+        for b in range(a, d):
+            block = (scale_f * casadi.sum1(J[a] * stage_hv[:, b::d]) + K[b][a, :]
+                     + 2 * (mu[:, :m] + mu[:, 1:]) * casadi.sum1(J[a] * J[b]))
+            if a == b:
+                block = block + prior_curvature[a]
+            entries += [(i * d + a, i * d + b, block[i]) for i in range(m)]
+    for a in range(d):
+        for b in range(d):
+            coupling = -2 * mu[:, 1:m] * casadi.sum1(J[a][:, :-1] * J[b][:, 1:])
+            entries += [(i * d + a, (i + 1) * d + b, coupling[i]) for i in range(m - 1)]
+    hessian = _upper_triangle(m * d + 1, entries)
+    return casadi.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hessian], ["x", "p", "lam_f", "lam_g"], ["hess"])
+
+
+def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKinematics, object_parts: tuple[str, ...]) -> SymbolicNlp:
+    started = time.perf_counter()
+    kin = symbolic_kinematics(kinematics)
+    layout = _layout(s)
+    m, d, n_motors = s.n_interior, s.latent_dim, s.n_motors
+    Z = casadi.MX.sym("Z", m * d)
+    sigma = casadi.MX.sym("sigma")
+    p = casadi.MX.sym("p", layout.size)
+    v = layout.symbols(p)
+    w = dict(zip(TERMS, casadi.vertsplit(v["weights"])))
+    latents = casadi.reshape(Z, d, m)  # column i = z_{i+1}: Z is waypoint-major
+
+    def each(x):
+        return casadi.repmat(x, 1, m)
+
+    postures = _postures(s, functions, latents, v)  # (n_motors, m)
+    callback = None
+    n_fo = len(s.object_capsules)
+    numeric = casadi.MX(0, m)
+    if s.kind in NUMERICAL_SHAPES and n_fo:
+        callback = _CoalDistances("coal_distances", kinematics, s.kind, object_parts, n_fo)
+        numeric = casadi.horzcat(*[
+            callback(postures[:, k], v["object_poses"][:, k], v["object_dimensions_m"]) for k in range(m)
+        ])
+    stage = _stage_function(s, kin)
+    stage_costs, distances = stage.map(m)(
+        postures, v["aperture_targets_mm"], each(v["aperture_mask"]), v["finger_thresholds_mm"],
+        v["object_thresholds_mm"], v["object_poses"], each(v["object_dimensions_m"]), v["grip_limits_mm"],
+        each(v["grip_mask"]), each(v["weights"]), numeric,
+    )
+    path = casadi.horzcat(v["q_first_deg"], postures, v["q_last_deg"])
+    jumps = path[:, 1:] - path[:, :-1]  # (n_motors, steps)
+    squared_jumps = casadi.sum1(jumps**2).T  # (steps,)
+    prior = (latents - each(v["prior_centre"])) / each(v["prior_scale"])
+    per_term = casadi.sum2(stage_costs)  # aperture, collision, grip
+    term_costs = {
+        "joint_jump": w["joint_jump"] * casadi.sum1(squared_jumps),
+        "max_jump": w["max_jump"] * casadi.mmax(squared_jumps),
+        "aperture": per_term[0],
+        "prior": w["prior"] * casadi.sumsqr(prior),
+        "collision": per_term[1],
+        "grip": per_term[2],
+    }
+    smooth = sum(term_costs[t] for t in TERMS if t != "max_jump")
+    slack_scale = v["slack_scale_deg2"]
+    f = (smooth + w["max_jump"] * slack_scale * sigma) / v["cost_scale"]
+    g = casadi.vertcat(casadi.vec(postures), squared_jumps / slack_scale - sigma)
+    x = casadi.vertcat(Z, sigma)
+    costs = casadi.Function(
+        "symbolic_costs", [x, p], [casadi.vertcat(*[term_costs[t] for t in TERMS]), distances], ["x", "p"], ["costs", "distances_mm"]
+    )
+    stage_inputs = [
+        v["aperture_targets_mm"], each(v["aperture_mask"]), v["finger_thresholds_mm"], v["object_thresholds_mm"],
+        v["object_poses"], each(v["object_dimensions_m"]), v["grip_limits_mm"], each(v["grip_mask"]), each(v["weights"]),
+    ]
+    slopes = casadi.MX(0, s.n_motors * m)
+    if callback is not None:
+        q_s, pose_s, dims_s = casadi.MX.sym("q", n_motors), casadi.MX.sym("pose", 12), casadi.MX.sym("dims", N_DIMENSIONS)
+        value = callback(q_s, pose_s, dims_s)
+        with_slope = casadi.Function("coal_slopes", [q_s, pose_s, dims_s], [casadi.jacobian(value, q_s)])
+        slopes = casadi.horzcat(*[with_slope(postures[:, k], v["object_poses"][:, k], v["object_dimensions_m"]) for k in range(m)])
+    hessian = _hessian_function(s, functions, layout, x, p, v, postures, jumps, stage, stage_inputs, numeric, slopes)
+    return SymbolicNlp(
+        structure=s, layout=layout, nlp={"x": x, "p": p, "f": f, "g": g}, costs=costs, hessian=hessian,
+        build_ms=(time.perf_counter() - started) * 1e3, callback=callback, solvers={}, lock=threading.Lock(),
+    )
+
+
+MAX_NLPS = 32  # object kinds x fade x a few step counts per hand and decoder
+_NLPS: LruCache[SymbolicNlp] = LruCache(MAX_NLPS)
+
+
+def symbolic_nlp(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery) -> SymbolicNlp:
+    """The cached NLP for the request's structure (built on first use)."""
+    if problem.n_interior == 0:
+        raise ValueError("one step: no interior waypoint to optimise")
+    s = nlp_structure(problem, functions, terms)
+    parts = tuple(dict.fromkeys(label[0] for label, kind in zip(terms.pair_labels, terms.pair_kinds) if kind == FINGER_OBJECT))
+    key = (id(terms.kinematics), id(functions), s, parts)
+    return _NLPS.get_or_build(key, lambda: _build_nlp(s, functions, terms.kinematics, parts))
+
+
+def clear_cache() -> None:
+    """Forget every built NLP and solver (the benchmark measures build times and memory)."""
+    _NLPS.clear()
+
+
+def nlp_parameters(nlp: SymbolicNlp, problem: PathProblem, terms: DistanceQuery) -> np.ndarray:
+    """p for this request: every number of the PathProblem the objective reads."""
+    s, m = nlp.structure, problem.n_interior
+    kinds = terms.pair_kinds
+    n_ff = int(np.sum(kinds == FINGER_FINGER))
+    targets = np.zeros((m, s.n_tips))
+    mask = np.zeros(s.n_tips)
+    for k, tip in enumerate(problem.aperture_tips):
+        targets[:, tip] = problem.aperture_targets_mm[:, k]
+        mask[tip] = 1.0
+    grip_limits, grip_mask = np.zeros((m, s.n_tips)), np.zeros(s.n_tips)
+    if s.kind != SHAPE_NONE and problem.grip_masks is not None and problem.uses_grip:
+        for row, limits in zip(problem.grip_masks, problem.grip_limits_mm.T):
+            owners = {s.object_fingers[p - n_ff] for p in np.flatnonzero(row)}
+            if len(owners) != 1:
+                raise ValueError("a grip row must name the finger-object pairs of one finger")
+            owner = owners.pop()
+            grip_limits[:, owner], grip_mask[owner] = limits, 1.0
+    w = problem.weights
+    weights = np.array([getattr(w, t) for t in TERMS])
+    if not problem.uses_grip:
+        weights[TERMS.index("grip")] = 0.0
+    poses = np.stack([pose_vector(pl) for pl in problem.object_placements], axis=1) if m else np.zeros((12, 0))
+    centre = np.zeros(s.latent_dim) if problem.prior_centre is None else problem.prior_centre
+    scale = np.ones(s.latent_dim) if problem.prior_scale is None else problem.prior_scale
+    plain = problem.plain_condition if problem.plain_condition is not None else problem.decode_condition
+    values = {
+        "q_first_deg": problem.q_first_deg,
+        "q_last_deg": problem.q_last_deg,
+        "firm_condition": problem.decode_condition,
+        "plain_condition": plain,
+        "fade": (problem.fade if problem.fade is not None else np.ones(m))[None, :],
+        "offsets_deg": (problem.offsets_deg if problem.offsets_deg is not None else np.zeros((m, s.n_motors))).T,
+        "aperture_targets_mm": targets.T,
+        "aperture_mask": mask,
+        "finger_thresholds_mm": problem.thresholds_mm[:, :n_ff].T,
+        "object_thresholds_mm": problem.thresholds_mm[:, n_ff:].T if s.kind != SHAPE_NONE else np.zeros((0, m)),
+        "object_poses": poses,
+        "object_dimensions_m": object_dimensions_m(terms) if s.kind != SHAPE_NONE else np.zeros(N_DIMENSIONS),
+        "grip_limits_mm": grip_limits.T,
+        "grip_mask": grip_mask,
+        "weights": weights,
+        "prior_centre": centre,
+        "prior_scale": scale,
+        "cost_scale": [problem.cost_scale],
+        "slack_scale_deg2": [problem.slack_scale_deg2],
+    }
+    return nlp.layout.pack(values)
+
+
+def _x(problem: PathProblem, latent: np.ndarray) -> np.ndarray:
+    """x = (Z, sigma) with sigma = 0 (symbolic_costs prices the max jump itself; the solvers set it)."""
+    latent = np.reshape(np.asarray(latent, dtype=np.float64), (problem.n_interior, problem.latent_dim))
+    return np.concatenate([latent.ravel(), [0.0]])
+
+
+def symbolic_costs(
+    problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, latent: np.ndarray
+) -> tuple[dict[str, float], np.ndarray]:
+    """The symbolic objective's terms (TERMS and "total") and distances (m, n_pairs) at interior latents (m, latent_dim)."""
+    nlp = symbolic_nlp(problem, functions, terms)
+    costs, distances = nlp.costs(_x(problem, latent), nlp_parameters(nlp, problem, terms))
+    out = {t: float(c) for t, c in zip(TERMS, np.asarray(costs).ravel())}
+    out["total"] = float(sum(out.values()))
+    return out, np.asarray(distances).T
