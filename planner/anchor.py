@@ -28,6 +28,13 @@ def interpolation_times(steps: int) -> np.ndarray:
     return np.arange(steps + 1, dtype=np.float64) / steps
 
 
+def latent_line(z_initial: npt.ArrayLike, z_target: npt.ArrayLike, steps: int) -> np.ndarray:
+    """z_i = z_initial (1 - i/N) + z_target i/N, shape (steps + 1, latent_dim): Algorithm 1's path,
+    which the optimiser starts from."""
+    t = interpolation_times(steps)[:, None]
+    return (1.0 - t) * np.asarray(z_initial) + t * np.asarray(z_target)
+
+
 def firmness_weights(times: npt.ArrayLike) -> np.ndarray:
     """w(t) in [0, 1] at the times t in [0, 1]: 0 at both ends, 1 from FIRMNESS_RAMP to 1 - FIRMNESS_RAMP."""
     t = np.asarray(times, dtype=np.float64)

@@ -35,7 +35,6 @@ from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
-from planner.validate.settings import ValidationSettings
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)

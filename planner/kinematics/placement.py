@@ -9,7 +9,6 @@ pose; the simulator then lets the object settle where the fingers actually hold 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import coal
 import numpy as np

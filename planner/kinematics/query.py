@@ -273,17 +273,21 @@ class DistanceQuery:
             gradient_postures += [k] * len(below)
             gradient_pairs += below
         if tip_jacobians and tip_frames:
-            # the frame origin t moves by v + w x t = J_v - [t]x J_w over its supporting columns
-            tip_points = tips_m[:, wanted]  # (m, w, 3)
-            world = world_jacobians[:, None]  # (m, 1, 6, nv)
-            skew = np.tensordot(tip_points, LEVI_CIVITA, axes=([2], [1]))  # (m, w, i, k): [t]x = eps_ijk t_j
-            linear = world[:, :, :3] - skew @ world[:, :, 3:]
-            jacobians[:, wanted] = (linear * self._tip_supports[wanted][None, :, None, :]) @ self._q_per_motor
+            jacobians[:, wanted] = self._tip_jacobians_m_per_deg(tips_m[:, wanted], world_jacobians, wanted)
         if gradient_pairs:
             grads[gradient_postures, gradient_pairs] = self._pair_gradients_mm_per_deg(
                 world_jacobians, np.array(gradient_postures), np.array(gradient_pairs), np.array(gradient_geometry)
             )
         return KinematicValues(tips_m, jacobians, dist * 1000.0, grads)
+
+    def _tip_jacobians_m_per_deg(self, tip_points_m: np.ndarray, world_jacobians: np.ndarray, tips: list[int]) -> np.ndarray:
+        """d tip / d motors (m, len(tips), 3, n_motors) of the tips at ``tip_points_m`` (m, len(tips), 3)
+        from the postures' world Jacobians (m, 6, nv): the frame origin t moves by v + w x t =
+        J_v - [t]x J_w over its supporting columns."""
+        world = world_jacobians[:, None]  # (m, 1, 6, nv)
+        skew = np.tensordot(tip_points_m, LEVI_CIVITA, axes=([2], [1]))  # (m, w, i, k): [t]x = eps_ijk t_j
+        linear = world[:, :, :3] - skew @ world[:, :, 3:]
+        return (linear * self._tip_supports[tips][None, :, None, :]) @ self._q_per_motor
 
     def min_by_label_mm(self, distances_mm: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
         """Per pair label ((finger, finger) or (finger, "object")), the least distance per posture, mm."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -14,8 +15,8 @@ from planner.kinematics import DistanceQuery
 from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import object_shape, shape_key
 from planner.optimise.config import OptimisedPath, OptimiserSettings
-from planner.optimise.decoder import decoder_functions
-from planner.optimise.problem import Iterate, build_problem, min_distances_mm
+from planner.optimise.decoder import DecoderFunctions, decoder_functions
+from planner.optimise.problem import Iterate, PathProblem, build_problem, min_distances_mm
 from planner.optimise.symbolic import SolverChoice, solve_symbolic
 from planner.optimise.sqp import solve_sqp
 from planner.synergy.exported import ExportedCVAE
@@ -99,54 +100,82 @@ def optimise_path(
         plain_condition=encode_c if anchored and synergy.conditional else None,
         object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
     )
-    extras: dict = {}
-    if settings.solver == "osqp":
-        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch, time_left_s)
-        start, best, iterations = sqp.start, sqp.best, sqp.iterations
-        status, converged, message = sqp.status, sqp.converged, sqp.message
-        failed = status == "failed"
-        extras.update(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3)
-    else:
-        # the symbolic NLP (planner/optimise/symbolic/), built once per structure and cached
-        choice = SolverChoice("ipopt", max_iterations=settings.ipopt_max_iterations, tolerance=settings.ipopt_tolerance)
-        ipopt = solve_symbolic(problem, functions, terms, choice, scratch, settings, should_stop)
-        start, best, iterations = ipopt.start, ipopt.best, ipopt.iterations
-        converged = ipopt.success
-        failed = not ipopt.success and not ipopt.cancelled
-        status = "cancelled" if ipopt.cancelled else ("converged" if ipopt.success else "failed")
-        message = f"IPOPT {ipopt.status}"
-        extras.update(ipopt_ms=ipopt.solve_ms, build_ms=ipopt.build_ms)
-
-    improved = best.costs["total"] < start.costs["total"]
-    fell_back = False
-    chosen: Iterate = best
-    if failed and not improved:
-        fell_back, chosen = True, start
-    elif not improved or (settings.solver == "ipopt" and failed):
-        # IPOPT's point after a failure is not a trusted optimum; nor is any non-improvement.
-        fell_back, chosen = True, start
-        if status not in ("failed", "cancelled"):
-            status = "no_improvement"
-    if fell_back:
-        message = (message + "; " if message else "") + "returned the straight line"
+    solved = _solve(problem, functions, terms, settings, should_stop, scratch, time_left_s)
+    chosen, status, fell_back, message = _chosen(solved, settings)
     min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
     report = SolverReport(
         method=settings.solver,
         status=status,
-        iterations=iterations,
-        converged=converged,
+        iterations=solved.iterations,
+        converged=solved.converged,
         fell_back_to_linear=fell_back,
-        cost_before=dict(start.costs),
+        cost_before=dict(solved.start.costs),
         cost_after=dict(chosen.costs),
         solve_ms=(time.perf_counter() - started) * 1e3,
         min_finger_object_distance_mm=min_object,
         min_finger_finger_distance_mm=min_finger,
-        accepted_steps=int(extras.get("accepted_steps", 0)),
+        accepted_steps=int(solved.extras.get("accepted_steps", 0)),
         message=message,
     )
     return OptimisedPath(
         latent=frozen_array(problem.full_latent(chosen.latent)),
         positions_deg=frozen_array(chosen.positions_deg),
         report=report,
-        extras=extras,
+        extras=solved.extras,
     )
+
+
+class _Solved(NamedTuple):
+    start: Iterate  # the straight line
+    best: Iterate
+    iterations: int
+    status: str
+    converged: bool
+    failed: bool  # the solver failed (OSQP's QP, or IPOPT without success), not cancelled
+    message: str
+    extras: dict  # the solver's own figures for the bench (accepted steps, QP / IPOPT / build ms)
+
+
+def _solve(
+    problem: PathProblem,
+    functions: DecoderFunctions,
+    terms: DistanceQuery,
+    settings: OptimiserSettings,
+    should_stop: Callable[[], bool] | None,
+    scratch,
+    time_left_s: Callable[[], float | None] | None,
+) -> _Solved:
+    """The problem solved by the settings' solver: the SQP over OSQP, or IPOPT on the symbolic NLP."""
+    if settings.solver == "osqp":
+        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch, time_left_s)
+        return _Solved(
+            sqp.start, sqp.best, sqp.iterations, sqp.status, sqp.converged, sqp.status == "failed", sqp.message,
+            dict(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3),
+        )
+    # the symbolic NLP (planner/optimise/symbolic/), built once per structure and cached
+    choice = SolverChoice("ipopt", max_iterations=settings.ipopt_max_iterations, tolerance=settings.ipopt_tolerance)
+    ipopt = solve_symbolic(problem, functions, terms, choice, scratch, settings, should_stop)
+    status = "cancelled" if ipopt.cancelled else ("converged" if ipopt.success else "failed")
+    return _Solved(
+        ipopt.start, ipopt.best, ipopt.iterations, status, ipopt.success, not ipopt.success and not ipopt.cancelled,
+        f"IPOPT {ipopt.status}", dict(ipopt_ms=ipopt.solve_ms, build_ms=ipopt.build_ms),
+    )
+
+
+def _chosen(solved: _Solved, settings: OptimiserSettings) -> tuple[Iterate, str, bool, str]:
+    """The plan's iterate, its status, whether that is the straight line, and the message: never
+    worse than the line on the objective."""
+    status, message = solved.status, solved.message
+    improved = solved.best.costs["total"] < solved.start.costs["total"]
+    if solved.failed and not improved:
+        return solved.start, status, True, _fell_back(message)
+    if not improved or (settings.solver == "ipopt" and solved.failed):
+        # IPOPT's point after a failure is not a trusted optimum; nor is any non-improvement.
+        if status not in ("failed", "cancelled"):
+            status = "no_improvement"
+        return solved.start, status, True, _fell_back(message)
+    return solved.best, status, False, message
+
+
+def _fell_back(message: str) -> str:
+    return (message + "; " if message else "") + "returned the straight line"

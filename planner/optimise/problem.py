@@ -40,7 +40,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
 
-from planner.anchor import end_offsets_deg, firmness_weights, interpolation_times
+from planner.anchor import end_offsets_deg, firmness_weights, interpolation_times, latent_line
 from planner.hands import limit_excess_deg as hand_limit_excess_deg
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery
 from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
@@ -331,6 +331,74 @@ def interior_postures(problem: PathProblem, functions: DecoderFunctions, latent:
     return DecodedBatch(q, dq_dz)
 
 
+def _end_postures(
+    functions: DecoderFunctions,
+    z_first: np.ndarray,
+    z_last: np.ndarray,
+    decode_condition: np.ndarray,
+    times: np.ndarray,
+    anchor_deg: tuple[np.ndarray, np.ndarray] | None,
+    plain_condition: np.ndarray | None,
+) -> tuple[np.ndarray, dict]:
+    """The plan's two end postures (2, n_motors) and the PathProblem fields of an anchored plan
+    (planner/anchor.py: the fade and the end residuals blended out; {} for the decoded ends)."""
+    if anchor_deg is None:
+        return functions.batch(np.vstack([z_first, z_last]), decode_condition).positions_deg, {}
+    plain_c = decode_condition if plain_condition is None else plain_condition
+    plain_ends = functions.batch(np.vstack([z_first, z_last]), plain_c).positions_deg
+    ends = np.vstack([np.asarray(anchor_deg[0], dtype=np.float64), np.asarray(anchor_deg[1], dtype=np.float64)])
+    same = plain_condition is None or np.array_equal(plain_condition, decode_condition)
+    return ends, dict(
+        plain_condition=None if same else np.asarray(plain_condition, dtype=np.float64),
+        fade=firmness_weights(times[1:-1]),
+        offsets_deg=end_offsets_deg(plain_ends[0], plain_ends[1], ends[0], ends[1], times[1:-1]),
+    )
+
+
+def _object_placements(
+    terms: DistanceQuery,
+    obj: ObjectConfig | None,
+    ends: np.ndarray,
+    end_tips_m: np.ndarray,
+    times: np.ndarray,
+    settings: OptimiserSettings,
+    opposing: tuple[tuple[str, ...], tuple[str, ...]],
+    object_placer: Callable[[np.ndarray], pin.SE3] | None,
+) -> tuple[pin.SE3 | None, ...]:
+    """The object's coal-shape pose at every waypoint (None everywhere without an object).
+
+    The object sits where each end grasps it (object_placer, else the grasp frame of
+    placement.py: midway between the thumb and its opposing fingers) and moves between the two
+    on the SE(3) geodesic, one fixed pose per waypoint. Fixed per waypoint, not re-placed from
+    each iterate's fingertips: a pose that followed the iterate would move the object out of
+    the way of a sweeping finger, and the distance gradient would need the object's motion as well.
+    """
+    if obj is None or not obj.geometry_mm or terms.object_index < 0:
+        return (None,) * len(times)
+    if object_placer is not None:
+        return tuple(object_placements_blended(object_placer(ends[0]), object_placer(ends[1]), times))
+    _, in_frame = object_shape(obj)
+    frames = [
+        grasp_frame(end_tips_m[0], terms.tip_names, opposing[0], settings.thumb),
+        grasp_frame(end_tips_m[1], terms.tip_names, opposing[1], settings.thumb),
+    ]
+    return tuple(f * in_frame for f in object_placements_blended(frames[0], frames[1], times))
+
+
+def _grip_limits(
+    terms: DistanceQuery, holding: tuple[str, ...], end_distances: np.ndarray, interior_t: np.ndarray, band_mm: float
+) -> dict:
+    """The grip term's PathProblem fields: per holding finger its finger-object pairs (masks) and
+    the distance it may not exceed at each interior waypoint (the blend of its end distances plus the band)."""
+    masks = np.array([
+        [kind == FINGER_OBJECT and label[0] == finger for label, kind in zip(terms.pair_labels, terms.pair_kinds)]
+        for finger in holding
+    ])
+    end_grip = np.stack([np.min(np.where(masks, d[None, :], np.inf), axis=1) for d in end_distances])  # (2, n_grip)
+    limits = (1.0 - interior_t) * end_grip[0] + interior_t * end_grip[1] + band_mm
+    return dict(grip_masks=masks, grip_limits_mm=limits)
+
+
 def build_problem(
     terms: DistanceQuery,
     functions: DecoderFunctions,
@@ -360,21 +428,8 @@ def build_problem(
     """
     scratch = terms.scratch() if scratch is None else scratch
     times = interpolation_times(steps)
-    z_line = (1.0 - times[:, None]) * z_first + times[:, None] * z_last
-    anchoring: dict = {}
-    if anchor_deg is None:
-        ends = functions.batch(np.vstack([z_first, z_last]), decode_condition).positions_deg
-    else:
-        plain_c = decode_condition if plain_condition is None else plain_condition
-        plain_ends = functions.batch(np.vstack([z_first, z_last]), plain_c).positions_deg
-        ends = np.vstack([np.asarray(anchor_deg[0], dtype=np.float64), np.asarray(anchor_deg[1], dtype=np.float64)])
-        same = plain_condition is None or np.array_equal(plain_condition, decode_condition)
-        anchoring = dict(
-            plain_condition=None if same else np.asarray(plain_condition, dtype=np.float64),
-            fade=firmness_weights(times[1:-1]),
-            offsets_deg=end_offsets_deg(plain_ends[0], plain_ends[1], ends[0], ends[1], times[1:-1]),
-        )
-
+    z_line = latent_line(z_first, z_last, steps)
+    ends, anchoring = _end_postures(functions, z_first, z_last, decode_condition, times, anchor_deg, plain_condition)
     tip_names = terms.tip_names
     opposing_first = settings.opposing_for(initial_grasp_type)
     opposing_last = settings.opposing_for(target_grasp_type)
@@ -392,36 +447,13 @@ def build_problem(
     interior_t = times[1:-1, None]
     aperture_targets = (1.0 - interior_t) * end_apertures[0] + interior_t * end_apertures[1]
 
-    # The object sits in the grasp frame of each end (placement.py: midway between the thumb and
-    # its opposing fingers) and moves between the two on the SE(3) geodesic, one fixed pose per
-    # waypoint. Fixed per waypoint, not re-placed from each iterate's fingertips: a pose that
-    # followed the iterate would move the object out of the way of a sweeping finger, and the
-    # distance gradient would need the object's motion as well.
-    placements: tuple[pin.SE3 | None, ...] = (None,) * (steps + 1)
-    end_placements: list[pin.SE3 | None] = [None, None]
-    if obj is not None and obj.geometry_mm and terms.object_index >= 0:
-        if object_placer is not None:
-            placements = tuple(object_placements_blended(object_placer(ends[0]), object_placer(ends[1]), times))
-        else:
-            _, in_frame = object_shape(obj)
-            frames = [
-                grasp_frame(end_values.tips_m[0], tip_names, opposing_first, settings.thumb),
-                grasp_frame(end_values.tips_m[1], tip_names, opposing_last, settings.thumb),
-            ]
-            placements = tuple(f * in_frame for f in object_placements_blended(frames[0], frames[1], times))
-        end_placements = [placements[0], placements[-1]]
+    placements = _object_placements(terms, obj, ends, end_values.tips_m, times, settings, (opposing_first, opposing_last), object_placer)
+    end_placements = [placements[0], placements[-1]] if placements[0] is not None else [None, None]
     end_distances = terms.evaluate(ends, end_placements, scratch=scratch).distances_mm
     thresholds = collision_thresholds_mm(end_distances, steps - 1)
     grip: dict = {}
     if terms.object_index >= 0 and placements[0] is not None:
-        holding = (settings.thumb, *aperture_names)
-        masks = np.array([
-            [kind == FINGER_OBJECT and label[0] == finger for label, kind in zip(terms.pair_labels, terms.pair_kinds)]
-            for finger in holding
-        ])
-        end_grip = np.stack([np.min(np.where(masks, d[None, :], np.inf), axis=1) for d in end_distances])  # (2, n_grip)
-        limits = (1.0 - interior_t) * end_grip[0] + interior_t * end_grip[1] + settings.grip_band_mm
-        grip = dict(grip_masks=masks, grip_limits_mm=limits)
+        grip = _grip_limits(terms, (settings.thumb, *aperture_names), end_distances, interior_t, settings.grip_band_mm)
 
     problem = PathProblem(
         steps=steps,

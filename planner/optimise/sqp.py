@@ -19,7 +19,9 @@ from planner.optimise.config import OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions
 from planner.optimise.problem import (
     Iterate,
+    LeastSquares,
     PathProblem,
+    QpMatrices,
     QpPattern,
     build_qp,
     evaluate,
@@ -43,6 +45,50 @@ class SqpResult:
     converged: bool
     message: str = ""
     qp_s: float = 0.0  # OSQP's update and solve calls, summed (the bench's per-iteration breakdown)
+
+
+def _osqp(pattern: QpPattern, qp: QpMatrices, settings: OptimiserSettings) -> osqp.OSQP:
+    """OSQP set up once on the QP's sparsity pattern; each iteration then only updates its values."""
+    solver = osqp.OSQP()
+    solver.setup(
+        pattern.with_values(pattern.P, qp.Px), qp.q, pattern.with_values(pattern.A, qp.Ax), qp.l, qp.u,
+        verbose=False, eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
+        polishing=True, warm_starting=True, max_iter=10000,
+    )
+    return solver
+
+
+def _solve_qp(
+    solver: osqp.OSQP,
+    problem: PathProblem,
+    current: Iterate,
+    ls: LeastSquares,
+    radius: float,
+    multipliers: np.ndarray | None,
+    pattern: QpPattern,
+    qp: QpMatrices,
+    time_left_s: Callable[[], float | None] | None,
+):
+    """OSQP's result on ``qp`` (already in the solver), within the caller's deadline; where it
+    fails while ``qp`` asks a motor past its bound back inside, the QP without that demand.
+    Returns (result, the QP solved, whether it failed past a bound)."""
+    left_s = time_left_s() if time_left_s is not None else None
+    if left_s is not None:
+        # One QP of a long plan can take a second (thousands of ADMM iterations): OSQP stops
+        # at the deadline itself (0 would mean no limit to it).
+        solver.update_settings(time_limit=max(left_s, 1e-3))
+    result = solver.solve(raise_error=False)
+    # a QP that failed where build_qp asked a motor past its bound back inside
+    failed_past_a_bound = result.info.status_val not in USABLE and limit_excess_deg(problem, current.positions_deg) > 0.0
+    if failed_past_a_bound:
+        # The demand to bring a motor back inside its bound conflicts with another motor's
+        # row (their dq/dz nearly parallel): OSQP finds the QP infeasible or runs out of
+        # iterations on it. Ask none: only forbid going further out, as before the demands.
+        qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False)
+        solver.update(l=qp.l, u=qp.u)
+        solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
+        result = solver.solve(raise_error=False)
+    return result, qp, failed_past_a_bound
 
 
 def solve_sqp(
@@ -75,12 +121,7 @@ def solve_sqp(
         multipliers[int(np.argmax(np.sum(current.jumps_deg**2, axis=1)))] = problem.weights.max_jump
     ls = least_squares(problem, current)
     qp = build_qp(problem, current, ls, radius, multipliers, pattern)
-    solver = osqp.OSQP()
-    solver.setup(
-        pattern.with_values(pattern.P, qp.Px), qp.q, pattern.with_values(pattern.A, qp.Ax), qp.l, qp.u,
-        verbose=False, eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
-        polishing=True, warm_starting=True, max_iter=10000,
-    )
+    solver = _osqp(pattern, qp, settings)
     n = problem.n_variables
     status, converged, message = "max_iterations", False, ""
     accepted = 0
@@ -95,22 +136,7 @@ def solve_sqp(
         qp_started = time.perf_counter()
         if iteration > 1:
             solver.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
-        left_s = time_left_s() if time_left_s is not None else None
-        if left_s is not None:
-            # One QP of a long plan can take a second (thousands of ADMM iterations): OSQP stops
-            # at the deadline itself (0 would mean no limit to it).
-            solver.update_settings(time_limit=max(left_s, 1e-3))
-        result = solver.solve(raise_error=False)
-        # a QP that failed where build_qp asked a motor past its bound back inside
-        failed_past_a_bound = result.info.status_val not in USABLE and limit_excess_deg(problem, current.positions_deg) > 0.0
-        if failed_past_a_bound:
-            # The demand to bring a motor back inside its bound conflicts with another motor's
-            # row (their dq/dz nearly parallel): OSQP finds the QP infeasible or runs out of
-            # iterations on it. Ask none: only forbid going further out, as before the demands.
-            qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False)
-            solver.update(l=qp.l, u=qp.u)
-            solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
-            result = solver.solve(raise_error=False)
+        result, qp, failed_past_a_bound = _solve_qp(solver, problem, current, ls, radius, multipliers, pattern, qp, time_left_s)
         qp_s += time.perf_counter() - qp_started
         if result.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and failed_past_a_bound:
             # An ill-conditioned QP (limit rows nearly parallel in a small box) rather than a bad

@@ -5,14 +5,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from planner.anchor import anchored_positions_deg, interpolation_times
+from planner.anchor import anchored_positions_deg, latent_line
 from planner.synergy.exported import ExportedCVAE
-
-
-def latent_line(z_initial: npt.ArrayLike, z_target: npt.ArrayLike, steps: int) -> np.ndarray:
-    """z_i = z_initial (1 - i/N) + z_target i/N, shape (steps + 1, latent_dim)."""
-    t = interpolation_times(steps)[:, None]
-    return (1.0 - t) * np.asarray(z_initial) + t * np.asarray(z_target)
 
 
 def synergy_line(

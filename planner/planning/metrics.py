@@ -8,7 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.hands import Hand
-from planner.planning.linear import interpolation_times
+from planner.anchor import interpolation_times
 from planner.types import PlanMetrics
 
 

@@ -26,7 +26,7 @@ from planner.cache import LruCache
 from planner.hands import Hand
 from planner.types import ObjectConfig, RunReport, ValidationReport, ValidationSpec, WaypointContact
 from planner.validate.contacts import object_contacts
-from planner.kinematics.grasp_placement import opposition_width_mm, place_object
+from planner.kinematics.grasp_placement import place_object
 from planner.validate.gripped import GrippedObject, object_as_gripped
 from planner.validate.precheck import precheck
 from planner.validate.protocol import (
