@@ -24,6 +24,13 @@ PlanRegraspRequest = pb.PlanRegraspRequest
 ObjectSpec = pb.ObjectSpec
 CustomObject = pb.CustomObject
 SHAPES = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
+ValidateTrajectoryRequest = pb.ValidateTrajectoryRequest
+ValidationReport = pb.ValidationReport
+Waypoint = pb.Waypoint
+JointPositions = pb.JointPositions
+OptimiserWeights = pb.OptimiserWeights
+# By solver name as the planner spells it (RegraspRequest.solver).
+SOLVERS = {"osqp": pb.OSQP, "ipopt": pb.IPOPT}
 
 # By planner name as PlannerKind spells it ("linear", "optimised", "joint_linear").
 PLANNERS = {kind.value: value for kind, value in PLANNER_TO_PB.items()}
@@ -136,8 +143,16 @@ class RegraspClient:
         runs: int = 0,
         seed: int = 0,
         timeout_s: float | None = None,
+        *,
+        step_s: float | None = None,
+        decoded_ends: bool = False,
+        repair: bool = False,
+        solver: str = "osqp",
+        weights: dict[str, float] | None = None,
+        return_recording: bool = False,
     ) -> pb.PlanRegraspResponse:
-        """``timeout_s``: this call's deadline (None: the client's). Raises ServiceError."""
+        """``timeout_s``: this call's deadline (None: the client's). ``weights``: OPTIMISED's cost
+        weights by OptimiserWeights field name (the rest take their defaults). Raises ServiceError."""
         request = pb.PlanRegraspRequest(
             hand=hand,
             initial=grasp_spec(initial),
@@ -149,11 +164,23 @@ class RegraspClient:
             model=model,
             runs=runs,
             seed=seed,
+            decoded_ends=decoded_ends,
+            repair=repair,
+            solver=SOLVERS[solver],
+            return_recording=return_recording,
         )
         if size_offset is not None:
             request.size_offset = size_offset
+        if step_s is not None:
+            request.step_s = step_s
+        if weights is not None:
+            request.weights.CopyFrom(pb.OptimiserWeights(**weights))
         return self._call(self._stub.PlanRegrasp, request, timeout_s)
 
     def send(self, request: pb.PlanRegraspRequest, timeout_s: float | None = None) -> pb.PlanRegraspResponse:
         """A request message built by the caller (custom objects, weights, timing). Raises ServiceError."""
         return self._call(self._stub.PlanRegrasp, request, timeout_s)
+
+    def validate(self, request: pb.ValidateTrajectoryRequest, timeout_s: float | None = None) -> pb.ValidationReport:
+        """ValidateTrajectory on a request message built by the caller. Raises ServiceError."""
+        return self._call(self._stub.ValidateTrajectory, request, timeout_s)

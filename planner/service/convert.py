@@ -23,6 +23,7 @@ from planner.types import (
     RegraspRequest,
     ValidateRequest,
 )
+from planner.planning.recorded import Recorded, RecordedRequest
 from planner.validate.report import RunReport, ValidationReport
 
 SHAPE_TO_PB = {"ball": pb.BALL, "cylinder": pb.CYLINDER, "box": pb.BOX}
@@ -203,3 +204,30 @@ def hand_description_to_pb(
         max_simulated_run_s=ctx.validation_settings.max_simulated_run_s,
         served_hands=list(served_hands),
     )
+
+
+def recording_in(convert_in):
+    """``convert_in`` for a request message with ``return_recording``: the converted request,
+    wrapped in RecordedRequest when the client asks for the recording (planner/planning/recorded.py)."""
+
+    def converted(msg):
+        request = convert_in(msg)
+        return RecordedRequest(request) if msg.return_recording else request
+
+    return converted
+
+
+def recording_out(convert_out):
+    """``convert_out`` that also accepts a Recorded result: its recording goes into the
+    response's ValidationReport (recording_mcap, or recording_left_out with the reason)."""
+
+    def converted(result):
+        if not isinstance(result, Recorded):
+            return convert_out(result)
+        message = convert_out(result.result)
+        report = message.validation if isinstance(message, pb.PlanRegraspResponse) else message
+        report.recording_mcap = result.recording_mcap
+        report.recording_left_out = result.left_out
+        return message
+
+    return converted

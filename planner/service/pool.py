@@ -31,6 +31,7 @@ from pathlib import Path
 
 from planner.errors import Cancelled, DeadlineExceeded, Overloaded, PlanningError, Unavailable
 from planner.planning import HandContext, ServedHands, load_hands, plan_regrasp, validate_trajectory
+from planner.planning.recorded import RecordedRequest, record
 from planner.planning.stop import StopSignal
 from planner.service.logs import configure_logging
 from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest, ValidateRequest
@@ -44,7 +45,7 @@ MAIN, FAST = "main", "fast"
 MAIN_WORKER_NICENESS = 10
 
 # What a worker can be asked to do, by request type: the pure functions of planner.planning.
-JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory}
+JOBS = {RegraspRequest: plan_regrasp, ValidateRequest: validate_trajectory, RecordedRequest: record}
 
 
 @dataclass(frozen=True)

@@ -119,11 +119,16 @@ class RegraspPlannerServicer(pb_grpc.RegraspPlannerServicer):
             hand=request.hand, planner=_planner_name(request.planner), model=request.model or "cvae",
             steps=request.steps, validate=request.validate,
         )
-        return self._handle("PlanRegrasp", convert.request_from_pb, convert.plan_to_pb, request, context, fields)
+        return self._handle(
+            "PlanRegrasp", convert.recording_in(convert.request_from_pb), convert.recording_out(convert.plan_to_pb), request, context, fields
+        )
 
     def ValidateTrajectory(self, request: pb.ValidateTrajectoryRequest, context: grpc.ServicerContext) -> pb.ValidationReport:
         fields = dict(hand=request.hand, waypoints=len(request.waypoints), runs=request.runs)
-        return self._handle("ValidateTrajectory", convert.validate_request_from_pb, convert.validation_to_pb, request, context, fields)
+        return self._handle(
+            "ValidateTrajectory", convert.recording_in(convert.validate_request_from_pb), convert.recording_out(convert.validation_to_pb),
+            request, context, fields,
+        )
 
     def DescribeHand(self, request: pb.DescribeHandRequest, context: grpc.ServicerContext) -> pb.HandDescription:
         started = time.perf_counter()

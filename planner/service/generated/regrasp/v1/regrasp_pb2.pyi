@@ -75,7 +75,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends", "repair")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends", "repair", "return_recording")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -92,6 +92,7 @@ class PlanRegraspRequest(_message.Message):
     STEP_S_FIELD_NUMBER: _ClassVar[int]
     DECODED_ENDS_FIELD_NUMBER: _ClassVar[int]
     REPAIR_FIELD_NUMBER: _ClassVar[int]
+    RETURN_RECORDING_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -108,7 +109,8 @@ class PlanRegraspRequest(_message.Message):
     step_s: float
     decoded_ends: bool
     repair: bool
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ..., repair: _Optional[bool] = ...) -> None: ...
+    return_recording: bool
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ..., repair: _Optional[bool] = ..., return_recording: _Optional[bool] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
@@ -311,7 +313,7 @@ class PrecheckReport(_message.Message):
     def __init__(self, min_finger_object_distance_mm: _Optional[float] = ..., min_finger_finger_distance_mm: _Optional[float] = ..., penetrating_steps: _Optional[_Iterable[int]] = ..., colliding_steps: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ValidationReport(_message.Message):
-    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms", "failed_rule", "failure_time_s", "simulated_width_mm")
+    __slots__ = ("runs", "held_runs", "success", "first_failing_step", "failure_reason", "grip_margin_n", "waypoints", "run_reports", "precheck", "sim_ms", "failed_rule", "failure_time_s", "simulated_width_mm", "recording_mcap", "recording_left_out")
     RUNS_FIELD_NUMBER: _ClassVar[int]
     HELD_RUNS_FIELD_NUMBER: _ClassVar[int]
     SUCCESS_FIELD_NUMBER: _ClassVar[int]
@@ -325,6 +327,8 @@ class ValidationReport(_message.Message):
     FAILED_RULE_FIELD_NUMBER: _ClassVar[int]
     FAILURE_TIME_S_FIELD_NUMBER: _ClassVar[int]
     SIMULATED_WIDTH_MM_FIELD_NUMBER: _ClassVar[int]
+    RECORDING_MCAP_FIELD_NUMBER: _ClassVar[int]
+    RECORDING_LEFT_OUT_FIELD_NUMBER: _ClassVar[int]
     runs: int
     held_runs: int
     success: bool
@@ -338,10 +342,12 @@ class ValidationReport(_message.Message):
     failed_rule: str
     failure_time_s: float
     simulated_width_mm: float
-    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ..., simulated_width_mm: _Optional[float] = ...) -> None: ...
+    recording_mcap: bytes
+    recording_left_out: str
+    def __init__(self, runs: _Optional[int] = ..., held_runs: _Optional[int] = ..., success: _Optional[bool] = ..., first_failing_step: _Optional[int] = ..., failure_reason: _Optional[str] = ..., grip_margin_n: _Optional[float] = ..., waypoints: _Optional[_Iterable[_Union[WaypointContact, _Mapping]]] = ..., run_reports: _Optional[_Iterable[_Union[RunReport, _Mapping]]] = ..., precheck: _Optional[_Union[PrecheckReport, _Mapping]] = ..., sim_ms: _Optional[float] = ..., failed_rule: _Optional[str] = ..., failure_time_s: _Optional[float] = ..., simulated_width_mm: _Optional[float] = ..., recording_mcap: _Optional[bytes] = ..., recording_left_out: _Optional[str] = ...) -> None: ...
 
 class ValidateTrajectoryRequest(_message.Message):
-    __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s", "last_waypoint_grips")
+    __slots__ = ("hand", "object", "waypoints", "runs", "seed", "current", "step_s", "last_waypoint_grips", "return_recording")
     HAND_FIELD_NUMBER: _ClassVar[int]
     OBJECT_FIELD_NUMBER: _ClassVar[int]
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
@@ -350,6 +356,7 @@ class ValidateTrajectoryRequest(_message.Message):
     CURRENT_FIELD_NUMBER: _ClassVar[int]
     STEP_S_FIELD_NUMBER: _ClassVar[int]
     LAST_WAYPOINT_GRIPS_FIELD_NUMBER: _ClassVar[int]
+    RETURN_RECORDING_FIELD_NUMBER: _ClassVar[int]
     hand: str
     object: ObjectSpec
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
@@ -358,7 +365,8 @@ class ValidateTrajectoryRequest(_message.Message):
     current: JointPositions
     step_s: float
     last_waypoint_grips: bool
-    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., current: _Optional[_Union[JointPositions, _Mapping]] = ..., step_s: _Optional[float] = ..., last_waypoint_grips: _Optional[bool] = ...) -> None: ...
+    return_recording: bool
+    def __init__(self, hand: _Optional[str] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., current: _Optional[_Union[JointPositions, _Mapping]] = ..., step_s: _Optional[float] = ..., last_waypoint_grips: _Optional[bool] = ..., return_recording: _Optional[bool] = ...) -> None: ...
 
 class DescribeHandRequest(_message.Message):
     __slots__ = ("hand",)
