@@ -45,8 +45,11 @@ class Recorded:
     left_out: str = ""  # why the recording is not in the response ("" when it is)
 
 
-def record(request: RecordedRequest, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None) -> Recorded:
-    """Answer ``request.inner`` and record its validated run. Raises InvalidRequest."""
+def record(
+    request: RecordedRequest, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None,
+    max_bytes: int = MAX_RECORDING_BYTES,
+) -> Recorded:
+    """Answer ``request.inner`` and record its validated run, left out past ``max_bytes``. Raises InvalidRequest."""
     from planner.export.mcap_io import mcap_bytes
     from planner.validate.recording import record_run
 
@@ -72,9 +75,9 @@ def record(request: RecordedRequest, ctx: HandContext, stop: StopSignal = NEVER,
                         held, {"object": r.object.name}, recording)
         result = report
     data = mcap_bytes(file)
-    if len(data) > MAX_RECORDING_BYTES:
+    if len(data) > max_bytes:
         return Recorded(result, b"", (
-            f"the recording is {len(data) / 2**20:.1f} MiB, over the {MAX_RECORDING_BYTES / 2**20:g} MiB a response carries; "
+            f"the recording is {len(data) / 2**20:.2f} MiB, over the {max_bytes / 2**20:g} MiB a response carries; "
             "ask for fewer steps or a shorter step_s, or record it in process (planner.validate.recording)"
         ))
     return Recorded(result, data)
