@@ -12,7 +12,7 @@ LOCK := requirements.lock
 # Without the pin a resolver takes a multi-GB CUDA build from the index.
 TORCH_PIN := torch==2.13.0+cpu
 
-.PHONY: serve test test-slow train bench protos lock clean-venv
+.PHONY: serve test test-slow train bench protos lock clean-venv chromium
 
 $(VENV)/.installed: $(LOCK) pyproject.toml
 	rm -rf $(VENV)
@@ -34,6 +34,11 @@ test: $(VENV)/.installed
 # The slow tests (the comparison report end to end); CI runs them after `make test`.
 test-slow: $(VENV)/.installed
 	$(PY) -m pytest -q -m slow
+
+# Debian's chromium, for the viewer's browser test (tests/test_viewer.py skips without it). .ci/run
+# calls this before the tests; `make test` does not install system packages. Needs root (apt).
+chromium:
+	test -x /usr/bin/chromium || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium)
 
 train: $(VENV)/.installed
 	for hand in $(HANDS); do $(PY) -m planner.train --hand $$hand || exit 1; done
