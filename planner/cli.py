@@ -223,7 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "view":
-            from planner.viewer import serve_until_interrupted  # the viewer extra (viser, mjviser)
+            try:
+                from planner.viewer import serve_until_interrupted  # the viewer extra (viser, mjviser)
+            except ImportError as error:
+                print(f"error: view needs the viewer extra ({error.name} is missing): pip install 'regrasp-planner[viewer]'", file=sys.stderr)
+                return 1
 
             return serve_until_interrupted(args.file, args.host, args.port)
         return _client_command(parser, args)
@@ -231,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 1
     except OSError as error:
-        print(f"error: {error.filename or ''}: {error.strerror}", file=sys.stderr)
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"error: {where}{error.strerror or error}", file=sys.stderr)
         return 1
 
 
