@@ -146,7 +146,8 @@ def test_headless_chromium_draws_the_hand_and_the_object(viewer, tmp_path):
         hand, obj = colour_pixels(np.asarray(Image.open(shot).convert("RGB")))
         if hand > 10000 and obj > 5000:
             break
-    shutil.copy(shot, os.environ.get("REGRASP_VIEWER_SHOT", shot))  # where to keep it for a look (README's figure)
+    if "REGRASP_VIEWER_SHOT" in os.environ:  # where to keep it for a look (README's figure)
+        shutil.copy(shot, os.environ["REGRASP_VIEWER_SHOT"])
     # Measured: about 35 000 hand and 23 000 object pixels of 700 000 in a 1000 x 700 window.
     assert hand > 10000 and obj > 5000, (hand, obj)
     code, _, err = viewer.stop()

@@ -61,18 +61,24 @@ def record(
         plan = plan_regrasp(inner, ctx, stop, sim_threads)
         report = plan.validation
         stop.raise_if_stopped("recording")
-        recording = record_run(ctx.validator, report, plan.object, plan.positions_deg, plan.times_s, inner.seed, plan.initial_deg, last_grips=True)
+        recording = record_run(
+            ctx.validator, report, plan.object, plan.positions_deg, plan.times_s, inner.seed, plan.initial_deg, last_grips=True,
+            stop=stop.raise_if_stopped,
+        )
         file = PlanFile(hand.name, TrajectoryData(hand.motor_names, np.radians(plan.positions_deg), np.asarray(plan.times_s)),
-                        np.radians(plan.initial_deg), {"object": plan.object.name}, recording)
+                        np.radians(plan.initial_deg), {"object": plan.object.name, "last_waypoint_grips": "true"}, recording)
         result: RegraspPlan | ValidationReport = plan
     else:
         report = validate_trajectory(inner, ctx, stop, sim_threads)
         stop.raise_if_stopped("recording")
         r = resolve_validation(inner, ctx)
-        recording = record_run(ctx.validator, report, r.object, r.positions_deg, r.times_s, r.seed, r.current_deg, r.last_waypoint_grips)
+        recording = record_run(
+            ctx.validator, report, r.object, r.positions_deg, r.times_s, r.seed, r.current_deg, r.last_waypoint_grips,
+            stop=stop.raise_if_stopped,
+        )
         held = None if r.current_deg is None else np.radians(r.current_deg)
         file = PlanFile(hand.name, TrajectoryData(hand.motor_names, np.radians(r.positions_deg), np.asarray(r.times_s)),
-                        held, {"object": r.object.name}, recording)
+                        held, {"object": r.object.name, "last_waypoint_grips": str(r.last_waypoint_grips).lower()}, recording)
         result = report
     data = mcap_bytes(file)
     if len(data) > max_bytes:

@@ -8,6 +8,8 @@ the validation's, and the verdict stays the validation's own.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 import numpy.typing as npt
@@ -44,15 +46,18 @@ def record_run(
     seed: int,
     current_deg: npt.ArrayLike | None = None,
     last_grips: bool = False,
+    stop: Callable[[str], None] | None = None,
 ) -> RunRecording:
     """The recording of ``report``'s recorded run (recorded_run), with the inputs ``validate``
     was given: every contact sample (ValidationSettings.contact_sample_s) from the plan's time 0
-    until the run ends, or MuJoCo reset a diverged state."""
+    until the run ends, or MuJoCo reset a diverged state. ``stop(where)`` as for validate."""
     run = recorded_run(report)
     positions = np.atleast_2d(np.asarray(positions_deg, dtype=np.float64))
     times = np.asarray(times_s, dtype=np.float64)
     current = positions[0] if current_deg is None else np.asarray(current_deg, dtype=np.float64)
-    sim = validator.simulate(obj, positions, [run], seed, times_s=times, current_deg=current, until_all_failed=True, last_grips=last_grips)
+    sim = validator.simulate(
+        obj, positions, [run], seed, stop, threads=1, times_s=times, current_deg=current, until_all_failed=True, last_grips=last_grips,
+    )
     scene, lay, plan, model = sim.scene, sim.layout, sim.schedule, sim.models[0]
     states, sensors = sim.states[0], sim.sensors[0]
     settings = validator.settings
