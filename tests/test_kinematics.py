@@ -313,3 +313,20 @@ def test_the_placement_refinements_pose_gradients_match_central_differences(ctx,
         minus = contact.distances_mm(pose * pin.exp6(pin.Motion(-step)), fraction)
         numeric = (plus - minus) / (2 * h)
         np.testing.assert_allclose(analytic[clear, k], numeric[clear], rtol=1e-3, atol=0.5, err_msg=f"twist coordinate {k}")
+
+
+def test_fingertips_from_many_threads_equal_those_from_one(icub_toml):
+    # each thread keeps its own Pinocchio data for the tips (HandKinematics._tip_scratch)
+    from concurrent.futures import ThreadPoolExecutor
+
+    from planner.hands import load_hand
+
+    kinematics = load_hand("icub").kinematics
+    rng = np.random.default_rng(3)
+    hand = load_hand("icub")
+    postures = rng.uniform(hand.lower_deg, hand.upper_deg, (64, hand.n_motors))
+    alone = [kinematics.fingertip_positions_m(q) for q in postures]
+    with ThreadPoolExecutor(4) as pool:
+        threaded = list(pool.map(kinematics.fingertip_positions_m, postures))
+    for a, b in zip(alone, threaded):
+        np.testing.assert_array_equal(a, b)

@@ -1,6 +1,7 @@
 """Load test over loopback: N concurrent clients for T seconds, mixed request kinds.
 
     python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1] [--warmup-passes 0]
+        [--postures library|fresh]
     python -m planner.bench.load --faults [kill flood rss] [--seconds 15] [--rss-requests 10000]
 
 Starts server.py itself on a free loopback port for each --workers value (or uses --address),
@@ -24,7 +25,9 @@ import numpy as np
 from planner.bench.faults import SCENARIOS as FAULT_SCENARIOS
 from planner.bench.faults import library_pairs
 from planner.bench.faults import run as run_faults
-from planner.hands import REPO_ROOT
+from planner.bench.pairs import FreshPostures
+from planner.data import load_grasp_data, resolve_data_dir
+from planner.hands import REPO_ROOT, load_hand
 from planner.service.client import RegraspClient, ServiceError
 from planner.service.ports import free_port
 
@@ -39,11 +42,12 @@ KINDS = {
 
 def run_load(
     address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str,
-    warmup_passes: int = 0,
+    warmup_passes: int = 0, fresh: FreshPostures | None = None,
 ) -> dict:
     """warmup_passes: untimed passes over the library pairs, each with every kind of the mix,
     before the timed load (each worker process caches the object placements of what it has
-    planned, so the first plans of a pair cost more than a running service's)."""
+    planned, so the first plans of a pair cost more than a running service's). fresh: send
+    postures the server has never seen instead (every request new) of the library pairs."""
     with RegraspClient(address) as probe:
         probe.wait_ready(60)
         description = probe.describe(hand, timeout_s=10)
@@ -68,7 +72,12 @@ def run_load(
                         return
                     sent[0] += 1
                 kind = schedule[k % len(schedule)]
-                configuration, initial, target = base[k % len(base)]
+                if fresh is None:
+                    configuration, initial, target = base[k % len(base)]
+                else:
+                    with lock:
+                        configuration, q0, q1 = fresh.next()
+                    initial, target = q0.tolist(), q1.tolist()
                 k += clients
                 started = time.perf_counter()
                 try:
@@ -117,6 +126,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--faults", nargs="*", choices=FAULT_SCENARIOS, help="fault scenarios (none named: all)")
     parser.add_argument("--rss-requests", type=int, default=10000, help="--faults rss: requests sent")
     parser.add_argument("--warmup-passes", type=int, default=0, help="untimed passes over the library pairs first (per-process caches)")
+    parser.add_argument(
+        "--postures", choices=("library", "fresh"), default="library",
+        help="library grasps (placed once per worker), or postures never seen: held-out pairs perturbed anew at every request",
+    )
+    parser.add_argument("--data", default=None, help="--postures fresh: recorded data directory (default: resolve_data_dir)")
     args = parser.parse_args(argv)
     if args.faults is not None:
         run_faults(args.faults or list(FAULT_SCENARIOS), args.hand, args.seconds, args.rss_requests)
@@ -125,8 +139,12 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(mix) - set(KINDS)
     if unknown:
         parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
+    fresh = None
+    if args.postures == "fresh":
+        hand = load_hand(args.hand)
+        fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)))
     if args.address:
-        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes))
+        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh))
         return 0
     throughput = {}
     for workers in args.workers:
@@ -139,12 +157,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         try:
             result = run_load(
-                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes
+                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh
             )
         finally:
             proc.terminate()
             proc.wait(timeout=30)
-        _print(f"workers={workers} clients={args.clients} mix={args.mix}", result)
+        _print(f"workers={workers} clients={args.clients} mix={args.mix} postures={args.postures}", result)
         throughput[workers] = sum(len(v) for v in result["latencies"].values()) / result["wall_s"]
     if 1 in throughput and 2 in throughput:
         print(f"throughput 2 workers / 1 worker = {throughput[2] / throughput[1]:.2f}x")

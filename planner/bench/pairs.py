@@ -42,3 +42,32 @@ def paper_pairs(
                 )
             )
     return pairs
+
+
+# The draw the fresh-posture benchmarks take their pairs from: never used to choose a setting.
+FRESH_PAIR_SEED = 7
+
+
+class FreshPostures:
+    """Postures no process has seen: the pairs of a held-out draw, each posture moved by up to
+    ``perturb_deg`` per motor anew at every call, as a robot's posture
+    is never exactly a recorded grasp. ``next()`` gives (configuration id, initial, target)."""
+
+    def __init__(self, hand: Hand, data: GraspData, perturb_deg: float = 1.0, seed: int = FRESH_PAIR_SEED) -> None:
+        self._hand = hand
+        self._pairs = paper_pairs(hand, data, seed=seed)
+        self._rng = np.random.default_rng([seed, 1])
+        self._perturb_deg = perturb_deg
+        self._k = 0
+
+    def next(self) -> tuple[int, np.ndarray, np.ndarray]:
+        pair = self._pairs[self._k % len(self._pairs)]
+        self._k += 1
+        # Within the limits, or no further out than the recorded posture (recordings pass the
+        # limits by up to the hand's limit_tolerance_deg, which requests may too).
+        moved = [
+            np.clip(q + self._rng.uniform(-self._perturb_deg, self._perturb_deg, q.shape),
+                    np.minimum(self._hand.lower_deg, q), np.maximum(self._hand.upper_deg, q))
+            for q in (pair.initial_deg, pair.target_deg)
+        ]
+        return pair.configuration_id, moved[0], moved[1]

@@ -1,6 +1,7 @@
-"""In-process planning time.
+"""In-process planning time, on library grasps (placed and cached after their first request) and
+on postures the process has never seen (held-out pairs, perturbed anew at every request).
 
-    python -m planner.bench.speed [--repeats 500] [--steps 10]
+    python -m planner.bench.speed [--repeats 300] [--steps 10] [--planners linear joint_linear optimised]
 """
 
 from __future__ import annotations
@@ -10,28 +11,50 @@ import time
 
 import numpy as np
 
+from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
+from planner.data import load_grasp_data, resolve_data_dir
 from planner.planning import load_context, plan_regrasp
-from planner.types import ConfigurationRef, LibraryGrasp, PlannerKind, RegraspRequest
+from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
+
+WARM_UP = 10  # requests of each kind before timing (the models' first calls, the decoder's graphs)
+
+
+def _summary(times_ms: list[float]) -> str:
+    t = np.array(times_ms)
+    return f"n={t.size} p50={np.median(t):.3f} ms p95={np.percentile(t, 95):.3f} ms mean={t.mean():.3f} ms"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--hand", default="icub")
-    parser.add_argument("--repeats", type=int, default=500)
+    parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--data", default=None, help="recorded data directory (default: resolve_data_dir)")
+    parser.add_argument("--perturb-deg", type=float, default=1.0, help="fresh postures: the largest move per motor")
+    parser.add_argument("--planners", nargs="+", default=["linear", "joint_linear", "optimised"], choices=[p.value for p in PlannerKind])
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
-    pairs = [(c, a, b) for c in ctx.hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
-    for planner in (PlannerKind.LINEAR, PlannerKind.JOINT_LINEAR):
-        times_ms = []
-        for k in range(args.repeats):
-            c, a, b = pairs[k % len(pairs)]
-            request = RegraspRequest(args.hand, LibraryGrasp(a), LibraryGrasp(b), ConfigurationRef(c), planner, args.steps)
-            started = time.perf_counter()
-            plan_regrasp(request, ctx)
-            times_ms.append((time.perf_counter() - started) * 1e3)
-        t = np.array(times_ms[10:])  # drop warm-up
-        print(f"{planner.name:<13} steps={args.steps} n={t.size} p50={np.median(t):.3f} ms p95={np.percentile(t, 95):.3f} ms mean={t.mean():.3f} ms")
+    hand = ctx.hand
+    fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)), args.perturb_deg)
+    library = [(c, a, b) for c in hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
+    print(f"{hand.name}, {args.steps} steps; library: {len(library)} library pairs, cycled; fresh: the pairs of draw "
+          f"{FRESH_PAIR_SEED}, each posture moved by up to {args.perturb_deg:g} deg anew at every request")
+    for planner in (PlannerKind(p) for p in args.planners):
+        for label in ("library", "fresh"):
+            times_ms = []
+            for k in range(WARM_UP + args.repeats):
+                if label == "library":
+                    c, a, b = library[k % len(library)]
+                    initial, target = LibraryGrasp(a), LibraryGrasp(b)
+                else:
+                    c, q0, q1 = fresh.next()
+                    initial, target = JointsGrasp(tuple(q0)), JointsGrasp(tuple(q1))
+                request = RegraspRequest(hand.name, initial, target, ConfigurationRef(c), planner, args.steps)
+                started = time.perf_counter()
+                plan_regrasp(request, ctx)
+                if k >= WARM_UP:
+                    times_ms.append((time.perf_counter() - started) * 1e3)
+            print(f"{planner.name:<13} {label:<8} {_summary(times_ms)}")
     return 0
 
 

@@ -9,6 +9,7 @@ top-level body, with motors in degrees, positions in metres unless a name says m
 from __future__ import annotations
 
 import itertools
+import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -148,6 +149,9 @@ class HandKinematics:
         self._geom_parts = self._geometry_parts()
         self.parts = tuple(sorted(set(self._geom_parts), key=self._part_order))
         self._tips = DistanceQuery(self)  # no pairs: fingertips and their Jacobians only
+        # The tips query's pin.Data, one per thread: building one costs about 0.2 ms, more than
+        # the forward kinematics of a plan, and the kinematics overwrite every field they read.
+        self._tips_scratch = threading.local()
 
     # --- construction helpers -------------------------------------------------------------
 
@@ -246,10 +250,17 @@ class HandKinematics:
         motors = _motors_array(motors_deg, self.n_motors)
         return self._q_offset_rad + motors @ self._q_per_motor_rad.T
 
+    def _tip_scratch(self) -> tuple[pin.Data, pin.GeometryData]:
+        scratch = getattr(self._tips_scratch, "value", None)
+        if scratch is None:
+            scratch = self._tips.scratch()
+            self._tips_scratch.value = scratch
+        return scratch
+
     def fingertip_positions_m(self, motors_deg: npt.ArrayLike) -> np.ndarray:
         """Fingertip positions in the palm frame, metres: (n_tips, 3), or (batch, n_tips, 3) for a batch."""
         motors = _motors_array(motors_deg, self.n_motors)
-        tips = self._tips.evaluate(motors, distances=False, tip_jacobians=False).tips_m
+        tips = self._tips.evaluate(motors, distances=False, tip_jacobians=False, scratch=self._tip_scratch()).tips_m
         return tips[0] if motors.ndim == 1 else tips
 
     def fingertip_jacobians_m_per_deg(self, motors_deg: npt.ArrayLike) -> np.ndarray:
@@ -260,7 +271,7 @@ class HandKinematics:
         turns joint velocities (rad) into motor degrees.
         """
         motors = _motors_array(motors_deg, self.n_motors)
-        jacobians = self._tips.evaluate(motors, distances=False).tip_jacobians_m_per_deg
+        jacobians = self._tips.evaluate(motors, distances=False, scratch=self._tip_scratch()).tip_jacobians_m_per_deg
         return jacobians[0] if motors.ndim == 1 else jacobians
 
     def _tip_index(self, tip: str, argument: str) -> int:

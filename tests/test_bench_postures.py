@@ -1,0 +1,27 @@
+"""The postures the speed benchmarks time: never exactly a recorded grasp, new at every request."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.bench.pairs import FreshPostures, paper_pairs
+from planner.data import load_grasp_data
+
+
+def test_fresh_postures_are_new_at_every_request_near_a_held_out_pair_and_within_the_limits(ctx, data_dir):
+    hand = ctx.hand
+    data = load_grasp_data(hand, data_dir)
+    fresh = FreshPostures(hand, data, perturb_deg=1.0, seed=7)
+    pairs = paper_pairs(hand, data, seed=7)
+    drawn = [fresh.next() for _ in range(len(pairs) + 1)]
+    for (configuration, initial, target), pair in zip(drawn, pairs):
+        assert configuration == pair.configuration_id
+        for moved, recorded in ((initial, pair.initial_deg), (target, pair.target_deg)):
+            assert 0.0 < np.max(np.abs(moved - recorded)) <= 1.0
+            # never further past a limit than the recorded posture
+            assert np.all(moved >= np.minimum(hand.lower_deg, recorded)) and np.all(moved <= np.maximum(hand.upper_deg, recorded))
+    # the pair list comes round again, the postures do not
+    assert drawn[-1][0] == drawn[0][0] and not np.array_equal(drawn[-1][1], drawn[0][1])
+    # the same seed draws the same postures
+    again = FreshPostures(hand, data, perturb_deg=1.0, seed=7).next()
+    assert np.array_equal(again[1], drawn[0][1]) and np.array_equal(again[2], drawn[0][2])
