@@ -158,8 +158,8 @@ def test_without_times_waypoints_are_step_s_apart(stub, ctx):
     assert [c.time_s for c in report.waypoints] == pytest.approx([0.0, 0.4, 0.8])
 
 
-def test_validate_trajectory_sizes_the_object_by_the_last_waypoint_only_when_told_it_grips(stub, ctx):
-    # tripod -> palmar pinch on the medium ball: the looser target encloses a wider gap
+def test_validate_trajectory_simulates_the_named_object_as_plan_regrasp_does(stub, ctx):
+    # tripod -> palmar pinch on the medium ball, validated again by the client
     plan = stub.PlanRegrasp(plan_request(runs=1), timeout=60)
     request = pb.ValidateTrajectoryRequest(
         hand="icub", object=pb.ObjectSpec(configuration_id=2), waypoints=plan.waypoints, runs=1, seed=0,
@@ -171,10 +171,10 @@ def test_validate_trajectory_sizes_the_object_by_the_last_waypoint_only_when_tol
     assert (both.held_runs, both.failed_rule, both.failure_reason) == (
         plan.validation.held_runs, plan.validation.failed_rule, plan.validation.failure_reason
     )
+    # the object is the one the request names, at its own width, whatever the grasps enclose
     request.last_waypoint_grips = False
     alone = stub.ValidateTrajectory(request, timeout=60)
-    held_now = ctx.validator.gripped(ctx.hand.configurations[2], np.array(plan.waypoints[0].positions_deg)).width_mm
-    assert alone.simulated_width_mm == held_now < both.simulated_width_mm
+    assert alone.simulated_width_mm == both.simulated_width_mm == ctx.hand.configurations[2].opposition_width_mm
 
 
 def test_plan_validation_reports_the_times_of_the_plan(stub):

@@ -28,6 +28,12 @@ def hand():
 
 
 @pytest.fixture(scope="module")
+def resized(hand):
+    """A validator with the opt-in resizing of the object to the grasp held (the previous default)."""
+    return Validator(hand, ValidationSettings(resize_object_to_grip=True))
+
+
+@pytest.fixture(scope="module")
 def validator(hand):
     return Validator(hand, workers=2)
 
@@ -118,7 +124,9 @@ def test_a_recorded_grasp_holds_its_object(validator, hand, tripod_on_ball_deg):
     assert report.grip_margin_n == pytest.approx(np.median([run.grip_margin_n for run in report.run_reports]))
 
 
-def test_margins_are_reported_in_the_order_of_the_directions(validator, hand, tripod_on_ball_deg):
+def test_margins_are_reported_in_the_order_of_the_directions(resized, hand, tripod_on_ball_deg):
+    # resized: on the named ball this grip saturates the ramp in both directions (10 N), which hides the order
+    validator = resized
     # a validator asked for two of the six directions, in the other order, reports the same
     # forces for them as the six-direction one (the same seeded run, each direction its own ramp)
     six = validator.settings.margin_directions
@@ -290,9 +298,9 @@ def test_the_validator_optimiser_and_precheck_place_the_object_alike(validator, 
 
     obj = hand.configurations[MEDIUM_BALL]
     sim = validator.simulate(ValidationSpec.of(obj, [tripod_on_ball_deg], 0, 0, validator.settings.step_s), [0])
-    # the simulated ball is what the tripod grips (gripped.py), the one OPTIMISED plans around
+    # the simulated ball is the one the request names, the one OPTIMISED plans around
     simulated = sim.gripped.obj
-    assert simulated.geometry_mm[0] < obj.geometry_mm[0]
+    assert simulated == obj
     planned = ctx.validator.gripped(obj, tripod_on_ball_deg).obj
     assert planned == simulated
     placement = place_object(hand.kinematics, hand.fingers.thumb, simulated, tripod_on_ball_deg, hand.preshape_deg(tripod_on_ball_deg))
@@ -354,10 +362,12 @@ def test_the_off_path_distance_is_to_the_planned_travel_segment():
     np.testing.assert_allclose(_off_path_mm(points, settled, np.zeros(3)), np.linalg.norm(points - settled, axis=1) * 1e3)
 
 
-def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, validator, data_dir):
+def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_under_the_fixed_bound(hand, resized, data_dir):
     """Paper-protocol pair 14 of draw 0 (small ball; the joint-space line): held in every run with
     the bound around the planned travel, failed by displacement in every run with the fixed bound
-    around the settled start (the target grasp holds the ball elsewhere in the hand)."""
+    around the settled start (the target grasp holds the ball elsewhere in the hand). The ball
+    resized to the grasps, as the case was chosen (on the named ball one run in three drifts 10 mm off)."""
+    validator = resized
     from planner.bench.pairs import paper_pairs
 
     pair = paper_pairs(hand, load_grasp_data(hand, data_dir), 5, 0)[14]
@@ -370,7 +380,33 @@ def test_a_regrasp_that_carries_the_object_its_planned_way_is_held_and_failed_un
     assert [r.failed_rule for r in runs] == ["displacement"] * 3, [r.failure_reason for r in runs]
 
 
-# -- the object as the held grasp grips it (planner/validate/gripped.py) ---------------------------
+def test_grasps_whose_fingers_enclose_more_than_the_object_drop_it(hand, validator, data_dir):
+    """The verdict sees the size: recorded grasps of the big cylinder across its side (64 mm)
+    whose unobstructed thumb-opposer gap is wider than the small cylinder (27 mm) plus the pads'
+    give on each side cannot squeeze it, and drop it; on their own cylinder they hold."""
+    from planner.bench.validate import PAD_GIVE_MM
+    from planner.kinematics.grasp_placement import held_gap_mm
+
+    data = load_grasp_data(hand, data_dir)
+    big, small = hand.configurations[5], hand.configurations[9]
+    rows = [
+        int(r) for r in np.flatnonzero(data.configuration_ids == big.id)
+        if held_gap_mm(hand.kinematics, hand.fingers.thumb, data.positions_deg[r]) > small.opposition_width_mm + 2 * PAD_GIVE_MM
+    ][:3]
+    assert len(rows) == 3
+
+    def held_on(obj) -> int:
+        return sum(
+            validator.validate(ValidationSpec.of(obj, data.positions_deg[r][None], 2, r, validator.settings.step_s,
+                                                 current_deg=data.positions_deg[r])).held_runs
+            for r in rows
+        )
+
+    assert held_on(small) == 0
+    assert held_on(big) >= 4  # of 6: the same grasps hold the object they were recorded on
+
+
+# -- the opt-in resizing of the object to the grasp held (planner/validate/gripped.py) ----------
 
 
 def test_the_gripped_object_is_narrowed_to_the_held_gap_and_keeps_its_mass(hand):
@@ -410,13 +446,14 @@ def test_the_gripped_object_is_widened_by_the_held_gap_alone(hand):
 
 
 @pytest.mark.parametrize("index", [267, 214])  # tripod on the 14 mm side of the small box, palmar pinch of the small cylinder
-def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, validator, data_dir, index):
+def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, resized, data_dir, index):
     from planner.data import training_subset
 
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
-    widened = validator.validate(ValidationSpec.of(obj, posture[None], 3, 0, validator.settings.step_s, current_deg=posture))
-    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_max_width_fraction=1.0)).validate(ValidationSpec.of(obj, posture[None], 3, 0, ValidationSettings().step_s, current_deg=posture))
+    widened = resized.validate(ValidationSpec.of(obj, posture[None], 3, 0, resized.settings.step_s, current_deg=posture))
+    narrowed_only = Validator(hand, dataclasses.replace(resized.settings, resize_max_width_fraction=1.0))
+    nominal = narrowed_only.validate(ValidationSpec.of(obj, posture[None], 3, 0, resized.settings.step_s, current_deg=posture))
     assert widened.held_runs == 3, widened.failure_reason
     assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
     assert widened.simulated_width_mm > obj.opposition_width_mm == nominal.simulated_width_mm
@@ -424,13 +461,14 @@ def test_recorded_grasps_that_barely_reach_their_object_hold_it_widened(hand, va
 
 
 @pytest.mark.parametrize("index", [15, 91])  # big ball lateral tripod, big cylinder top tip pinch
-def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand, validator, data_dir, index):
+def test_recorded_grasps_that_drop_their_nominal_object_hold_it_resized(hand, validator, resized, data_dir, index):
     from planner.data import training_subset
 
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     posture, obj = train.positions_deg[index], hand.configurations[int(train.configuration_ids[index])]
-    gripped = validator.validate(ValidationSpec.of(obj, posture[None], 3, 0, validator.settings.step_s, current_deg=posture))
-    nominal = Validator(hand, dataclasses.replace(validator.settings, gripped_width=False)).validate(ValidationSpec.of(obj, posture[None], 3, 0, ValidationSettings().step_s, current_deg=posture))
+    gripped = resized.validate(ValidationSpec.of(obj, posture[None], 3, 0, resized.settings.step_s, current_deg=posture))
+    # the default: the object as named
+    nominal = validator.validate(ValidationSpec.of(obj, posture[None], 3, 0, validator.settings.step_s, current_deg=posture))
     assert gripped.held_runs == 3, gripped.failure_reason
     assert nominal.held_runs == 0 and {r.failed_rule for r in nominal.run_reports} == {"settle"}, nominal.failure_reason
     assert gripped.simulated_width_mm < 0.8 * obj.opposition_width_mm
@@ -439,7 +477,7 @@ def test_recorded_grasps_that_drop_their_nominal_object_hold_it_as_gripped(hand,
     np.testing.assert_allclose([r.mass_kg for r in gripped.run_reports], [r.mass_kg for r in nominal.run_reports], rtol=1e-12)
 
 
-def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator, data_dir):
+def test_the_resized_object_fits_the_wider_of_the_plans_two_ends(hand, resized, data_dir):
     # a regrasp from a tight grasp to a looser one: the object must still reach the looser
     # fingers at the end, so the wider gap narrows it, whichever end it is; only the held
     # grasp widens it (this loose grasp's fingers stop short of the nominal ball)
@@ -451,15 +489,15 @@ def test_the_gripped_object_fits_the_wider_of_the_plans_two_ends(hand, validator
     postures = train.positions_deg[train.configuration_ids == MEDIUM_BALL]
     gaps = [held_gap_mm(hand.kinematics, hand.fingers.thumb, p) for p in postures]
     tight, loose = postures[int(np.argmin(gaps))], postures[int(np.argmax(gaps))]
-    alone = validator.gripped(obj, tight).width_mm
-    both = validator.gripped(obj, tight, loose).width_mm
+    alone = resized.gripped(obj, tight).width_mm
+    both = resized.gripped(obj, tight, loose).width_mm
     assert alone < both == obj.opposition_width_mm
-    assert validator.gripped(obj, loose, tight).width_mm == validator.gripped(obj, loose).width_mm > both
+    assert resized.gripped(obj, loose, tight).width_mm == resized.gripped(obj, loose).width_mm > both
     line = np.linspace(tight, loose, 5)
-    assert validator.validate(ValidationSpec.of(obj, line, 1, 0, validator.settings.step_s, current_deg=tight, last_grips=True)).simulated_width_mm == both
+    assert resized.validate(ValidationSpec.of(obj, line, 1, 0, resized.settings.step_s, current_deg=tight, last_grips=True)).simulated_width_mm == both
     # a trajectory whose last waypoint is no grasp of the object (an opening hand) is simulated
     # with the object as the grasp held now grips it
-    assert validator.validate(ValidationSpec.of(obj, line, 1, 0, validator.settings.step_s, current_deg=tight)).simulated_width_mm == alone
+    assert resized.validate(ValidationSpec.of(obj, line, 1, 0, resized.settings.step_s, current_deg=tight)).simulated_width_mm == alone
 
 
 def test_the_object_is_frozen_while_the_fingers_approach_and_free_before_the_close_ends(hand, validator, tripod_on_ball_deg):
@@ -473,10 +511,12 @@ def test_the_object_is_frozen_while_the_fingers_approach_and_free_before_the_clo
     assert np.all(weld[: plan.release_step] == 1.0) and np.all(weld[plan.release_step :] == 0.0)
 
 
-def test_a_lateral_grasp_the_frozen_close_drops_holds_when_let_go_before_the_close_ends(hand, validator, data_dir):
+def test_a_lateral_grasp_the_frozen_close_drops_holds_when_let_go_before_the_close_ends(hand, resized, data_dir):
     """Small box on its 29 mm side, lateral (training grasp 312): frozen until the hand has closed
     and its hold is over (the previous protocol), the preloaded object slides out while it settles
-    in every run; let go three quarters of the way through the close, it holds in every run."""
+    in every run; let go three quarters of the way through the close, it holds in every run. The
+    box resized to the grasp, as the case was chosen (the named box holds either way)."""
+    validator = resized
     from planner.data import training_subset
 
     train = training_subset(hand, load_grasp_data(hand, data_dir))

@@ -239,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         "pairs": len(pairs),
         "runs": args.runs,
         "displacement_rule": "follows_plan" if ctx.validation_settings.displacement_follows_plan else "fixed",
-        "object_width": "gripped" if ctx.validation_settings.gripped_width else "nominal",
+        "object_width": "resized" if ctx.validation_settings.resize_object_to_grip else "nominal",
         "seconds": round(time.perf_counter() - started, 1),
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -324,9 +324,9 @@ def render_markdown(summary: dict, ctx) -> str:
         f"10 steps, {summary['runs']} seeded runs each (object pose, mass, friction and actuator gains perturbed), "
         "simulated from the requested initial grasp held in the hand"
         + (
-            ", the object narrowed to what the held and the target grasp grip (README.md, the gripped object). "
-            if summary.get("object_width", "nominal") == "gripped"
-            else ", the object at its nominal size. "
+            ", the object resized to what the held and the target grasp grip (the opt-in of README.md). "
+            if summary.get("object_width", "nominal") in ("resized", "gripped")
+            else ", the object as named, at its nominal size. "
         )
         + "Held run = the strict rule of README.md "
         "(thumb and another finger each pressing >= 0.2 N every 20 ms, at most 10 mm (or 15% of the width) from "

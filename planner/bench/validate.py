@@ -1,6 +1,6 @@
 """Validator benchmark and calibration (prints numbers).
 
-    python -m planner.bench.validate [--quick] [--data DIR]
+    python -m planner.bench.validate [--quick] [--data DIR] [--resize-objects] [--cross-size]
 
 1. time of one validation of 10 steps x 3 runs with the final hold (workers 1 and 2);
 2. concurrency: 4 validations submitted at once from 4 Python threads, workers 1 vs 2,
@@ -10,6 +10,8 @@
    per grasp type, failures by rule; the same grasps opened (every flexion motor to its open
    limit, thumb opposition to its lower limit) and opened 20 deg on every flexion motor: dropped;
 4. time step: the static verdicts at 2 ms and 1 ms, run by run; runs with mixed outcomes;
+   cross-size: recorded grasps held still on every other object of their shape class (the verdict
+   must see the size: grasps whose fingers enclose more than the object drop it);
 5. paper 000's protocol from the real start: for each training configuration 5 random pairs of
    its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
    held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
@@ -62,6 +64,33 @@ def bench_timing(hand: Hand, data: GraspData, repeats: int) -> None:
         validator.validate(_spec(validator, obj, waypoints))  # warm-up
         times = [validator.validate(_spec(validator, obj, waypoints, k)).sim_ms for k in range(repeats)]
         print(f"validation 10 steps x 3 runs, workers={workers}: median {np.median(times):.1f} ms, min {min(times):.1f} ms (n={repeats})")
+
+
+def bench_fresh_timing(ctx: HandContext, data: GraspData, n_pairs: int = 20, perturb_deg: float = 1.0, seed: int = 7) -> None:
+    """One validation of 10 steps x 3 runs on postures the process has never seen: the pairs of
+    another draw (``seed``), each posture moved by up to ``perturb_deg`` per motor (never past its
+    limits), the joint-space line between them; sim_ms split by plans that held every run and
+    plans that failed (a validation stops once every run has failed)."""
+    hand = ctx.hand
+    rng = np.random.default_rng(seed)
+    pairs = paper_pairs(hand, data, 1 + (n_pairs - 1) // len(hand.training_configuration_ids), seed)[:n_pairs]
+    held_ms, failed_ms = [], []
+    for k, pair in enumerate(pairs):
+        ends = [np.clip(q + rng.uniform(-perturb_deg, perturb_deg, q.shape), hand.lower_deg, hand.upper_deg) for q in (pair.initial_deg, pair.target_deg)]
+        request = RegraspRequest(
+            hand.name, JointsGrasp(tuple(ends[0])), JointsGrasp(tuple(ends[1])), ConfigurationRef(pair.configuration_id),
+            PlannerKind.JOINT_LINEAR, 10, validate=True, runs=3, seed=k,
+        )
+        report = plan_regrasp(request, ctx).validation
+        (held_ms if report.success else failed_ms).append(report.sim_ms)
+    every = held_ms + failed_ms
+    print(
+        f"validation of 10 steps x 3 runs on fresh postures ({len(every)} pairs of draw {seed}, each posture moved by up to "
+        f"{perturb_deg:g} deg): p50 {np.percentile(every, 50):.0f} ms, p90 {np.percentile(every, 90):.0f} ms; plans that held "
+        + (f"({len(held_ms)}) p50 {np.percentile(held_ms, 50):.0f} ms" if held_ms else "(0)")
+        + ", plans that failed "
+        + (f"({len(failed_ms)}) p50 {np.percentile(failed_ms, 50):.0f} ms" if failed_ms else "(0)")
+    )
 
 
 def bench_concurrency(hand: Hand, data: GraspData, n_requests: int = 4) -> None:
@@ -151,6 +180,62 @@ def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: in
         f"verdicts at {validator.settings.timestep_s * 1e3:g} ms and {fine.settings.timestep_s * 1e3:g} ms agree on "
         f"{same}/{total} = {same / total:.1%} of runs (one recorded grasp in {stride}; goal >= 97%)"
     )
+
+
+# How far a pad gives under a squeeze, mm: MuJoCo's contact softness (solimp width 1 mm) and the
+# capsules' round ends. A grasp whose unobstructed fingers enclose more than the object plus this
+# on each side cannot squeeze it.
+PAD_GIVE_MM = 1.0
+
+
+def shape_class(obj) -> tuple:
+    """Configurations that are the same kind of object held the same way: a ball, a cylinder held
+    across (side) or along (top), a box."""
+    return (obj.shape, obj.opposition_along_axis)
+
+
+def bench_cross_size(hand: Hand, data: GraspData, validator: Validator, grasps: int = 8, runs: int = 3) -> list:
+    """Recorded grasps held still on their own object and on every other configuration of the
+    same shape class (the grasps of A simulated on B, 3 runs each): the verdict must see the size.
+    Each row also counts the grasps whose fingers, unobstructed, enclose more than B plus the
+    pads' give on each side (held_gap_mm): those cannot squeeze B and must drop it. Returns the
+    rows (A, B, held, total, open held, open total)."""
+    from planner.kinematics.grasp_placement import held_gap_mm
+
+    configurations = sorted(set(int(c) for c in data.configuration_ids))
+    rows_of = {c: np.flatnonzero(data.configuration_ids == c) for c in configurations}
+    picked = {c: r[np.linspace(0, len(r) - 1, min(grasps, len(r))).round().astype(int)] for c, r in rows_of.items()}
+    table = []
+    print(f"cross-size: {grasps} recorded grasps of A held still on B ({runs} runs each); 'open': the grasps whose "
+          f"unobstructed fingers enclose more than B + {PAD_GIVE_MM:g} mm a side (must drop)")
+    for a in configurations:
+        for b in configurations:
+            obj_a, obj_b = hand.configurations[a], hand.configurations[b]
+            if shape_class(obj_a) != shape_class(obj_b):
+                continue
+            held = total = open_held = open_total = 0
+            gaps = []
+            for row in picked[a]:
+                posture = data.positions_deg[row]
+                gap = held_gap_mm(hand.kinematics, hand.fingers.thumb, posture)
+                gaps.append(gap)
+                report = validator.validate(_spec(validator, obj_b, posture[None], int(row), runs, posture))
+                held += report.held_runs
+                total += report.runs
+                if gap > obj_b.opposition_width_mm + 2.0 * PAD_GIVE_MM:
+                    open_held += report.held_runs
+                    open_total += report.runs
+            table.append((a, b, held, total, open_held, open_total))
+            print(f"  {obj_a.name:<38} on {obj_b.name:<38} ({obj_a.opposition_width_mm:>4.0f} -> {obj_b.opposition_width_mm:>4.0f} mm) "
+                  f"held {held:>2}/{total}; median gap {np.median(gaps):5.1f} mm; open grasps {open_total // runs}, held {open_held}/{open_total}")
+    own = [r for r in table if r[0] == r[1]]
+    other = [r for r in table if r[0] != r[1]]
+    open_held, open_total = sum(r[4] for r in other), sum(r[5] for r in other)
+    print(f"  on their own objects: held {sum(r[2] for r in own)}/{sum(r[3] for r in own)}; on other same-shape objects: "
+          f"held {sum(r[2] for r in other)}/{sum(r[3] for r in other)}; open-fingered grasps on another object: dropped "
+          f"{open_total - open_held}/{open_total} = {(open_total - open_held) / max(open_total, 1):.1%} (goal >= 90%); the rest held "
+          f"{sum(r[2] - r[4] for r in other)}/{sum(r[3] - r[5] for r in other)}")
+    return table
 
 
 def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
@@ -252,19 +337,36 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
     parser.add_argument("--no-repair", action="store_true", help="the pairs without the repair variant")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR, help="models/<hand>/ below this (a model seed's own)")
+    parser.add_argument("--cross-size", action="store_true", help="only the cross-size table (recorded grasps on other same-shape objects)")
+    parser.add_argument("--fresh-timing", action="store_true", help="only the validation time on postures never seen (perturbed pairs of another draw)")
+    parser.add_argument(
+        "--resize-objects", action="store_true",
+        help="simulate every object resized to the grasp held (ValidationSettings.resize_object_to_grip), for comparison",
+    )
     args = parser.parse_args(argv)
     ctx = load_context(args.hand, models_dir=args.models)
+    if args.resize_objects:
+        ctx = dataclasses.replace(ctx, validation_settings=dataclasses.replace(ctx.validation_settings, resize_object_to_grip=True))
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
     validator = ctx.validator  # 2 rollout threads, as built by load_context
+    print(f"objects simulated {'resized to the grasp held (opt-in)' if ctx.validation_settings.resize_object_to_grip else 'as named: nominal size'}")
+    if args.cross_size:
+        bench_cross_size(hand, data, validator, 4 if args.quick else 8)
+        return 0
+    if args.fresh_timing:
+        bench_fresh_timing(ctx, data)
+        return 0
     if args.static_only:
         bench_static(hand, data, validator, 10 if args.quick else 1)
         return 0
     if not args.pairs_only:
         bench_timing(hand, data, 5 if args.quick else 20)
+        bench_fresh_timing(ctx, data, 5 if args.quick else 20)
         bench_concurrency(hand, data)
         bench_static(hand, data, validator, 10 if args.quick else 1)
         bench_timestep(hand, data, validator, 10 if args.quick else 3)
+        bench_cross_size(hand, data, validator, 4 if args.quick else 8)
     if not args.no_pairs:
         bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair)
     return 0

@@ -46,7 +46,7 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         latent = None
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
     elif r.planner == PlannerKind.OPTIMISED:
-        # The object as the validator simulates it: sized to what the plan's two ends grip
+        # The object as the validator simulates it (the named one; resized to the plan's ends when opted in)
         obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
         path = optimise_path(
             ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,

@@ -109,8 +109,8 @@ def nothing_held(tried: list) -> bool:
 def settle_decides(first: RegraspPlan, resolved: ResolvedRequest) -> bool:
     """Whether the settle, before the plan starts, already rules out every candidate.
 
-    A run's settle depends on the grasp held now, the object as simulated (sized to what the
-    plan's two ends grip: planner/validate/gripped.py) and the run's perturbation, not on the
+    A run's settle depends on the grasp held now, the object as simulated (the named one, or with
+    the opt-in resizing sized to the plan's two ends: planner/validate/gripped.py) and the run's perturbation, not on the
     waypoints in between. Every run lost there (the grasp held now does not hold by itself):
     no plan helps. Some run lost there, on an anchored request (every candidate ends at the
     target, so grips the same object): that run is lost by every candidate, and none can hold

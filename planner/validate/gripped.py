@@ -1,4 +1,7 @@
-"""The object as the held grasp grips it: the width the simulation gives it along the opposition axis.
+"""The object the validator simulates: the one named, or (opt-in, ValidationSettings.resize_object_to_grip)
+resized to the grasp held, the previous calibration device kept for comparison.
+
+The text below is why the resizing was made.
 
 The recorded postures are where the real fingers stopped on the object, and they close 10-56 mm
 tighter than the object in this rigid model (pads of silicone over tactile sensors, several
@@ -78,22 +81,22 @@ def gripped_object(
 def object_as_gripped(
     hand: Hand, settings: ValidationSettings, obj: ObjectConfig, held_deg: np.ndarray, last_deg: np.ndarray | None = None
 ) -> GrippedObject:
-    """The object as the grasp held now (motors, deg) grips it, under the validation settings;
-    the validator simulates it and the optimiser plans around it. ``last_deg``: the plan's last
+    """The object the validator simulates and the optimiser plans around: ``obj`` itself, or with
+    the opt-in resizing as the grasp held now (motors, deg) grips it. ``last_deg``: the plan's last
     posture, whose grasp must reach the object too (the wider of the two gaps narrows it)."""
-    if not settings.gripped_width or not obj.geometry_mm:
+    if not settings.resize_object_to_grip or not obj.geometry_mm:
         width = opposition_width_mm(obj) if obj.geometry_mm else 0.0
         return GrippedObject(obj, width, width, 1.0)
     gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, held_deg)
     last_gap_mm = None
-    if last_deg is not None and settings.gripped_by_both_ends:
+    if last_deg is not None and settings.resize_by_both_ends:
         last_gap_mm = held_gap_mm(hand.kinematics, hand.fingers.thumb, last_deg)
     return gripped_object(
         obj,
         gap_mm,
-        settings.gripped_squeeze_mm,
-        settings.gripped_min_width_fraction,
+        settings.resize_squeeze_mm,
+        settings.resize_min_width_fraction,
         settings.min_object_dimension_mm,
-        settings.gripped_max_width_fraction,
+        settings.resize_max_width_fraction,
         last_gap_mm,
     )

@@ -119,17 +119,19 @@ class ValidationSettings:
     # above 250 mm (about twice the open hand's span) no grasp of this hand encloses it.
     min_object_dimension_mm: float = 5.0
     max_object_dimension_mm: float = 250.0
-    # The object as the held grasp grips it (planner/validate/gripped.py): narrowed along the
-    # opposition axis to the gap the held (`current`) fingers enclose plus gripped_squeeze_mm on
-    # each side, at least gripped_min_width_fraction of its width, its mass kept. Chosen on every
+    # The object is simulated as the request names it: its size, its material, its mass. Opt in
+    # (True) for the previous calibration device, kept for comparison: the object resized to the
+    # grasp held (planner/validate/gripped.py), narrowed along the
+    # opposition axis to the gap the held (`current`) fingers enclose plus resize_squeeze_mm on
+    # each side, at least resize_min_width_fraction of its width, its mass kept. Chosen on every
     # third training grasp (110 grasps, 3 runs each; held / dropped opened fully / opened 20 deg):
     # nominal size 69.4 / 100 / 90.6%; squeeze 5 mm 73.6 / 100 / 100%, 8 mm 75.8 / 100 / 99.7%,
     # 12 mm 76.1 / 100 / 99.1%; squeeze 5 with fraction 0.75: 76.7 / 100 / 93.3% (a looser hand
     # then still holds). One width per configuration (its median grasp's) held 54.2%: the grasps
-    # of one object differ too much. False: every object at its nominal size.
-    gripped_width: bool = True
-    gripped_squeeze_mm: float = 8.0
-    gripped_min_width_fraction: float = 0.6
+    # of one object differ too much. False (the default): every object at its nominal size.
+    resize_object_to_grip: bool = False
+    resize_squeeze_mm: float = 8.0
+    resize_min_width_fraction: float = 0.6
     # Widened where the held fingers enclose less than the squeeze inside it (the rigid fingers
     # stop short of where the robot's touched the object): to the held gap plus the squeeze, at
     # most this multiple of its width. At the nominal size, how shallow the thumb or its opposer
@@ -143,7 +145,7 @@ class ValidationSettings:
     # of the 330 iCub and 167 of the 271 Shadow training grasps; the cap binds on 25 and 28 of
     # them, grasps whose fingers stop far off the object (up to 61 mm apart on the 14 mm box),
     # which no squeeze makes a grip of. 1.0: never wider than the object (the previous rule).
-    gripped_max_width_fraction: float = 1.5
+    resize_max_width_fraction: float = 1.5
     # A regrasp's last grasp must reach the object too: the wider of the gaps the held grasp and
     # the plan's last posture enclose sets the width. Narrowed by the held grasp alone, the
     # paper-protocol pairs (pair seed 0) lost contact more often at looser targets: LINEAR 12.8%,
@@ -152,7 +154,7 @@ class ValidationSettings:
     # ValidateTrajectory's last_waypoint_grips): sized by any last posture, an opening hand was
     # simulated with an object its opened fingers still squeeze, and the opened training grasps
     # dropped 99.5% (fully) and 91.2% (20 deg) against 100% and 98.4% by the held grasp alone.
-    gripped_by_both_ends: bool = True
+    resize_by_both_ends: bool = True
     # Pre-check: finger-object penetration deeper than this (mm) marks a step.
     precheck_penetration_mm: float = 20.0
     max_runs: int = MAX_RUNS

@@ -123,7 +123,7 @@ class Simulation:
     # where the object should move, palm frame (m): the last waypoint's placement minus the held
     # grasp's (zeros when the rule does not follow the plan: ValidationSettings.displacement_follows_plan)
     planned_travel_m: np.ndarray
-    gripped: GrippedObject  # the object as simulated (ValidationSettings.gripped_width)
+    gripped: GrippedObject  # the object as simulated (ValidationSettings.resize_object_to_grip)
 
     @property
     def opposition_width_mm(self) -> float:
