@@ -242,8 +242,9 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
     """About the ceiling of any anchored plan: each pair's two recorded grasps held still
     (current = the grasp, one waypoint: the same posture), run by run with the pair's seed. A
     plan starts by holding its initial grasp, so it cannot hold where that grasp drops the
-    object, and it ends holding the target. Not exact: held still, each grasp sizes the object
-    alone (planner/validate/gripped.py), where a regrasp sizes it by the wider of its two ends.
+    object, and it ends holding the target. With the opt-in resizing not exact: held still, each
+    grasp sizes the object alone (planner/validate/gripped.py), where a regrasp sizes it by the
+    wider of its two ends; on the named object (the default) the same object either way.
     Returns (pairs, runs): True where both ends held in that run."""
     both = np.zeros((len(pairs), runs), dtype=bool)
     initial = target = 0
@@ -258,8 +259,8 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
     print(
         f"  {'the two ends kept still':<24} initial grasp held {initial}/{total} = {initial / total:.1%}, target "
         f"{target}/{total} = {target / total:.1%}, both in the same run {int(both.sum())}/{total} = {both.mean():.1%} "
-        f"(a reference, not a planner: no plan holds where its initial grasp drops the object; each grasp sizes the "
-        f"object alone here)"
+        "(a reference, not a planner: no plan holds where its initial grasp drops the object"
+        + ("; each grasp sizes the object alone here)" if validator.settings.resize_object_to_grip else ")")
     )
     return both
 
