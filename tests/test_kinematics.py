@@ -253,26 +253,30 @@ def _contact_mm(hand, obj, held: np.ndarray, placement) -> tuple[float, float, f
     return float(d[labels == thumb].min()), min(float(d[labels == f].min()) for f in others), float(d.min())
 
 
-def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training_grasps(ctx, data_dir):
+@pytest.mark.parametrize("resized, at_least", [(False, 312), (True, 325)])
+def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training_grasps(ctx, data_dir, resized, at_least):
     """The validation issue's contact test: thumb and an opposing finger within 2 mm of the surface,
     nothing deeper than 2 mm, at the place on the closing path where the object is put, for the
-    object as the validator simulates it (planner/validate/gripped.py). Goal: every training grasp;
-    measured 328 of 330 (330 with the thumb's tip instead of its pad, whose placement held 29 fewer
-    of the 990 static-hold runs). At the objects' nominal sizes 312 (324 by the tip): the cylinders
-    held along their length (59 and 76 mm) are longer than the opened hand spans."""
+    object as the validator simulates it: the named one, 315 of 330 (the cylinders held along
+    their length, 59 and 76 mm, are longer than the opened hand spans), or with the opt-in
+    resizing (planner/validate/gripped.py) 328 of 330 (330 with the thumb's tip instead of its
+    pad, whose placement held 29 fewer of the 990 static-hold runs)."""
     from planner.data import load_grasp_data, training_subset
     from planner.kinematics.grasp_placement import CONTACT_TOLERANCE_MM, place_object
+    from planner.validate.gripped import object_as_gripped
+    from planner.validate.settings import ValidationSettings
 
     hand = ctx.hand
+    settings = ValidationSettings(resize_object_to_grip=resized)
     train = training_subset(hand, load_grasp_data(hand, data_dir))
     met = 0
     for held, cid in zip(train.positions_deg, train.configuration_ids):
-        obj = ctx.validator.gripped(hand.configurations[int(cid)], held, held).obj
+        obj = object_as_gripped(hand, settings, hand.configurations[int(cid)], held, held).obj
         placement = place_object(hand.kinematics, hand.fingers.thumb, obj, held, hand.preshape_deg(held))
         assert 0.0 <= placement.span_fraction <= 1.0
         thumb_mm, opposer_mm, deepest_mm = _contact_mm(hand, obj, held, placement)
         met += max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and deepest_mm >= -CONTACT_TOLERANCE_MM
-    assert met >= 325, f"{met} of {len(train.positions_deg)} training grasps placed in contact"
+    assert met >= at_least, f"{met} of {len(train.positions_deg)} training grasps placed in contact"
 
 
 @pytest.mark.parametrize("configuration_id, grasp_type", [(16, "tripod"), (7, "lateral"), (2, "tripod")])

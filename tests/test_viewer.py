@@ -141,8 +141,14 @@ def test_headless_chromium_draws_the_hand_and_the_object(viewer, tmp_path):
     # The page loads three.js and the scene over the websocket, then SwiftShader draws it on the
     # CPU: on a loaded machine the first budget can end before the scene is drawn (seen once:
     # 800 hand pixels), so a shot short of the scene is taken again with more time.
+    hand = obj = 0
     for budget_ms in (15000, 30000, 60000):
-        screenshot(viewer.url, shot, budget_ms=budget_ms)
+        try:
+            screenshot(viewer.url, shot, budget_ms=budget_ms)
+        except subprocess.TimeoutExpired:
+            # seen once with every core busy (two reports and the suite): Chromium never returned
+            # from its virtual-time budget; a fresh browser on the next budget did
+            continue
         hand, obj = colour_pixels(np.asarray(Image.open(shot).convert("RGB")))
         if hand > 10000 and obj > 5000:
             break

@@ -32,7 +32,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
-from planner.bench.pairs import PAIR_SEED, paper_pairs
+from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
@@ -66,27 +66,26 @@ def bench_timing(hand: Hand, data: GraspData, repeats: int) -> None:
         print(f"validation 10 steps x 3 runs, workers={workers}: median {np.median(times):.1f} ms, min {min(times):.1f} ms (n={repeats})")
 
 
-def bench_fresh_timing(ctx: HandContext, data: GraspData, n_pairs: int = 20, perturb_deg: float = 1.0, seed: int = 7) -> None:
-    """One validation of 10 steps x 3 runs on postures the process has never seen: the pairs of
-    another draw (``seed``), each posture moved by up to ``perturb_deg`` per motor (never past its
-    limits), the joint-space line between them; sim_ms split by plans that held every run and
-    plans that failed (a validation stops once every run has failed)."""
+def bench_fresh_timing(ctx: HandContext, data: GraspData, n_pairs: int = 60) -> None:
+    """One validation of 10 steps x 3 runs on postures the process has never seen (FreshPostures:
+    the pairs of a held-out draw, each posture moved by up to 1 deg; 60: every pair of the draw),
+    the joint-space line between them; sim_ms split by plans that held every run and plans that
+    failed (a validation stops once every run has failed)."""
     hand = ctx.hand
-    rng = np.random.default_rng(seed)
-    pairs = paper_pairs(hand, data, 1 + (n_pairs - 1) // len(hand.training_configuration_ids), seed)[:n_pairs]
+    fresh = FreshPostures(hand, data)
     held_ms, failed_ms = [], []
-    for k, pair in enumerate(pairs):
-        ends = [np.clip(q + rng.uniform(-perturb_deg, perturb_deg, q.shape), hand.lower_deg, hand.upper_deg) for q in (pair.initial_deg, pair.target_deg)]
+    for k in range(n_pairs):
+        configuration, initial, target = fresh.next()
         request = RegraspRequest(
-            hand.name, JointsGrasp(tuple(ends[0])), JointsGrasp(tuple(ends[1])), ConfigurationRef(pair.configuration_id),
+            hand.name, JointsGrasp(tuple(initial)), JointsGrasp(tuple(target)), ConfigurationRef(configuration),
             PlannerKind.JOINT_LINEAR, 10, validate=True, runs=3, seed=k,
         )
         report = plan_regrasp(request, ctx).validation
         (held_ms if report.success else failed_ms).append(report.sim_ms)
     every = held_ms + failed_ms
     print(
-        f"validation of 10 steps x 3 runs on fresh postures ({len(every)} pairs of draw {seed}, each posture moved by up to "
-        f"{perturb_deg:g} deg): p50 {np.percentile(every, 50):.0f} ms, p90 {np.percentile(every, 90):.0f} ms; plans that held "
+        f"validation of 10 steps x 3 runs on fresh postures ({len(every)} pairs of draw {FRESH_PAIR_SEED}, each posture moved "
+        f"by up to 1 deg): p50 {np.percentile(every, 50):.0f} ms, p90 {np.percentile(every, 90):.0f} ms; plans that held "
         + (f"({len(held_ms)}) p50 {np.percentile(held_ms, 50):.0f} ms" if held_ms else "(0)")
         + ", plans that failed "
         + (f"({len(failed_ms)}) p50 {np.percentile(failed_ms, 50):.0f} ms" if failed_ms else "(0)")
@@ -363,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.pairs_only:
         bench_timing(hand, data, 5 if args.quick else 20)
-        bench_fresh_timing(ctx, data, 5 if args.quick else 20)
+        bench_fresh_timing(ctx, data, 12 if args.quick else 60)
         bench_concurrency(hand, data)
         bench_static(hand, data, validator, 10 if args.quick else 1)
         bench_timestep(hand, data, validator, 10 if args.quick else 3)
