@@ -210,7 +210,7 @@ class ValidateRequest:
     last_waypoint_grips: bool = False
 
 
-# --- the validator's results: free of MuJoCo types, for the service to convert ---------------
+# --- the validator's input (ValidationSpec) and results: free of MuJoCo types -----------------
 
 
 @dataclass(frozen=True)
