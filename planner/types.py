@@ -308,8 +308,7 @@ class ValidationSpec:
         """A spec from its parts: the hand holds waypoint 0 when ``current_deg`` is None, the
         waypoints come ``step_s`` apart when ``times_s`` is None. Nothing is checked here: a
         client's request is checked in planner/planning/spec.py, which builds its spec with this."""
-        positions = np.atleast_2d(frozen_array(positions_deg))
-        positions.setflags(write=False)
+        positions = frozen_array(np.atleast_2d(positions_deg))
         held = positions[0] if current_deg is None else frozen_array(current_deg)
         times = uniform_times_s(len(positions), step_s) if times_s is None else frozen_array(times_s)
         return cls(obj, positions, times, held, runs, seed, last_grips)

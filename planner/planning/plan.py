@@ -10,7 +10,7 @@ from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
 from planner.planning.repair import repair
-from planner.planning.spec import ResolvedRequest, resolve, resolve_validation
+from planner.planning.spec import ResolvedRequest, ResolvedValidation, resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
 from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, frozen_array
 from planner.validate.gripped import object_as_gripped
@@ -97,5 +97,11 @@ def validate_trajectory(
 ) -> ValidationReport:
     """Simulate a client's waypoints on the hand holding the object. Raises InvalidRequest."""
     stop.raise_if_stopped("request checks")
-    r = resolve_validation(request, ctx)
+    return validate_resolved(resolve_validation(request, ctx), ctx, stop, sim_threads)
+
+
+def validate_resolved(
+    r: ResolvedValidation, ctx: HandContext, stop: StopSignal = NEVER, sim_threads: int | None = None
+) -> ValidationReport:
+    """The validation of a checked ValidateTrajectory request."""
     return ctx.validator.validate(r.simulation, stop=stop.raise_if_stopped, threads=sim_threads)

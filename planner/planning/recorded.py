@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from planner.errors import InvalidRequest
 from planner.export.types import PlanFile, TrajectoryData
 from planner.planning.context import HandContext
-from planner.planning.plan import plan_regrasp, validate_trajectory
-from planner.planning.spec import resolve_validation
+from planner.planning.plan import plan_regrasp, validate_resolved
+from planner.planning.spec import regrasp_validation, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
 from planner.types import RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, ValidationSpec
 
@@ -45,9 +45,9 @@ class Recorded:
 
 
 def validated_spec(plan: RegraspPlan, seed: int) -> ValidationSpec:
-    """What plan_regrasp validated ``plan`` with (ResolvedRequest.validation): from the requested
-    initial grasp, at the plan's times, its last waypoint gripping the object."""
-    return ValidationSpec(plan.object, plan.positions_deg, plan.times_s, plan.initial_deg, plan.validation.runs, seed, last_grips=True)
+    """What plan_regrasp validated ``plan`` with: the plan's own times (a repair may have chosen
+    a slower candidate), runs and object (spec.regrasp_validation)."""
+    return regrasp_validation(plan.object, plan.positions_deg, plan.times_s, plan.initial_deg, plan.validation.runs, seed)
 
 
 def record(
@@ -71,9 +71,10 @@ def record(
                         np.radians(plan.initial_deg), {"object": plan.object.name, "last_waypoint_grips": "true"}, recording)
         result: RegraspPlan | ValidationReport = plan
     else:
-        report = validate_trajectory(inner, ctx, stop, sim_threads)
-        stop.raise_if_stopped("recording")
+        stop.raise_if_stopped("request checks")
         r = resolve_validation(inner, ctx)
+        report = validate_resolved(r, ctx, stop, sim_threads)
+        stop.raise_if_stopped("recording")
         recording = record_run(ctx.validator, report, r.simulation, stop=stop.raise_if_stopped)
         held = None if r.current_deg is None else np.radians(r.current_deg)
         file = PlanFile(hand.name, TrajectoryData(hand.motor_names, np.radians(r.positions_deg), np.asarray(r.simulation.times_s)),

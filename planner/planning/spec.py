@@ -93,12 +93,17 @@ class ResolvedRequest:
         return uniform_times_s(self.steps + 1, self.step_s)
 
     def validation(self, positions_deg: np.ndarray) -> ValidationSpec:
-        """What the validator simulates for the plan ``positions_deg``: from the grasp the hand
-        holds (the requested initial posture, not the first waypoint: the move onto the plan is
-        part of the verdict), the last waypoint gripping the object (a regrasp ends in a grasp)."""
-        return ValidationSpec(
-            self.object, frozen_array(positions_deg), self.times_s, self.initial_deg, self.runs, self.seed, last_grips=True
-        )
+        """What the validator simulates for the plan ``positions_deg`` (regrasp_validation)."""
+        return regrasp_validation(self.object, positions_deg, self.times_s, self.initial_deg, self.runs, self.seed)
+
+
+def regrasp_validation(
+    obj: ObjectConfig, positions_deg: np.ndarray, times_s: np.ndarray, initial_deg: np.ndarray, runs: int, seed: int
+) -> ValidationSpec:
+    """How a regrasp plan is validated: from the grasp the hand holds (the requested initial
+    posture, not the first waypoint: the move onto the plan is part of the verdict), the last
+    waypoint gripping the object (a regrasp ends in a grasp)."""
+    return ValidationSpec(obj, frozen_array(positions_deg), frozen_array(times_s), frozen_array(initial_deg), runs, seed, last_grips=True)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from planner.export.types import RunRecording, Verdict
 from planner.types import ValidationReport, ValidationSpec
 from planner.validate.protocol import STATE_SPEC, commanded_motors_deg
 from planner.validate.scene import OBJECT_BODY
-from planner.validate.validator import Validator
+from planner.validate.validator import Validator, finger_normal_forces_n, first_reset_step
 
 
 def recorded_run(report: ValidationReport) -> int:
@@ -47,8 +47,7 @@ def record_run(
     scene, lay, plan, model = sim.scene, sim.layout, sim.schedule, sim.models[0]
     states, sensors = sim.states[0], sim.sensors[0]
     settings = validator.settings
-    reset = np.flatnonzero((np.diff(states[:, 0]) <= 0.0) | ~np.all(np.isfinite(states[1:]), axis=1))
-    end = int(reset[0]) + 1 if reset.size else states.shape[0]
+    end = first_reset_step(states, states.shape[0])
     every = max(1, round(settings.contact_sample_s / plan.timestep_s))
     steps = np.arange(plan.exec_start - 1, end, every)
     sample_times = np.asarray(plan.time_s(steps), dtype=np.float64)
@@ -60,8 +59,7 @@ def record_run(
     qvel_adr = lay.qpos + model.nq + model.jnt_dofadr[joints]
     obj_adr = lay.qpos + scene.object_qpos
     fingers = scene.fingers.names
-    found = sensors[steps][:, scene.contact_sensor_adr] > 0
-    normal_n = np.where(found, sensors[steps][:, scene.contact_sensor_adr + 1], 0.0)
+    normal_n = finger_normal_forces_n(scene, sensors[steps])
     points, normals = _contact_geometry(scene, model, states[steps], plan.control[steps, lay.ctrl : lay.ctrl + model.nu], fingers)
 
     r = report.run_reports[run]

@@ -318,13 +318,9 @@ class Validator:
         fingers = scene.fingers
         object_xyz = states[:, lay.qpos + scene.object_qpos : lay.qpos + scene.object_qpos + 3]
         object_quat = states[:, lay.qpos + scene.object_qpos + 3 : lay.qpos + scene.object_qpos + 7]
-        # MuJoCo resets a diverging simulation (and warns): time then jumps back. Seen only after
-        # an object was dropped and tumbles away; a failure before that point keeps its reason.
-        reset = np.flatnonzero((np.diff(states[:, 0]) <= 0.0) | ~np.all(np.isfinite(states[1:]), axis=1))
-        diverged_step = int(reset[0]) + 1 if reset.size else plan.nstep
+        diverged_step = first_reset_step(states, plan.nstep)
         available = min(n, diverged_step)  # the steps with a state to judge
-        found = sensors[:, scene.contact_sensor_adr] > 0
-        normal_n = np.where(found, sensors[:, scene.contact_sensor_adr + 1], 0.0)  # (nstep, n_fingers)
+        normal_n = finger_normal_forces_n(scene, sensors)  # (nstep, n_fingers)
         thumb = fingers.names.index(fingers.thumb)
         others = [k for k in range(len(fingers.names)) if k != thumb]
         thumb_n, other_n = normal_n[:, thumb], normal_n[:, others].max(axis=1)
@@ -462,6 +458,22 @@ class Validator:
                 )
             out[r] = report
         return out
+
+
+def first_reset_step(states: np.ndarray, otherwise: int) -> int:
+    """The first step of a run's states (nstep, nstate) after MuJoCo reset a diverging simulation
+    (and warned): time then jumps back, or the state is no longer finite; ``otherwise`` where it
+    never did. Seen only after an object was dropped and tumbles away; a failure before that
+    point keeps its reason."""
+    reset = np.flatnonzero((np.diff(states[:, 0]) <= 0.0) | ~np.all(np.isfinite(states[1:]), axis=1))
+    return int(reset[0]) + 1 if reset.size else otherwise
+
+
+def finger_normal_forces_n(scene: SceneModel, sensors: np.ndarray) -> np.ndarray:
+    """Per step and finger, the strongest contact's normal force on the object (N; 0 without
+    contact), from a run's contact sensors (nstep, nsensordata): what the held rule reads."""
+    found = sensors[:, scene.contact_sensor_adr] > 0
+    return np.where(found, sensors[:, scene.contact_sensor_adr + 1], 0.0)
 
 
 def _grip_text(thumb_n: float, other_n: float, settings: ValidationSettings) -> str:
