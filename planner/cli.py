@@ -74,6 +74,12 @@ def print_plan(response: PlanRegraspResponse, motor_names: list[str]) -> None:
             f"solver {r.method}: {r.status}, {r.iterations} iterations, cost {r.cost_before['total']:.1f} -> "
             f"{r.cost_after['total']:.1f}{' (fell back to the straight line)' if r.fell_back_to_linear else ''}, {r.solve_ms:.1f} ms"
         )
+    if response.HasField("search"):
+        r = response.search
+        print(
+            f"search ({r.space}): {r.status}, {r.iterations} iterations, {r.rollouts} rollouts, chosen {r.chosen} "
+            f"(cost {r.cost:.2f}, held {r.held_scenes}/{r.scenes} search scenes), {r.search_ms:.0f} ms"
+        )
     if response.HasField("validation"):
         print_validation(response.validation)
 
@@ -132,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     for name in WEIGHT_NAMES:
         plan.add_argument(f"--weight-{name.replace('_', '-')}", dest=f"weight_{name}", type=float, default=None,
                           metavar="W", help=f"OPTIMISED: the {name} cost weight (unset: the default)")
+    plan.add_argument("--search-space", choices=("synergy", "joint"), default=None, help="SIMULATED: where it searches (default synergy)")
+    for name, kind in (("candidates", int), ("scenes", int), ("rollouts", int), ("timestep_s", float)):
+        plan.add_argument(f"--search-{name.replace('_', '-')}", dest=f"search_{name}", type=kind, default=None,
+                          help=f"SIMULATED: the search's {name} (unset: the default; see describe)")
     plan.add_argument("--out", type=_out_path, help="write the plan to FILE.mcap (ROS 2 JointTrajectory) or FILE.json; "
                       "with --validate also the recording of the validated run")
     validate = sub.add_parser("validate", help="validate a trajectory from a file (.mcap or .json), as ValidateTrajectory does")
@@ -150,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=int, default=8080)
     sub.add_parser("describe", help="print the hand's motors, objects and library grasps")
     return parser
+
+
+def _search(args: argparse.Namespace) -> dict[str, float | int | str] | None:
+    given = {n: getattr(args, f"search_{n}") for n in ("candidates", "scenes", "rollouts", "timestep_s") if getattr(args, f"search_{n}") is not None}
+    if args.search_space is not None:
+        given["space"] = args.search_space
+    return given or None
 
 
 def _weights(args: argparse.Namespace) -> dict[str, float] | None:
@@ -266,8 +283,8 @@ def _client_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             response = client.plan(
                 _grasp(args.initial), _grasp(args.target), args.object, hand=args.hand, planner=args.planner,
                 steps=args.steps, size_offset=args.size_offset, model=args.model, validate=args.validate, runs=args.runs,
-                seed=args.seed, timeout_s=120.0 if args.validate else None, step_s=args.step_s, decoded_ends=args.decoded_ends,
-                repair=args.repair, solver=args.solver, weights=_weights(args),
+                seed=args.seed, timeout_s=120.0 if args.validate or args.planner == "simulated" else None, step_s=args.step_s, decoded_ends=args.decoded_ends,
+                repair=args.repair, solver=args.solver, weights=_weights(args), search=_search(args),
                 return_recording=args.validate and args.out is not None,
             )
         except ServiceError as error:

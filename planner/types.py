@@ -32,6 +32,7 @@ class PlannerKind(str, Enum):
     LINEAR = "linear"  # paper 000 Algorithm 1: straight line in the synergy space
     OPTIMISED = "optimised"  # latent waypoints optimised (CasADi + OSQP)
     JOINT_LINEAR = "joint_linear"  # straight line in motor space, no synergy
+    SIMULATED = "simulated"  # searched with the object's dynamics in the validator's scene (planner/search/)
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,23 @@ class OptimiserWeights:
         return self
 
 
+# Where SIMULATED searches: offsets of the synergy path's latent points at a few knots, or of the
+# joint-space line's motors (planner/search/paths.py).
+SEARCH_SPACES = ("synergy", "joint")
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """SIMULATED's knobs; None takes the documented default (planner/search/config.py), and the
+    ranges are checked where the request is (planner/planning/spec.py)."""
+
+    space: str | None = None  # one of SEARCH_SPACES
+    candidates: int | None = None  # plans simulated per iteration
+    scenes: int | None = None  # perturbed scenes each candidate is simulated in
+    rollouts: int | None = None  # the budget: candidate x scene rollouts over the whole search
+    timestep_s: float | None = None  # the planning model's timestep (the validator's is 2 ms)
+
+
 @dataclass(frozen=True)
 class RegraspRequest:
     """What a client asks for, free of any wire format."""
@@ -189,6 +207,7 @@ class RegraspRequest:
     step_s: float | None = None  # s between consecutive waypoints; None -> the context's ValidationSettings.step_s
     decoded_ends: bool = False  # True: paper 000's unanchored plan (waypoints 0 and N decoded)
     repair: bool = False  # with validate: a plan that drops the object is replanned (planner/planning/repair.py)
+    search: SearchSettings | None = None  # SIMULATED's knobs; None -> the defaults
 
 
 @dataclass(frozen=True)
@@ -373,6 +392,29 @@ class PlanMetrics:
 
 
 @dataclass(frozen=True)
+class SearchReport:
+    """What SIMULATED's search did (planner/search/simulated.py). Its scenes are perturbations of
+    the request's seed with run indices first_scene_run.., disjoint from the validation's 0..runs-1,
+    so the held estimate here and the response's validation are independent."""
+
+    space: str  # "synergy" or "joint"
+    status: str  # "budget" (spent), "all_held" (a candidate held every scene), "deadline", "settle" (no scene held the grasp held now: nothing to search)
+    iterations: int
+    rollouts: int  # candidate x scene rollouts simulated
+    candidates: int  # plans scored, the warm starts included
+    scenes: int  # perturbed scenes per candidate
+    first_scene_run: int
+    timestep_s: float  # the planning model's
+    chosen: str  # which plan won: "warm start linear", "warm start joint_linear", "warm start optimised" or "iteration K"
+    cost: float  # its search cost (mean over scenes; lower is better)
+    held_scenes: int  # scenes in which it held, by the held rule without the grip-margin ramps, at the planning timestep
+    warm_costs: dict[str, float]  # each warm start's cost
+    warm_held_scenes: dict[str, int]  # and its held scenes
+    search_ms: float
+    simulated_s: float  # simulated seconds over every rollout
+
+
+@dataclass(frozen=True)
 class RegraspPlan:
     """A trajectory of ``steps + 1`` waypoints including both ends."""
 
@@ -391,3 +433,4 @@ class RegraspPlan:
     plan_ms: float = 0.0
     validation: ValidationReport | None = None
     repair_attempts: tuple[RepairAttempt, ...] = ()  # every candidate tried (planner/planning/repair.py); () without repair
+    search: SearchReport | None = None  # SIMULATED only

@@ -121,7 +121,7 @@ def test_describe_hand_lists_what_a_client_needs(stub):
     assert medium_ball.size_label == 0.5 and medium_ball.shape == pb.BALL and medium_ball.in_training
     assert "tripod" in medium_ball.library_grasps
     assert "palmar_pinch" in d.grasp_types and len(d.fingertips) == 5
-    assert set(d.planners) == {pb.LINEAR, pb.OPTIMISED, pb.JOINT_LINEAR}
+    assert set(d.planners) == {pb.LINEAR, pb.OPTIMISED, pb.JOINT_LINEAR, pb.SIMULATED}
     assert list(d.models) == ["cvae", "vae", "ae", "pca", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"]
 
 

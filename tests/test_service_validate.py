@@ -283,7 +283,7 @@ def test_no_repair_runs_more_validations_than_the_cost_limit_counts(ctx, planner
     from planner.service.convert import request_from_pb
 
     resolved = resolve(request_from_pb(plan_request(planner=planner, runs=2, repair=True)), ctx)
-    assert 1 + len(candidates(resolved, ctx)) <= MAX_REPAIR_ATTEMPTS
+    assert 1 + len(candidates(resolved, ctx)) + 1 <= MAX_REPAIR_ATTEMPTS  # the last resort, SIMULATED, too
 
 
 def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_leading_candidates_hold(stub, ctx):
@@ -294,9 +294,10 @@ def test_repair_lists_every_attempt_and_stops_when_neither_the_request_nor_the_l
     request.target.CopyFrom(pb.GraspSpec(joints=pb.JointPositions(positions_deg=opened)))
     answer = stub.PlanRegrasp(request, timeout=120)
     attempts = list(answer.repair_attempts)
-    # none held a run: the refinements of a plan that nearly holds are not tried (repair.nothing_held)
-    assert [a.change for a in attempts] == ["as requested", "size offset +0.00", "JOINT_LINEAR instead"]
-    assert [a.planner for a in attempts] == [pb.OPTIMISED, pb.OPTIMISED, pb.JOINT_LINEAR]
+    # none held a run: the refinements of a plan that nearly holds are not tried (repair.nothing_held),
+    # the search with the physics in the loop is, last
+    assert [a.change for a in attempts] == ["as requested", "size offset +0.00", "JOINT_LINEAR instead", "SIMULATED instead"]
+    assert [a.planner for a in attempts] == [pb.OPTIMISED, pb.OPTIMISED, pb.JOINT_LINEAR, pb.SIMULATED]
     assert all(a.runs == 2 and a.held_runs == 0 and a.failed_rule for a in attempts)
     (chosen,) = [a for a in attempts if a.chosen]
     assert chosen.held_runs == answer.validation.held_runs == 0

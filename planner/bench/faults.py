@@ -6,7 +6,7 @@ request lines) on a free port and prints what a user would ask of it:
 - kill: a main worker SIGKILLed mid-load. Requests lost (what the retrying client still saw
   fail, and the UNAVAILABLE answers the server gave for the killed worker's call), the time from
   the kill to the replacement's "ready", and the longest gap between OK answers meanwhile.
-- flood: clients sending validated OPTIMISED plans with a 0.25 s deadline, and one client
+- flood: clients sending validated OPTIMISED plans with a 0.25 s deadline and SIMULATED searches, and one client
   sending cheap LINEAR plans; the cheap plans' latency before and during the flood, and how long
   after the flood a heavy request is answered again.
 - drain: SIGTERM (--grace-s 3, --drain-s 1) with heavy calls queued: how long health said
@@ -46,6 +46,7 @@ from planner.service.ports import free_port
 
 SCENARIOS = ("kill", "flood", "rss", "drain")
 FLOOD_CLIENTS = 24  # more than the 16 heavy slots: some are refused at admission
+SEARCH_CLIENTS = 4  # SIMULATED searches in the flood beside them: seconds of simulation each
 
 
 @dataclass
@@ -168,6 +169,7 @@ class Requests:
             "optimised": ("optimised", False, 10, 0),
             "linear_validate": ("linear", True, 10, 1),
             "optimised_validate": ("optimised", True, 100, 3),
+            "simulated": ("simulated", True, 10, 3),
             "custom_optimised": ("optimised", False, 10, 0),
             "custom_validate": ("linear", True, 10, 1),
         }[kind]
@@ -304,15 +306,23 @@ def scenario_flood(hand: str, seconds: float) -> None:
         flood: list[Outcome] = []
 
         def flooders() -> None:
+            # validated OPTIMISED plans with a short deadline, and SIMULATED searches (seconds each) with a long one
             flood.extend(drive(
                 server.address, requests, FLOOD_CLIENTS, ["optimised_validate"], lambda n: time.monotonic() - begun > seconds, timeout_s=0.25,
             ))
 
-        flooding = threading.Thread(target=flooders)
-        flooding.start()
+        def searchers() -> None:
+            flood.extend(drive(
+                server.address, requests, SEARCH_CLIENTS, ["simulated"], lambda n: time.monotonic() - begun > seconds, timeout_s=30.0,
+            ))
+
+        flooding = [threading.Thread(target=flooders), threading.Thread(target=searchers)]
+        for thread in flooding:
+            thread.start()
         time.sleep(0.5)
         cheap = drive(server.address, requests, 1, ["linear"], lambda n: time.monotonic() - begun > seconds - 0.5)
-        flooding.join()
+        for thread in flooding:
+            thread.join()
         ended = time.monotonic()
         recovered = None
         with RegraspClient(server.address, timeout_s=30) as client:
@@ -322,8 +332,11 @@ def scenario_flood(hand: str, seconds: float) -> None:
                     recovered = time.monotonic() - ended
                 except ServiceError:
                     time.sleep(0.01)
-        print(f"flood: 2 main workers + 1 fast lane, 16 heavy slots; {FLOOD_CLIENTS} clients sending validated OPTIMISED plans (100 steps, 3 runs) with a 0.25 s deadline for {seconds:g} s")
-        print(f"  flood answers: {dict(Counter(o.code for o in flood))}")
+        print(
+            f"flood: 2 main workers + 1 fast lane, 16 heavy slots; {FLOOD_CLIENTS} clients sending validated OPTIMISED plans (100 steps, "
+            f"3 runs) with a 0.25 s deadline and {SEARCH_CLIENTS} sending validated SIMULATED plans (30 s deadline) for {seconds:g} s"
+        )
+        print(f"  flood answers: {dict(Counter((o.kind, o.code) for o in flood))}")
         print(f"  cheap LINEAR plans, idle server:   {_percentiles([o.latency_ms for o in quiet if o.code == 'OK'])}")
         print(f"  cheap LINEAR plans, during flood:  {_percentiles([o.latency_ms for o in cheap if o.code == 'OK'])}; "
               f"not OK: {dict(Counter(o.code for o in cheap if o.code != 'OK')) or 'none'}")

@@ -37,6 +37,7 @@ KINDS = {
     "linear_validate": dict(planner="linear", validate=True),
     "optimised": dict(planner="optimised", validate=False),
     "optimised_validate": dict(planner="optimised", validate=True),
+    "simulated": dict(planner="simulated", validate=True),
 }
 
 

@@ -16,7 +16,8 @@
    its recorded grasps (fixed seed), 10 steps, 3 runs, the hand holding the initial grasp:
    held runs, trajectories with mixed outcomes and the median grip margin, for LINEAR with
    size_offset 0 and -0.5, JOINT_LINEAR, OPTIMISED (-0.5, the default, and 0) and OPTIMISED with
-   repair (planner/planning/repair.py); first, as their ceiling, the pairs' two recorded grasps
+   repair (planner/planning/repair.py), SIMULATED searching the synergy path and the joint line
+   (with its search's own estimate beside the validation); first, as their ceiling, the pairs' two recorded grasps
    each held still, and per planner how many of the runs whose two ends hold it holds.
 """
 
@@ -35,7 +36,7 @@ from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_
 from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
-from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
+from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, SearchSettings, ValidationSpec
 from planner.validate import Validator
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
@@ -265,28 +266,36 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
 
 
 def bench_pairs(
-    ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED, without_repair: bool = False
+    ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED, without_repair: bool = False,
+    only: tuple[str, ...] = (),
 ) -> None:
+    """``only``: the variants whose labels start with one of these (all when empty)."""
     validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, pair_seed)
     variants = (
-        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0, False),
-        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5, False),
-        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0, False),
-        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False),
-        ("OPTIMISED size_offset 0", PlannerKind.OPTIMISED, 0.0, False),
-        ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True),
+        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0, False, None),
+        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5, False, None),
+        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0, False, None),
+        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False, None),
+        ("OPTIMISED size_offset 0", PlannerKind.OPTIMISED, 0.0, False, None),
+        ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True, None),
+        # the search's scenes are disjoint from the validation's runs (planner/search/config.py)
+        ("SIMULATED synergy", PlannerKind.SIMULATED, -0.5, False, SearchSettings(space="synergy")),
+        ("SIMULATED joint", PlannerKind.SIMULATED, -0.5, False, SearchSettings(space="joint")),
     )
     if without_repair:
         variants = tuple(v for v in variants if not v[3])
+    if only:
+        variants = tuple(v for v in variants if v[0].startswith(only))
     print(
         f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed}, "
         f"models {ctx.models_dir / ctx.hand.name})"
     )
     ends_hold = bench_pair_ends(validator, pairs, runs)
-    for label, planner, offset, repair in variants:
+    for label, planner, offset, repair, search in variants:
         held_runs = total_runs = all_held = mixed = held_where_ends_hold = 0
-        margins, rules, plan_ms, chosen = [], defaultdict(int), [], defaultdict(int)
+        searched_held = searched_scenes = 0
+        margins, rules, plan_ms, chosen, search_ms = [], defaultdict(int), [], defaultdict(int), []
         for k, pair in enumerate(pairs):
             request = RegraspRequest(
                 validator.hand.name,
@@ -300,10 +309,16 @@ def bench_pairs(
                 runs=runs,
                 seed=k,
                 repair=repair,
+                search=search,
             )
             plan = plan_regrasp(request, ctx)
             report = plan.validation
             plan_ms.append(plan.plan_ms)
+            if plan.search is not None:
+                searched_held += plan.search.held_scenes
+                searched_scenes += plan.search.scenes
+                search_ms.append(plan.search.search_ms)
+                chosen[plan.search.chosen.split(" ")[0] if plan.search.chosen.startswith("iteration") else plan.search.chosen] += 1
             for attempt in plan.repair_attempts:
                 chosen[attempt.change] += attempt.chosen
             held_runs += report.held_runs
@@ -324,6 +339,13 @@ def bench_pairs(
         )
         if repair:
             print(f"    repaired plans chosen by change: {dict(chosen)}")
+        if search_ms:
+            print(
+                f"    its search's own estimate (held rule without the margin ramps, on its {searched_scenes} scenes, never the "
+                f"validation's): {searched_held}/{searched_scenes} = {searched_held / searched_scenes:.1%} against the validation's "
+                f"{held_runs / total_runs:.1%}; search p50 {np.percentile(search_ms, 50):.0f} ms, p95 {np.percentile(search_ms, 95):.0f} ms; "
+                f"plans chosen: {dict(chosen)}"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -336,6 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
     parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
     parser.add_argument("--no-repair", action="store_true", help="the pairs without the repair variant")
+    parser.add_argument("--only", default="", help="comma-separated label prefixes of the pair variants to run (e.g. JOINT_LINEAR,SIMULATED)")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR, help="models/<hand>/ below this (a model seed's own)")
     parser.add_argument("--cross-size", action="store_true", help="only the cross-size table (recorded grasps on other same-shape objects)")
     parser.add_argument("--fresh-timing", action="store_true", help="only the validation time on postures never seen (perturbed pairs of another draw)")
@@ -368,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_timestep(hand, data, validator, 10 if args.quick else 3)
         bench_cross_size(hand, data, validator, 4 if args.quick else 8)
     if not args.no_pairs:
-        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair)
+        only = tuple(p.strip() for p in args.only.split(",") if p.strip())
+        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair, only)
     return 0
 
 

@@ -5,14 +5,18 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-from planner.optimise import OptimiserSettings, optimise_path
+import numpy as np
+
+from planner.optimise import OptimisedPath, OptimiserSettings, optimise_path
 from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
 from planner.planning.repair import repair
 from planner.planning.spec import ResolvedRequest, ResolvedValidation, resolve, resolve_validation
 from planner.planning.stop import NEVER, StopSignal
-from planner.types import PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, frozen_array
+from planner.search.paths import joint_path, synergy_path
+from planner.search.simulated import SearchResult, search_plan
+from planner.types import OptimiserWeights, PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, frozen_array
 from planner.validate.gripped import object_as_gripped
 
 
@@ -40,35 +44,22 @@ def plan_regrasp(
 def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: int | None) -> RegraspPlan:
     """One plan of a resolved request, validated when it asks for that."""
     started = time.perf_counter()
-    shapes = ctx.hand.shapes
-    solver = None
+    solver = search = None
     if r.planner == PlannerKind.JOINT_LINEAR:
         latent = None
         positions = joint_line(r.initial_deg, r.target_deg, r.steps)
     elif r.planner == PlannerKind.OPTIMISED:
-        # The object as the validator simulates it (the named one; resized to the plan's ends when opted in)
-        obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
-        path = optimise_path(
-            ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,
-            r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
-            weights=r.weights, settings=OptimiserSettings(solver=r.solver),
-            initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
-            anchored=r.anchored, time_left_s=stop.time_left_s,
-        )
+        path = _optimised(r, ctx, stop)
         # a deadline or cancellation cut the solve short: answer that, not a half-optimised plan
         stop.raise_if_stopped("optimisation")
         latent, positions, solver = path.latent, path.positions_deg, path.report
+    elif r.planner == PlannerKind.SIMULATED:
+        found = _simulated(r, ctx, stop, sim_threads)
+        # cancelled, or an iteration ran past the deadline: the best plan so far would come too late
+        stop.raise_if_stopped("simulated search")
+        latent, positions, search = found.latent, found.positions_deg, found.report
     else:
-        synergy = ctx.synergies[r.model]
-        latent, positions = synergy_line(
-            synergy,
-            r.initial_deg,
-            r.target_deg,
-            r.condition.vector(shapes),
-            r.decode_condition.vector(shapes),
-            r.steps,
-            anchored=r.anchored,
-        )
+        latent, positions = _linear(r, ctx)
     stop.raise_if_stopped("planning")
     metrics = plan_metrics(ctx.hand, positions, r.initial_deg, r.target_deg)
     validation = None
@@ -89,6 +80,58 @@ def _plan(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: i
         solver=solver,
         plan_ms=(time.perf_counter() - started) * 1e3,
         validation=validation,
+        search=search,
+    )
+
+
+def _linear(r: ResolvedRequest, ctx: HandContext) -> tuple[np.ndarray, np.ndarray]:
+    """LINEAR's (latent, positions): Algorithm 1 on the request's model."""
+    shapes = ctx.hand.shapes
+    return synergy_line(
+        ctx.synergies[r.model], r.initial_deg, r.target_deg, r.condition.vector(shapes), r.decode_condition.vector(shapes),
+        r.steps, anchored=r.anchored,
+    )
+
+
+def _optimised(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, weights: OptimiserWeights | None = None) -> OptimisedPath:
+    shapes = ctx.hand.shapes
+    # The object as the validator simulates it (the named one; resized to the plan's ends when opted in)
+    obj = object_as_gripped(ctx.hand, ctx.validation_settings, r.object, r.initial_deg, r.target_deg).obj if r.object else None
+    return optimise_path(
+        ctx.hand, ctx.synergies[r.model], obj, r.initial_deg, r.target_deg,
+        r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
+        weights=weights or r.weights or OptimiserWeights(), settings=OptimiserSettings(solver=r.solver),
+        initial_grasp_type=r.initial_type, target_grasp_type=r.target_type, should_stop=stop.should_stop,
+        anchored=r.anchored, time_left_s=stop.time_left_s,
+    )
+
+
+# Left before the deadline for the validation of the plan a SIMULATED search returns: about two
+# validations of 3 runs on this machine (README, "Speed").
+VALIDATION_RESERVE_S = 0.6
+
+
+def _simulated(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: int | None) -> SearchResult:
+    """SIMULATED: the search of planner/search/, warm-started from LINEAR, JOINT_LINEAR and OPTIMISED."""
+    shapes = ctx.hand.shapes
+    hand = ctx.hand
+    warm: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+    latent, positions = _linear(r, ctx)
+    warm["linear"] = (positions, latent)
+    warm["joint_linear"] = (joint_line(r.initial_deg, r.target_deg, r.steps), None)
+    optimised = _optimised(r, ctx, stop)
+    stop.raise_if_stopped("simulated search's warm start")
+    warm["optimised"] = (optimised.positions_deg, optimised.latent)
+    if r.search.space == "synergy":
+        path = synergy_path(
+            hand, ctx.synergies[r.model], r.initial_deg, r.target_deg, r.condition.vector(shapes), r.decode_condition.vector(shapes), r.steps,
+        )
+    else:
+        path = joint_path(hand, r.initial_deg, r.target_deg, r.steps)
+    return search_plan(
+        ctx.validator, path, warm, r.object, r.times_s, r.seed, r.search,
+        should_stop=stop.should_stop, time_left_s=stop.time_left_s,
+        reserve_s=VALIDATION_RESERVE_S if r.validate else 0.0, threads=sim_threads,
     )
 
 

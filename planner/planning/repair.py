@@ -10,7 +10,8 @@ for a straight-line plan, and a slower execution (the same waypoints over more t
 tried in that order, cheapest first, until one holds every run or the request's time is nearly
 spent, or until neither the request nor the leading candidates (the own label, the joint
 line) have held a single run (nothing_held: the later candidates refine a plan that nearly
-holds); the answer is the first that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
+holds), and last SIMULATED (last_resort), the search with the physics in the loop, whatever held
+before; the answer is the first that held every run, else the one with the most held runs (then the larger grip margin). When a run lost the object before the plan began (the settle), and
 every candidate would lose it too (settle_decides), nothing is tried: no plan can repair that.
 """
 
@@ -23,6 +24,7 @@ from typing import NamedTuple
 from planner.planning.context import HandContext
 from planner.planning.spec import STEP_S_RANGE, ResolvedRequest
 from planner.planning.stop import StopSignal
+from planner.search.config import resolve_search
 from planner.types import OptimiserWeights, PlannerKind, RegraspPlan, RepairAttempt
 
 # The candidates' changes, relative to the request.
@@ -32,6 +34,7 @@ GRIP_WEIGHTS = (5.0, 50.0)  # OPTIMISED's grip term (off by default)
 SLOWER_FACTOR = 1.5  # step_s times this, within the accepted range
 OWN_LABEL_CHANGE = f"size offset {OWN_LABEL_OFFSET:+.2f}"
 JOINT_LINE_CHANGE = "JOINT_LINEAR instead"
+SIMULATED_CHANGE = "SIMULATED instead"
 # A candidate is started only while at least this many times the first attempt's duration is
 # left before the deadline: its answer would otherwise come too late to be of use.
 TIME_MARGIN = 1.5
@@ -96,6 +99,19 @@ def candidates(resolved: ResolvedRequest, ctx: HandContext) -> list[Candidate]:
     return out
 
 
+def last_resort(resolved: ResolvedRequest, ctx: HandContext) -> Candidate | None:
+    """SIMULATED with its default knobs, tried when every cheaper candidate failed: it searches
+    with the object's dynamics (planner/search/), seconds where the others take milliseconds, and
+    even where nothing else held a run (it warm-starts from LINEAR, JOINT_LINEAR and OPTIMISED)."""
+    if resolved.planner == PlannerKind.SIMULATED:
+        return None
+    model = resolved.model if resolved.model in ctx.synergies else next(iter(ctx.synergies))
+    return Candidate(SIMULATED_CHANGE, replace(
+        resolved, planner=PlannerKind.SIMULATED, model=model, search=resolve_search(None),
+        weights=resolved.weights or OptimiserWeights(), solver=resolved.solver, anchored=True,
+    ))
+
+
 def nothing_held(tried: list) -> bool:
     """No attempt so far held a single run. After the request and the object's own label, the
     candidates refine a plan that nearly holds (a firmer grip, the grip term, a slower
@@ -148,6 +164,11 @@ def repair(
             break
         if i == last_leading and nothing_held(tried):
             break
+    final = None if hopeless or any(plan.validation.success for _, plan, _ in tried) else last_resort(resolved, ctx)
+    left_s = stop.time_left_s()
+    if final is not None and (left_s is None or left_s >= TIME_MARGIN * first_s):
+        stop.raise_if_stopped("repair")
+        tried.append((final.change, plan_resolved(final.request), final.request))
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
     chosen = tried[best][1]

@@ -19,6 +19,7 @@ import numpy as np
 
 from planner.errors import InvalidRequest, quoted
 from planner.planning.context import HandContext
+from planner.search.config import MAX_SEARCH_RUN_S, SEARCH_HOLD_S, SearchConfig, resolve_search
 from planner.types import (
     SOLVERS,
     Condition,
@@ -52,7 +53,7 @@ MAX_TIME_S = 600.0  # the last given time
 MAX_IPOPT_STEPS = 300
 # The most validations one repaired request may run, the one as requested included: the
 # simulation cost limit counts them all. planner/planning/repair.py keeps to it (a test checks).
-MAX_REPAIR_ATTEMPTS = 8
+MAX_REPAIR_ATTEMPTS = 9
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ class ResolvedRequest:
     repair: bool  # a validated plan that drops the object is replanned (planner/planning/repair.py)
     initial_type: str | None  # grasp type names when given as library grasps (they pick the opposing fingers)
     target_type: str | None
+    search: SearchConfig | None = None  # SIMULATED's knobs, checked; None for the other planners
 
     @property
     def decode_offset(self) -> float:
@@ -312,6 +314,26 @@ def check_optimiser(request: RegraspRequest, steps: int) -> OptimiserWeights | N
     return weights
 
 
+def search_run_seconds(search: SearchConfig, times_s: np.ndarray, ctx: HandContext) -> float:
+    """Simulated seconds of a SIMULATED search: every scene's close and settle, then each rollout's
+    plan and its hold (planner/search/)."""
+    settings = ctx.validation_settings
+    settle_s = settings.close_s + settings.closed_hold_s + settings.damped_settle_s + settings.settle_s
+    return search.scenes * settle_s + search.rollouts * (float(times_s[-1]) + SEARCH_HOLD_S)
+
+
+def check_search(request: RegraspRequest, model: str, ctx: HandContext) -> SearchConfig | None:
+    """SIMULATED's knobs (resolve_search); None for the other planners, which take none."""
+    if request.planner != PlannerKind.SIMULATED:
+        if request.search is not None:
+            raise InvalidRequest("search", f"only for the SIMULATED planner, not {request.planner.name}")
+        return None
+    search = resolve_search(request.search, "search")
+    if search.space == "synergy" and model not in ctx.synergies:
+        raise InvalidRequest("model", f"unknown model {quoted(model)}; valid: {', '.join(ctx.synergies)}")
+    return search
+
+
 def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     """``request`` checked on the hand of ``ctx`` (the service picks the context by request.hand)."""
     if request.steps < 0 or request.steps > MAX_STEPS:
@@ -327,8 +349,11 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     target = resolve_grasp(request.target, "target", obj, ctx)
     if request.decoded_ends and request.planner == PlannerKind.JOINT_LINEAR:
         raise InvalidRequest("decoded_ends", "JOINT_LINEAR decodes nothing: its ends are the requested postures")
+    if request.decoded_ends and request.planner == PlannerKind.SIMULATED:
+        raise InvalidRequest("decoded_ends", "SIMULATED searches between the requested postures: its plans are anchored")
     size_offset = check_size_offset(request, model, obj, ctx)
     weights = check_optimiser(request, steps)
+    search = check_search(request, model, ctx)
     runs = check_runs(request.runs, ctx)
     if request.repair and not request.validate:
         raise InvalidRequest("repair", "repairs what validation finds: set validate too")
@@ -351,7 +376,16 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         repair=request.repair,
         initial_type=request.initial.grasp_type if isinstance(request.initial, LibraryGrasp) else None,
         target_type=request.target.grasp_type if isinstance(request.target, LibraryGrasp) else None,
+        search=search,
     )
+    if search is not None:
+        cost_s = search_run_seconds(search, resolved.times_s, ctx)
+        if cost_s > MAX_SEARCH_RUN_S:
+            raise InvalidRequest(
+                "search.rollouts",
+                f"{search.rollouts} rollouts of {float(resolved.times_s[-1]) + SEARCH_HOLD_S:.1f} s and {search.scenes} settles = "
+                f"{cost_s:.0f} simulated seconds, more than the {MAX_SEARCH_RUN_S:g} one search may ask for: fewer rollouts or steps, or a shorter step_s",
+            )
     if request.validate:
         check_simulation_cost(runs, resolved.times_s, ctx, "runs", MAX_REPAIR_ATTEMPTS if request.repair else 1)
     return resolved

@@ -150,9 +150,11 @@ class RegraspClient:
         solver: str = "osqp",
         weights: dict[str, float] | None = None,
         return_recording: bool = False,
+        search: dict[str, float | int | str] | None = None,
     ) -> pb.PlanRegraspResponse:
         """``timeout_s``: this call's deadline (None: the client's). ``weights``: OPTIMISED's cost
-        weights by OptimiserWeights field name (the rest take their defaults). Raises ServiceError."""
+        weights by OptimiserWeights field name (the rest take their defaults). ``search``:
+        SIMULATED's knobs by SearchSettings field name. Raises ServiceError."""
         request = pb.PlanRegraspRequest(
             hand=hand,
             initial=grasp_spec(initial),
@@ -175,6 +177,8 @@ class RegraspClient:
             request.step_s = step_s
         if weights is not None:
             request.weights.CopyFrom(pb.OptimiserWeights(**weights))
+        if search is not None:
+            request.search.CopyFrom(pb.SearchSettings(**search))
         return self._call(self._stub.PlanRegrasp, request, timeout_s)
 
     def send(self, request: pb.PlanRegraspRequest, timeout_s: float | None = None) -> pb.PlanRegraspResponse:

@@ -6,6 +6,7 @@ import dataclasses
 
 from planner.planning.context import HandContext
 from planner.planning.spec import MAX_IPOPT_STEPS, MAX_STEPS
+from planner.search import config as search_config
 from planner.service.enums import PLANNER_FROM_PB, PLANNER_TO_PB
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.errors import InvalidRequest
@@ -22,6 +23,8 @@ from planner.types import (
     RegraspPlan,
     RegraspRequest,
     RunReport,
+    SEARCH_SPACES,
+    SearchSettings,
     SolverReport,
     ValidateRequest,
     ValidationReport,
@@ -79,6 +82,26 @@ def request_from_pb(msg: pb.PlanRegraspRequest) -> RegraspRequest:
         step_s=msg.step_s if msg.HasField("step_s") else None,
         decoded_ends=msg.decoded_ends,
         repair=msg.repair,
+        search=search_from_pb(msg.search) if msg.HasField("search") else None,
+    )
+
+
+def search_from_pb(msg: pb.SearchSettings) -> SearchSettings:
+    # proto3 scalars: 0 / "" mean unset, as the resolver reads None
+    return SearchSettings(
+        space=msg.space or None, candidates=msg.candidates or None, scenes=msg.scenes or None,
+        rollouts=msg.rollouts or None, timestep_s=msg.timestep_s or None,
+    )
+
+
+def search_limits_to_pb() -> pb.SearchLimits:
+    return pb.SearchLimits(
+        spaces=list(SEARCH_SPACES), default_space=search_config.DEFAULT_SPACE,
+        default_candidates=search_config.CANDIDATES[0], min_candidates=search_config.CANDIDATES[1], max_candidates=search_config.CANDIDATES[2],
+        default_scenes=search_config.SCENES[0], min_scenes=search_config.SCENES[1], max_scenes=search_config.SCENES[2],
+        default_rollouts=search_config.ROLLOUTS[0], min_rollouts=search_config.ROLLOUTS[1], max_rollouts=search_config.ROLLOUTS[2],
+        default_timestep_s=search_config.TIMESTEP_S[0], min_timestep_s=search_config.TIMESTEP_S[1], max_timestep_s=search_config.TIMESTEP_S[2],
+        max_search_run_s=search_config.MAX_SEARCH_RUN_S, hold_s=search_config.SEARCH_HOLD_S,
     )
 
 
@@ -167,6 +190,7 @@ def plan_to_pb(plan: RegraspPlan) -> pb.PlanRegraspResponse:
         validation=None if plan.validation is None else validation_to_pb(plan.validation),
         solver=None if plan.solver is None else solver_to_pb(plan.solver),
         repair_attempts=[_message(pb.RepairAttempt, a, planner=PLANNER_TO_PB[a.planner]) for a in plan.repair_attempts],
+        search=None if plan.search is None else _message(pb.SearchReport, plan.search),
     )
 
 
@@ -205,6 +229,7 @@ def hand_description_to_pb(
         max_ipopt_steps=MAX_IPOPT_STEPS,
         max_simulated_run_s=ctx.validation_settings.max_simulated_run_s,
         served_hands=list(served_hands),
+        search_limits=search_limits_to_pb(),
     )
 
 

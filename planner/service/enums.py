@@ -10,5 +10,6 @@ PLANNER_TO_PB = {
     PlannerKind.LINEAR: pb.LINEAR,
     PlannerKind.OPTIMISED: pb.OPTIMISED,
     PlannerKind.JOINT_LINEAR: pb.JOINT_LINEAR,
+    PlannerKind.SIMULATED: pb.SIMULATED,
 }
 PLANNER_FROM_PB = {pb.PLANNER_UNSPECIFIED: PlannerKind.LINEAR, **{v: k for k, v in PLANNER_TO_PB.items()}}

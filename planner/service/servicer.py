@@ -21,7 +21,7 @@ from planner.types import PlannerKind
 log = logging.getLogger("regrasp.service")
 
 # Planners this build runs (DescribeHand lists them).
-SERVED_PLANNERS = (PlannerKind.LINEAR, PlannerKind.OPTIMISED, PlannerKind.JOINT_LINEAR)
+SERVED_PLANNERS = (PlannerKind.LINEAR, PlannerKind.OPTIMISED, PlannerKind.JOINT_LINEAR, PlannerKind.SIMULATED)
 # A request without a client deadline still ends: the server's own limit, seconds.
 MAX_REQUEST_S = 120.0
 # Extra wait past the deadline for the worker's own DEADLINE_EXCEEDED before the front gives up.

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
+import threading
 import time
 from typing import NamedTuple
 from collections.abc import Callable
@@ -106,6 +107,9 @@ class _Trace(NamedTuple):
     displacement_mm: np.ndarray  # (steps simulated,) from the settled start
     object_quat: np.ndarray
     start: int  # the state at the plan's time 0
+    off_path_ratio: float = 0.0  # Validator.outcome's smooth terms (RunOutcome)
+    grip_deficit: float = 0.0
+    end_speed_ratio: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +135,41 @@ class Simulation:
         return self.gripped.nominal_width_mm
 
 
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    scene: SceneModel
+    layout: Layout
+    schedule: Schedule
+    models: list
+    damped: list  # the models with the settle's damping on the object
+    states0: np.ndarray
+    perturbations: list
+    nominal_pose: np.ndarray
+    travel_m: np.ndarray
+    gripped: GrippedObject
+    settle_key: tuple  # what the damped settle depends on besides the perturbations and controls
+
+    def simulation(self, parts: list[tuple[np.ndarray, np.ndarray]]) -> Simulation:
+        states = np.concatenate([p[0] for p in parts], axis=1)
+        sensors = np.concatenate([p[1] for p in parts], axis=1)
+        return Simulation(
+            self.scene, self.layout, self.schedule, self.models, states, sensors, self.perturbations,
+            self.nominal_pose, self.travel_m, self.gripped,
+        )
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One run judged by the held rule without the grip-margin ramps (Validator.outcome), and its
+    distance from each part's bound: 1 is at the bound, above it broken."""
+
+    held: bool
+    failed_rule: str  # the first part broken; empty when held
+    off_path_ratio: float  # the largest distance off the planned travel over its bound
+    grip_deficit: float  # mean over the contact samples of how far the thumb and the best other finger press below twice the force needed (0: both press twice that)
+    end_speed_ratio: float  # the object's speed over the hold's last window over its bound (0 when not simulated to the end)
+
+
 # Compiled scenes of clients' custom objects kept (about 0.5 MB each), least recently used
 # dropped first; the data set's objects are always kept.
 MAX_CUSTOM_SCENES = 16
@@ -141,6 +180,11 @@ MAX_SETTLES = 16
 def _scene_key(obj: ObjectConfig) -> tuple:
     return (obj.shape, tuple(obj.geometry_mm), obj.opposition_along_axis, obj.material)
 
+
+# The smooth grip term (RunOutcome.grip_deficit) asks twice the held rule's force of each finger:
+# a search that stopped at the bound would keep candidates one perturbation away from losing it.
+_GRIP_TARGET_FACTOR = 2.0
+_UNJUDGED_RATIO = 10.0  # off_path_ratio of a run with no step to judge (diverged in the settle)
 
 # 1000 steps = 2 s simulated, about 25-75 ms of wall time per run on this machine: the grain of
 # a deadline and of stopping once every run has failed. Smaller chunks would stop failed runs
@@ -222,7 +266,26 @@ class Validator:
         (``_trace``), and most failing plans fail in their first second of 4.
         """
         stop = stop or (lambda where: None)
-        settings = self.settings
+        setup = self._setup(spec, runs, self.settings)
+        plan = setup.schedule
+        parts = [self._settle_part(setup, threads)]
+
+        def so_far() -> Simulation:
+            return setup.simulation(parts)
+
+        for begin in range(plan.damped_end, plan.nstep, ROLLOUT_CHUNK_STEPS):
+            stop("simulation")
+            end = min(begin + ROLLOUT_CHUNK_STEPS, plan.nstep)
+            parts.append(self._rollout(setup.models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
+            if until_all_failed and end < plan.nstep:
+                partial = so_far()
+                if all(self._trace(partial, r).failures for r in range(len(setup.models))):
+                    return partial  # every run has failed for good: the rest cannot change a verdict
+        return so_far()
+
+    def _setup(self, spec: ValidationSpec, runs: "range | list[int]", settings: ValidationSettings) -> "_Setup":
+        """Everything a simulation of ``spec`` needs before stepping: the scene of the object as
+        simulated, the protocol's controls at ``settings``' timestep, and each run's perturbed model."""
         positions, current = spec.positions_deg, spec.current_deg
         gripped = self.gripped(spec.object, current, positions[-1] if spec.last_grips else None)
         simulated = gripped.obj
@@ -245,28 +308,114 @@ class Validator:
             perturbed_model(scene, p.mass_factor * gripped.mass_factor, p.friction_factor, p.pose, p.gain_factors)
             for p in perturbations
         ]
+        for m in models:  # a planning model may step coarser than the validator (planner/search/)
+            m.opt.timestep = settings.timestep_s
         states0 = np.stack([initial_state(scene, m, open_qpos, p.pose) for m, p in zip(models, perturbations)])
         damped = [
             damped_model(scene, m, settings.settle_damping_n_s_per_m, settings.settle_damping_nm_s_per_rad) for m in models
         ]
-        # Two segments: up to the end of the damped settle with the damped models, then on.
-        settle_key = (_scene_key(simulated), gripped.mass_factor)
-        parts = [self._settled(settle_key, perturbations, damped, states0, plan.control[None, : plan.damped_end], threads)]
+        settle_key = (_scene_key(simulated), gripped.mass_factor, settings.timestep_s)
+        return _Setup(scene, lay, plan, models, damped, states0, perturbations, nominal_pose, travel_m, gripped, settle_key)
 
-        def so_far() -> Simulation:
-            states = np.concatenate([p[0] for p in parts], axis=1)
-            sensors = np.concatenate([p[1] for p in parts], axis=1)
-            return Simulation(scene, lay, plan, models, states, sensors, perturbations, nominal_pose, travel_m, gripped)
+    def _settle_part(self, setup: "_Setup", threads: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """The damped settle: up to the end of the damped settle with the damped models."""
+        control = setup.schedule.control[None, : setup.schedule.damped_end]
+        return self._settled(setup.settle_key, setup.perturbations, setup.damped, setup.states0, control, threads)
 
-        for begin in range(plan.damped_end, plan.nstep, ROLLOUT_CHUNK_STEPS):
-            stop("simulation")
-            end = min(begin + ROLLOUT_CHUNK_STEPS, plan.nstep)
-            parts.append(self._rollout(models, parts[-1][0][:, -1], plan.control[None, begin:end], threads))
-            if until_all_failed and end < plan.nstep:
-                partial = so_far()
-                if all(self._trace(partial, r).failures for r in range(len(models))):
-                    return partial  # every run has failed for good: the rest cannot change a verdict
-        return so_far()
+    # --- a plan searched in simulation (planner/search/) ----------------------------------------
+
+    def settled_start(
+        self, spec: ValidationSpec, runs: "range | list[int]", settings: ValidationSettings, threads: int | None = None
+    ) -> "Simulation":
+        """The runs simulated up to the plan's time 0 (the grasp held now closed and settled), at
+        ``settings``' timestep and hold: what every candidate of a search starts from, simulated
+        once. ``spec``'s waypoints set the schedule's length (candidates share its times) and its
+        last waypoint the planned travel."""
+        setup = self._setup(spec, runs, settings)
+        plan = setup.schedule
+        parts = [self._settle_part(setup, threads)]
+        parts.append(self._rollout(setup.models, parts[-1][0][:, -1], plan.control[None, plan.damped_end : plan.exec_start], threads))
+        return setup.simulation(parts)
+
+    def continued(
+        self,
+        start: "Simulation",
+        settings: ValidationSettings,
+        current_deg: np.ndarray,
+        candidates_deg: list[np.ndarray],
+        times_s: np.ndarray,
+        threads: int | None = None,
+        chunk_steps: int | None = None,
+    ) -> list["Simulation"]:
+        """Each candidate's waypoints executed from ``start`` (settled_start) in every run: one
+        rollout of candidates x runs rows at a time, on this thread's persistent pool of
+        ``threads`` (rollout_pool). Returns a Simulation per candidate, the whole protocol but
+        the grip-margin ramps, so ``outcome`` judges it by the held rule.
+
+        chunk_steps: roll out that many steps at a time and stop the rows that have broken the
+        held rule (a failure is final: _trace); their later states are NaN, which the rule reads
+        as a divergence at that step, so what was not simulated counts as the grip lost.
+        """
+        scene, lay, runs = start.scene, start.layout, len(start.models)
+        open_deg = self.hand.preshape_deg(current_deg)
+        plans = [schedule(scene, self.hand.coupling, current_deg, c, times_s, open_deg, settings, lay) for c in candidates_deg]
+        exec_start = start.schedule.exec_start
+        control = np.concatenate([np.repeat(p.control[None, exec_start:], runs, axis=0) for p in plans])
+        rows, n_exec = control.shape[:2]
+        current = np.tile(start.states[:, -1], (len(plans), 1))
+        models = start.models * len(plans)
+        states = np.full((rows, n_exec, start.states.shape[2]), np.nan)
+        sensors = np.zeros((rows, n_exec, start.sensors.shape[2]))
+        alive = np.ones(rows, dtype=bool)
+        chunk = chunk_steps or n_exec
+
+        def candidate(k: int, upto: int) -> Simulation:
+            sl = slice(k * runs, (k + 1) * runs)
+            return dataclasses.replace(
+                start,
+                schedule=plans[k],
+                states=np.concatenate([start.states, states[sl, :upto]], axis=1),
+                sensors=np.concatenate([start.sensors, sensors[sl, :upto]], axis=1),
+            )
+
+        for begin in range(0, n_exec, chunk):
+            end = min(begin + chunk, n_exec)
+            live = np.flatnonzero(alive)
+            nthread = max(1, min(threads or self.workers, live.size))
+            datas = [mujoco.MjData(models[0]) for _ in range(nthread)]
+            part_states, part_sensors = rollout_pool(nthread).rollout(
+                [models[i] for i in live], datas, current[live], control[live, begin:end], control_spec=CONTROL_SPEC
+            )
+            states[live, begin:end], sensors[live, begin:end] = part_states, part_sensors
+            current[live] = part_states[:, -1]
+            if end < n_exec:
+                for k in sorted({int(i) // runs for i in live}):
+                    sim = candidate(k, end)
+                    for r in range(runs):
+                        if alive[k * runs + r] and self._trace(sim, r).failures:
+                            alive[k * runs + r] = False
+                if not alive.any():
+                    break
+        return [candidate(k, n_exec) for k in range(len(plans))]
+
+    def plain_rollout(
+        self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """mujoco.rollout.rollout alone (fresh MjData, no pool kept): what planner.bench.simulated
+        compares the search's own throughput against."""
+        return self._rollout(models, states0, control, threads)
+
+    def outcome(self, sim: "Simulation", r: int) -> "RunOutcome":
+        """Run ``r`` of ``sim`` judged by the held rule (every part but the grip-margin ramps), and
+        how far it is from breaking each part: the smooth terms a search ranks candidates by."""
+        trace = self._trace(sim, r)
+        return RunOutcome(
+            held=not trace.failures,
+            failed_rule=_first(trace.failures)[1] if trace.failures else "",
+            off_path_ratio=trace.off_path_ratio,
+            grip_deficit=trace.grip_deficit,
+            end_speed_ratio=trace.end_speed_ratio,
+        )
 
     def _settled(
         self, scene_key: tuple, perturbations: list, damped: list, states0: np.ndarray, control: np.ndarray, threads: int | None
@@ -370,7 +519,23 @@ class Validator:
                     f"still sliding at the end of the hold: {speed:.1f} mm/s over its last {settings.rest_window_s:g} s "
                     f"(bound {settings.rest_speed_mm_s:g} mm/s)"
                 )))
-        return _Trace(failures, diverged_step, displacement_mm, object_quat, start)
+        else:
+            speed = 0.0
+        # The smooth terms (RunOutcome): steps past a divergence count as the grip fully lost.
+        judged = off_path_mm[start:available]
+        off_path_ratio = float(judged.max() / limit_mm) if judged.size else _UNJUDGED_RATIO
+        every_sample = np.arange(start, n, every)
+        target_n = _GRIP_TARGET_FACTOR * settings.min_contact_force_n
+        short = np.ones(every_sample.size)
+        ok = every_sample < available
+        short[ok] = 0.5 * (
+            np.clip(1.0 - thumb_n[every_sample[ok]] / target_n, 0.0, 1.0) + np.clip(1.0 - other_n[every_sample[ok]] / target_n, 0.0, 1.0)
+        )
+        grip_deficit = float(short.mean()) if short.size else 1.0
+        return _Trace(
+            failures, diverged_step, displacement_mm, object_quat, start,
+            off_path_ratio, grip_deficit, speed / settings.rest_speed_mm_s,
+        )
 
     def _analyse_run(self, sim: Simulation, r: int) -> RunReport:
         """The held rule on one run (ValidationSettings documents every threshold)."""
@@ -378,8 +543,7 @@ class Validator:
         states = sim.states[r]
         trace = self._trace(sim, r)
         failures, displacement_mm, object_quat, start = trace.failures, trace.displacement_mm, trace.object_quat, trace.start
-        order = {rule: i for i, rule in enumerate(RULES)}
-        first = min(failures, key=lambda f: (f[0], order[f[1]])) if failures else None
+        first = _first(failures) if failures else None
         settings = self.settings
 
         data = mujoco.MjData(model)
@@ -458,6 +622,25 @@ class Validator:
                 )
             out[r] = report
         return out
+
+
+_pools = threading.local()
+
+
+def rollout_pool(nthread: int) -> mujoco.rollout.Rollout:
+    """A persistent mujoco.rollout thread pool of ``nthread`` threads for the calling thread: a
+    search rolls out a batch per iteration, and starting threads for each cost more than the
+    batch's smaller steps. One per calling thread, since a pool runs one rollout at a time."""
+    pools = _pools.__dict__.setdefault("by_nthread", {})
+    if nthread not in pools:
+        pools[nthread] = mujoco.rollout.Rollout(nthread=nthread)
+    return pools[nthread]
+
+
+def _first(failures: list[tuple[int, str, str]]) -> tuple[int, str, str]:
+    """The failure a run reports: the earliest, ties broken in RULES order."""
+    order = {rule: i for i, rule in enumerate(RULES)}
+    return min(failures, key=lambda f: (f[0], order[f[1]]))
 
 
 def first_reset_step(states: np.ndarray, otherwise: int) -> int:

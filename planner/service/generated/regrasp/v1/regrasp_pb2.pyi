@@ -13,6 +13,7 @@ class Planner(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     LINEAR: _ClassVar[Planner]
     OPTIMISED: _ClassVar[Planner]
     JOINT_LINEAR: _ClassVar[Planner]
+    SIMULATED: _ClassVar[Planner]
 
 class Shape(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -30,6 +31,7 @@ PLANNER_UNSPECIFIED: Planner
 LINEAR: Planner
 OPTIMISED: Planner
 JOINT_LINEAR: Planner
+SIMULATED: Planner
 SHAPE_UNSPECIFIED: Shape
 BALL: Shape
 CYLINDER: Shape
@@ -75,7 +77,7 @@ class ObjectSpec(_message.Message):
     def __init__(self, configuration_id: _Optional[int] = ..., custom: _Optional[_Union[CustomObject, _Mapping]] = ...) -> None: ...
 
 class PlanRegraspRequest(_message.Message):
-    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends", "repair", "return_recording")
+    __slots__ = ("hand", "initial", "target", "object", "planner", "steps", "size_offset", "validate", "model", "runs", "seed", "weights", "solver", "step_s", "decoded_ends", "repair", "return_recording", "search")
     HAND_FIELD_NUMBER: _ClassVar[int]
     INITIAL_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
@@ -93,6 +95,7 @@ class PlanRegraspRequest(_message.Message):
     DECODED_ENDS_FIELD_NUMBER: _ClassVar[int]
     REPAIR_FIELD_NUMBER: _ClassVar[int]
     RETURN_RECORDING_FIELD_NUMBER: _ClassVar[int]
+    SEARCH_FIELD_NUMBER: _ClassVar[int]
     hand: str
     initial: GraspSpec
     target: GraspSpec
@@ -110,7 +113,106 @@ class PlanRegraspRequest(_message.Message):
     decoded_ends: bool
     repair: bool
     return_recording: bool
-    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ..., repair: _Optional[bool] = ..., return_recording: _Optional[bool] = ...) -> None: ...
+    search: SearchSettings
+    def __init__(self, hand: _Optional[str] = ..., initial: _Optional[_Union[GraspSpec, _Mapping]] = ..., target: _Optional[_Union[GraspSpec, _Mapping]] = ..., object: _Optional[_Union[ObjectSpec, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., steps: _Optional[int] = ..., size_offset: _Optional[float] = ..., validate: _Optional[bool] = ..., model: _Optional[str] = ..., runs: _Optional[int] = ..., seed: _Optional[int] = ..., weights: _Optional[_Union[OptimiserWeights, _Mapping]] = ..., solver: _Optional[_Union[Solver, str]] = ..., step_s: _Optional[float] = ..., decoded_ends: _Optional[bool] = ..., repair: _Optional[bool] = ..., return_recording: _Optional[bool] = ..., search: _Optional[_Union[SearchSettings, _Mapping]] = ...) -> None: ...
+
+class SearchSettings(_message.Message):
+    __slots__ = ("space", "candidates", "scenes", "rollouts", "timestep_s")
+    SPACE_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    SCENES_FIELD_NUMBER: _ClassVar[int]
+    ROLLOUTS_FIELD_NUMBER: _ClassVar[int]
+    TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
+    space: str
+    candidates: int
+    scenes: int
+    rollouts: int
+    timestep_s: float
+    def __init__(self, space: _Optional[str] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., rollouts: _Optional[int] = ..., timestep_s: _Optional[float] = ...) -> None: ...
+
+class SearchReport(_message.Message):
+    __slots__ = ("space", "status", "iterations", "rollouts", "candidates", "scenes", "first_scene_run", "timestep_s", "chosen", "cost", "held_scenes", "warm_costs", "warm_held_scenes", "search_ms", "simulated_s")
+    class WarmCostsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    class WarmHeldScenesEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    SPACE_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    ROLLOUTS_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    SCENES_FIELD_NUMBER: _ClassVar[int]
+    FIRST_SCENE_RUN_FIELD_NUMBER: _ClassVar[int]
+    TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
+    CHOSEN_FIELD_NUMBER: _ClassVar[int]
+    COST_FIELD_NUMBER: _ClassVar[int]
+    HELD_SCENES_FIELD_NUMBER: _ClassVar[int]
+    WARM_COSTS_FIELD_NUMBER: _ClassVar[int]
+    WARM_HELD_SCENES_FIELD_NUMBER: _ClassVar[int]
+    SEARCH_MS_FIELD_NUMBER: _ClassVar[int]
+    SIMULATED_S_FIELD_NUMBER: _ClassVar[int]
+    space: str
+    status: str
+    iterations: int
+    rollouts: int
+    candidates: int
+    scenes: int
+    first_scene_run: int
+    timestep_s: float
+    chosen: str
+    cost: float
+    held_scenes: int
+    warm_costs: _containers.ScalarMap[str, float]
+    warm_held_scenes: _containers.ScalarMap[str, int]
+    search_ms: float
+    simulated_s: float
+    def __init__(self, space: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., rollouts: _Optional[int] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., first_scene_run: _Optional[int] = ..., timestep_s: _Optional[float] = ..., chosen: _Optional[str] = ..., cost: _Optional[float] = ..., held_scenes: _Optional[int] = ..., warm_costs: _Optional[_Mapping[str, float]] = ..., warm_held_scenes: _Optional[_Mapping[str, int]] = ..., search_ms: _Optional[float] = ..., simulated_s: _Optional[float] = ...) -> None: ...
+
+class SearchLimits(_message.Message):
+    __slots__ = ("spaces", "default_space", "default_candidates", "min_candidates", "max_candidates", "default_scenes", "min_scenes", "max_scenes", "default_rollouts", "min_rollouts", "max_rollouts", "default_timestep_s", "min_timestep_s", "max_timestep_s", "max_search_run_s", "hold_s")
+    SPACES_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_SPACE_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    MIN_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    MAX_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_SCENES_FIELD_NUMBER: _ClassVar[int]
+    MIN_SCENES_FIELD_NUMBER: _ClassVar[int]
+    MAX_SCENES_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_ROLLOUTS_FIELD_NUMBER: _ClassVar[int]
+    MIN_ROLLOUTS_FIELD_NUMBER: _ClassVar[int]
+    MAX_ROLLOUTS_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
+    MIN_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_SEARCH_RUN_S_FIELD_NUMBER: _ClassVar[int]
+    HOLD_S_FIELD_NUMBER: _ClassVar[int]
+    spaces: _containers.RepeatedScalarFieldContainer[str]
+    default_space: str
+    default_candidates: int
+    min_candidates: int
+    max_candidates: int
+    default_scenes: int
+    min_scenes: int
+    max_scenes: int
+    default_rollouts: int
+    min_rollouts: int
+    max_rollouts: int
+    default_timestep_s: float
+    min_timestep_s: float
+    max_timestep_s: float
+    max_search_run_s: float
+    hold_s: float
+    def __init__(self, spaces: _Optional[_Iterable[str]] = ..., default_space: _Optional[str] = ..., default_candidates: _Optional[int] = ..., min_candidates: _Optional[int] = ..., max_candidates: _Optional[int] = ..., default_scenes: _Optional[int] = ..., min_scenes: _Optional[int] = ..., max_scenes: _Optional[int] = ..., default_rollouts: _Optional[int] = ..., min_rollouts: _Optional[int] = ..., max_rollouts: _Optional[int] = ..., default_timestep_s: _Optional[float] = ..., min_timestep_s: _Optional[float] = ..., max_timestep_s: _Optional[float] = ..., max_search_run_s: _Optional[float] = ..., hold_s: _Optional[float] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
@@ -207,7 +309,7 @@ class Condition(_message.Message):
     def __init__(self, size_label: _Optional[float] = ..., shape: _Optional[_Union[Shape, str]] = ...) -> None: ...
 
 class PlanRegraspResponse(_message.Message):
-    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation", "solver", "repair_attempts")
+    __slots__ = ("waypoints", "metrics", "planner", "model", "encode_condition", "decode_condition", "plan_ms", "validation", "solver", "repair_attempts", "search")
     WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
     PLANNER_FIELD_NUMBER: _ClassVar[int]
@@ -218,6 +320,7 @@ class PlanRegraspResponse(_message.Message):
     VALIDATION_FIELD_NUMBER: _ClassVar[int]
     SOLVER_FIELD_NUMBER: _ClassVar[int]
     REPAIR_ATTEMPTS_FIELD_NUMBER: _ClassVar[int]
+    SEARCH_FIELD_NUMBER: _ClassVar[int]
     waypoints: _containers.RepeatedCompositeFieldContainer[Waypoint]
     metrics: PlanMetrics
     planner: Planner
@@ -228,7 +331,8 @@ class PlanRegraspResponse(_message.Message):
     validation: ValidationReport
     solver: SolverReport
     repair_attempts: _containers.RepeatedCompositeFieldContainer[RepairAttempt]
-    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ..., repair_attempts: _Optional[_Iterable[_Union[RepairAttempt, _Mapping]]] = ...) -> None: ...
+    search: SearchReport
+    def __init__(self, waypoints: _Optional[_Iterable[_Union[Waypoint, _Mapping]]] = ..., metrics: _Optional[_Union[PlanMetrics, _Mapping]] = ..., planner: _Optional[_Union[Planner, str]] = ..., model: _Optional[str] = ..., encode_condition: _Optional[_Union[Condition, _Mapping]] = ..., decode_condition: _Optional[_Union[Condition, _Mapping]] = ..., plan_ms: _Optional[float] = ..., validation: _Optional[_Union[ValidationReport, _Mapping]] = ..., solver: _Optional[_Union[SolverReport, _Mapping]] = ..., repair_attempts: _Optional[_Iterable[_Union[RepairAttempt, _Mapping]]] = ..., search: _Optional[_Union[SearchReport, _Mapping]] = ...) -> None: ...
 
 class RepairAttempt(_message.Message):
     __slots__ = ("change", "planner", "size_offset", "grip_weight", "step_s", "held_runs", "runs", "failed_rule", "grip_margin_n", "chosen")
@@ -407,7 +511,7 @@ class ObjectConfiguration(_message.Message):
     def __init__(self, id: _Optional[int] = ..., name: _Optional[str] = ..., shape: _Optional[_Union[Shape, str]] = ..., dimensions_mm: _Optional[_Iterable[float]] = ..., size_label: _Optional[float] = ..., opposition_width_mm: _Optional[float] = ..., material: _Optional[str] = ..., in_training: _Optional[bool] = ..., library_grasps: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class HandDescription(_message.Message):
-    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps", "max_runs", "max_ipopt_steps", "max_simulated_run_s", "served_hands")
+    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps", "max_runs", "max_ipopt_steps", "max_simulated_run_s", "served_hands", "search_limits")
     HAND_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
     MOTORS_FIELD_NUMBER: _ClassVar[int]
@@ -425,6 +529,7 @@ class HandDescription(_message.Message):
     MAX_IPOPT_STEPS_FIELD_NUMBER: _ClassVar[int]
     MAX_SIMULATED_RUN_S_FIELD_NUMBER: _ClassVar[int]
     SERVED_HANDS_FIELD_NUMBER: _ClassVar[int]
+    SEARCH_LIMITS_FIELD_NUMBER: _ClassVar[int]
     hand: str
     description: str
     motors: _containers.RepeatedCompositeFieldContainer[Motor]
@@ -442,4 +547,5 @@ class HandDescription(_message.Message):
     max_ipopt_steps: int
     max_simulated_run_s: float
     served_hands: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ..., max_runs: _Optional[int] = ..., max_ipopt_steps: _Optional[int] = ..., max_simulated_run_s: _Optional[float] = ..., served_hands: _Optional[_Iterable[str]] = ...) -> None: ...
+    search_limits: SearchLimits
+    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ..., max_runs: _Optional[int] = ..., max_ipopt_steps: _Optional[int] = ..., max_simulated_run_s: _Optional[float] = ..., served_hands: _Optional[_Iterable[str]] = ..., search_limits: _Optional[_Union[SearchLimits, _Mapping]] = ...) -> None: ...
