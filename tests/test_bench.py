@@ -71,6 +71,9 @@ def test_every_model_and_planner_was_simulated(quick_report):
     summary = quick_report[1]
     regrasp = summary["regrasp"]
     assert "JOINT_LINEAR" in regrasp and "cvae LINEAR size -0.5" in regrasp and "cvae OPTIMISED" in regrasp
+    # the search with the physics in the loop, with its own estimate on scenes the validation never uses
+    for label in ("cvae SIMULATED", "SIMULATED joint"):
+        assert 0.0 <= regrasp[label]["search_estimate"] <= 1.0
     assert {label.split()[0] for label in regrasp} >= {"pca", "ae", "vae", "cvae", "gplvm_linear", "gplvm_mlp", "gplvm_rbf"}
     for s in regrasp.values():
         assert s["n_trajectories"] == summary["pairs"] and 0.0 <= s["held_run_rate"] <= 1.0

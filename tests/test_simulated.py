@@ -20,6 +20,7 @@ from planner.search.simulated import search_plan
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.types import (
     ConfigurationRef,
+    JointsGrasp,
     LibraryGrasp,
     PlannerKind,
     RegraspRequest,
@@ -57,7 +58,7 @@ def test_a_simulated_plan_is_anchored_within_limits_and_reports_its_search(simul
     assert np.all(inner >= hand.lower_deg - 1e-9) and np.all(inner <= hand.upper_deg + 1e-9)
     s = plan.search
     assert plan.planner == PlannerKind.SIMULATED and s.space == "synergy" and s.status == "budget"
-    assert s.iterations == 2 and s.rollouts <= 8 and s.candidates == 8
+    assert s.iterations == 2 and s.rollouts <= 8 and s.candidates == 8 and s.finalists == 0
     # the search's scenes are never the validation's runs
     assert s.first_scene_run == FIRST_SCENE_RUN >= MAX_RUNS
     assert set(s.warm_costs) == {"linear", "joint_linear", "optimised"}
@@ -65,6 +66,24 @@ def test_a_simulated_plan_is_anchored_within_limits_and_reports_its_search(simul
     assert s.cost <= min(s.warm_costs.values()) + 1e-12
     assert 0 <= s.held_scenes <= s.scenes and s.simulated_s > 0
     assert plan.validation is not None and plan.validation.runs == 2
+
+
+def test_the_finalists_are_simulated_in_more_scenes_before_one_is_chosen(ctx):
+    # 20 rollouts: two iterations of 4 candidates in 1 scene, then 4 finalists in 3 scenes more
+    plan = plan_regrasp(request(search=SearchSettings(candidates=4, scenes=1, rollouts=20)), ctx)
+    s = plan.search
+    assert s.iterations == 2 and s.finalists == 4 and s.scenes == 1 + 3
+    assert s.rollouts <= 20 and 0 <= s.held_scenes <= s.scenes
+
+
+def test_nothing_is_searched_when_the_grasp_held_now_drops_the_object(ctx):
+    hand = ctx.hand
+    tripod = ctx.library.lookup(2, "tripod", "x").positions_deg
+    opened = tuple(m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, tripod))
+    plan = plan_regrasp(request(initial=JointsGrasp(opened)), ctx)
+    s = plan.search
+    assert s.status == "settle" and s.rollouts == 0 and s.held_scenes == 0 and s.chosen == "warm start linear"
+    np.testing.assert_array_equal(plan.positions_deg[0], opened)
 
 
 def test_the_same_request_gives_the_same_plan(simulated_plan, ctx):

@@ -18,13 +18,13 @@ from planner.data import conditions_of, load_grasp_data, resolve_data_dir, train
 from planner.hands import load_hand
 from planner.planning import load_context, plan_regrasp
 from planner.planning.metrics import apertures_mm
-from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest
+from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest, SearchSettings
 
 
 @lru_cache(maxsize=4)
-def _context(hand: str, models_dir: str):
-    # One simulation thread per task: the pool's processes already use the cores.
-    return load_context(hand, models_dir=Path(models_dir), validator_threads=1)
+def _context(hand: str, models_dir: str, validator_threads: int = 1):
+    # One simulation thread per task by default: the pool's processes already use the cores.
+    return load_context(hand, models_dir=Path(models_dir), validator_threads=validator_threads)
 
 
 @lru_cache(maxsize=4)
@@ -63,6 +63,8 @@ class Variant:
     planner: PlannerKind
     size_offset: float
     decoded_ends: bool = False  # paper 000's unanchored plan
+    search_space: str | None = None  # SIMULATED: where it searches ("synergy" or "joint")
+    repair: bool = False  # validated plans that drop the object replanned (planner/planning/repair.py)
 
 
 @dataclass(frozen=True)
@@ -76,15 +78,18 @@ class RegraspTask:
     target_deg: tuple[float, ...]
     runs: int
     steps: int = 10
+    sim_threads: int = 1  # rollout threads of the task's validations and search (more when the tasks run one at a time)
 
 
 def run_regrasp_task(task: RegraspTask) -> dict:
-    ctx = _context(task.hand, task.models_dir)
+    ctx = _context(task.hand, task.models_dir, task.sim_threads)
     v = task.variant
     request = RegraspRequest(
         task.hand, JointsGrasp(task.initial_deg), JointsGrasp(task.target_deg), ConfigurationRef(task.configuration_id),
         v.planner, task.steps, v.size_offset, validate=True, model=v.model, runs=task.runs, seed=task.pair_index,
         decoded_ends=v.decoded_ends,
+        search=SearchSettings(space=v.search_space) if v.planner == PlannerKind.SIMULATED else None,
+        repair=v.repair,
     )
     plan = plan_regrasp(request, ctx)
     report = plan.validation
@@ -103,6 +108,14 @@ def run_regrasp_task(task: RegraspTask) -> dict:
         "aperture_deviation_mm": plan.metrics.aperture_deviation_mm,
         "first_failing_step": report.first_failing_step,
         "failure_reason": report.failure_reason,
+        "plan_ms": plan.plan_ms,
+        "run_margins_n": [r.grip_margin_n for r in report.run_reports],
+        "repair_chosen": next((a.change for a in plan.repair_attempts if a.chosen), None),
+        "search_ms": plan.search.search_ms if plan.search else None,
+        # SIMULATED: its search's own estimate, on scenes the validation never uses
+        "search_held_scenes": plan.search.held_scenes if plan.search else None,
+        "search_scenes": plan.search.scenes if plan.search else None,
+        "search_chosen": plan.search.chosen if plan.search else None,
     }
 
 

@@ -63,6 +63,10 @@ def variants(ctx) -> list[Variant]:
             out.append(Variant(f"{name} LINEAR size -0.5 decoded ends", name, PlannerKind.LINEAR, -0.5, decoded_ends=True))
             out.append(Variant(f"{name} LINEAR size -0.25", name, PlannerKind.LINEAR, -0.25))
         out.append(Variant(f"{name} OPTIMISED", name, PlannerKind.OPTIMISED, -0.5 if synergy.conditional else 0.0))
+    # the search with the physics in the loop, in the CVAE's synergy space and on the joint line
+    offset = ctx.hand.default_size_offset
+    out.append(Variant("cvae SIMULATED", "cvae", PlannerKind.SIMULATED, offset, search_space="synergy"))
+    out.append(Variant("SIMULATED joint", "cvae", PlannerKind.SIMULATED, offset, search_space="joint"))
     return out
 
 
@@ -220,7 +224,11 @@ def main(argv: list[str] | None = None) -> int:
             "median_endpoint_error_deg": float(np.median([r.get("endpoint_error_deg", 0.0) for r in rows])),
             "median_aperture_deviation_mm": float(np.median([r["aperture_deviation_mm"] for r in rows])),
             "n_trajectories": len(rows),
+            "median_plan_ms": float(np.median([r.get("plan_ms", 0.0) for r in rows])),
         }
+        searched = [r for r in rows if r.get("search_scenes")]
+        if searched:
+            success[label]["search_estimate"] = sum(r["search_held_scenes"] for r in searched) / sum(r["search_scenes"] for r in searched)
     _plot_success({k: v["run_rates"] for k, v in success.items()}, args.out)
 
     summary = {
@@ -348,6 +356,17 @@ def render_markdown(summary: dict, ctx) -> str:
             f"{s['median_max_jump_deg']:.1f} | {s.get('median_start_jump_deg', float('nan')):.1f} | "
             f"{s.get('median_endpoint_error_deg', float('nan')):.1f} | {s['median_aperture_deviation_mm']:.1f} |"
         )
+    estimates = {label: s for label, s in summary["regrasp"].items() if "search_estimate" in s}
+    if estimates:
+        lines += [
+            "",
+            "SIMULATED searches on perturbed scenes the validation never uses (run indices from 1000 of the pair's seed); its "
+            "own estimate (the held rule without the grip-margin ramps, at its planning step, 5 ms by default) beside the validation: "
+            + "; ".join(
+                f"{label} {s['search_estimate']:.1%} own estimate, {s['held_run_rate']:.1%} validated, median plan {s['median_plan_ms'] / 1e3:.1f} s"
+                for label, s in estimates.items()
+            ) + ".",
+        ]
     lines += [
         "",
         "Paper 000 (real iCub, Fig. 8) gives no table; its text says the CVAE with the size label lowered by 0.5 produced "

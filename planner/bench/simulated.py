@@ -34,7 +34,7 @@ from planner.validate.protocol import schedule
 
 def bench_throughput(ctx, repeats: int) -> float:
     """Steps per second of plain rollout on a search iteration's batch (the medium ball, tripod ->
-    palmar pinch, 16 candidates x 3 scenes, 4 ms); returns plain rollout's."""
+    palmar pinch, the default knobs' batch: 16 candidates x 3 scenes at the planning step); returns plain rollout's."""
     validator, hand = ctx.validator, ctx.hand
     obj = hand.configurations[2]
     tripod = ctx.library.lookup(2, "tripod", "x").positions_deg

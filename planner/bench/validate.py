@@ -26,17 +26,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
+from planner.bench.evaluate import RegraspTask, Variant, map_tasks, run_regrasp_task
 from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.planning import HandContext, load_context, plan_regrasp
-from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, SearchSettings, ValidationSpec
+from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
@@ -267,84 +268,72 @@ def bench_pair_ends(validator: Validator, pairs, runs: int) -> np.ndarray:
 
 def bench_pairs(
     ctx: HandContext, data: GraspData, per_configuration: int, runs: int, pair_seed: int = PAIR_SEED, without_repair: bool = False,
-    only: tuple[str, ...] = (),
+    only: tuple[str, ...] = (), workers: int = 0, ray_address: str | None = None,
 ) -> None:
-    """``only``: the variants whose labels start with one of these (all when empty)."""
+    """``only``: the variants whose labels start with one of these (all when empty). The plans run
+    here (``workers`` 0), in that many processes, or on a Ray cluster (``ray_address``), with
+    the same results: every plan is a pure function of its request."""
     validator = ctx.validator
     pairs = paper_pairs(validator.hand, data, per_configuration, pair_seed)
+    offset = ctx.hand.default_size_offset
     variants = (
-        ("LINEAR size_offset 0", PlannerKind.LINEAR, 0.0, False, None),
-        ("LINEAR size_offset -0.5", PlannerKind.LINEAR, -0.5, False, None),
-        ("JOINT_LINEAR", PlannerKind.JOINT_LINEAR, 0.0, False, None),
-        ("OPTIMISED", PlannerKind.OPTIMISED, -0.5, False, None),
-        ("OPTIMISED size_offset 0", PlannerKind.OPTIMISED, 0.0, False, None),
-        ("OPTIMISED + repair", PlannerKind.OPTIMISED, -0.5, True, None),
+        Variant("LINEAR size_offset 0", "cvae", PlannerKind.LINEAR, 0.0),
+        Variant("LINEAR size_offset -0.5", "cvae", PlannerKind.LINEAR, -0.5),
+        Variant("JOINT_LINEAR", "cvae", PlannerKind.JOINT_LINEAR, 0.0),
+        Variant("OPTIMISED", "cvae", PlannerKind.OPTIMISED, -0.5),
+        Variant("OPTIMISED size_offset 0", "cvae", PlannerKind.OPTIMISED, 0.0),
+        Variant("OPTIMISED + repair", "cvae", PlannerKind.OPTIMISED, -0.5, repair=True),
         # the search's scenes are disjoint from the validation's runs (planner/search/config.py)
-        ("SIMULATED synergy", PlannerKind.SIMULATED, -0.5, False, SearchSettings(space="synergy")),
-        ("SIMULATED joint", PlannerKind.SIMULATED, -0.5, False, SearchSettings(space="joint")),
+        Variant("SIMULATED synergy", "cvae", PlannerKind.SIMULATED, offset, search_space="synergy"),
+        Variant("SIMULATED joint", "cvae", PlannerKind.SIMULATED, offset, search_space="joint"),
     )
     if without_repair:
-        variants = tuple(v for v in variants if not v[3])
+        variants = tuple(v for v in variants if not v.repair)
     if only:
-        variants = tuple(v for v in variants if v[0].startswith(only))
+        variants = tuple(v for v in variants if v.label.startswith(only))
     print(
         f"paper-protocol pairs from the real start: {len(pairs)} pairs x {runs} runs, 10 steps (pair seed {pair_seed}, "
         f"models {ctx.models_dir / ctx.hand.name})"
     )
     ends_hold = bench_pair_ends(validator, pairs, runs)
-    for label, planner, offset, repair, search in variants:
-        held_runs = total_runs = all_held = mixed = held_where_ends_hold = 0
-        searched_held = searched_scenes = 0
-        margins, rules, plan_ms, chosen, search_ms = [], defaultdict(int), [], defaultdict(int), []
-        for k, pair in enumerate(pairs):
-            request = RegraspRequest(
-                validator.hand.name,
-                JointsGrasp(tuple(pair.initial_deg)),
-                JointsGrasp(tuple(pair.target_deg)),
-                ConfigurationRef(pair.configuration_id),
-                planner,
-                10,
-                offset,
-                validate=True,
-                runs=runs,
-                seed=k,
-                repair=repair,
-                search=search,
-            )
-            plan = plan_regrasp(request, ctx)
-            report = plan.validation
-            plan_ms.append(plan.plan_ms)
-            if plan.search is not None:
-                searched_held += plan.search.held_scenes
-                searched_scenes += plan.search.scenes
-                search_ms.append(plan.search.search_ms)
-                chosen[plan.search.chosen.split(" ")[0] if plan.search.chosen.startswith("iteration") else plan.search.chosen] += 1
-            for attempt in plan.repair_attempts:
-                chosen[attempt.change] += attempt.chosen
-            held_runs += report.held_runs
-            total_runs += report.runs
-            held_where_ends_hold += sum(r.held for r, ok in zip(report.run_reports, ends_hold[k]) if ok)
-            all_held += report.success
-            mixed += 0 < report.held_runs < report.runs
-            margins.extend(r.grip_margin_n for r in report.run_reports)
-            for run in report.run_reports:
-                if not run.held:
-                    rules[run.failed_rule] += 1
+    # one task at a time here: each gets this machine's rollout threads, as a server's request does
+    threads = validator.workers if workers <= 0 and not ray_address else 1
+    tasks = [
+        RegraspTask(
+            ctx.hand.name, str(ctx.models_dir), v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), runs, sim_threads=threads,
+        )
+        for v in variants
+        for k, p in enumerate(pairs)
+    ]
+    results = map_tasks(run_regrasp_task, tasks, workers, ray_address, "paper-protocol pairs")
+    for v in variants:
+        rows = [r for r in results if r["variant"] == v.label]
+        held_runs = sum(r["held_runs"] for r in rows)
+        total_runs = sum(r["runs"] for r in rows)
+        all_held = sum(r["held_runs"] == r["runs"] for r in rows)
+        mixed = sum(0 < r["held_runs"] < r["runs"] for r in rows)
+        held_where_ends_hold = sum(h for r in rows for h, ok in zip(r["run_held"], ends_hold[r["pair"]]) if ok)
+        margins = [m for r in rows for m in r["run_margins_n"]]
+        rules = Counter(rule for r in rows for rule in r["failed_rules"])
+        plan_ms = [r["plan_ms"] for r in rows]
         print(
-            f"  {label:<24} held runs {held_runs}/{total_runs} = {held_runs / total_runs:.1%}; held in every run "
-            f"{all_held}/{len(pairs)}; mixed outcomes {mixed}/{len(pairs)}; median grip margin {np.median(margins):.2f} N "
-            f"(dropped = 0); failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1]))
+            f"  {v.label:<24} held runs {held_runs}/{total_runs} = {held_runs / total_runs:.1%}; held in every run "
+            f"{all_held}/{len(rows)}; mixed outcomes {mixed}/{len(rows)}; median grip margin {np.median(margins):.2f} N "
+            f"(dropped = 0); failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in rules.most_common())
             + f"; plan + validation p50 {np.percentile(plan_ms, 50):.0f} ms, p95 {np.percentile(plan_ms, 95):.0f} ms"
             + f"; held {held_where_ends_hold}/{int(ends_hold.sum())} of the runs whose two ends hold when kept still"
         )
-        if repair:
-            print(f"    repaired plans chosen by change: {dict(chosen)}")
-        if search_ms:
+        if v.repair:
+            print(f"    repaired plans chosen by change: {dict(Counter(r['repair_chosen'] for r in rows if r['repair_chosen']))}")
+        searched = [r for r in rows if r["search_scenes"]]
+        if searched:
+            own, scenes = sum(r["search_held_scenes"] for r in searched), sum(r["search_scenes"] for r in searched)
+            chosen = Counter("iteration" if r["search_chosen"].startswith("iteration") else r["search_chosen"] for r in searched)
+            search_ms = [r["search_ms"] for r in searched]
             print(
-                f"    its search's own estimate (held rule without the margin ramps, on its {searched_scenes} scenes, never the "
-                f"validation's): {searched_held}/{searched_scenes} = {searched_held / searched_scenes:.1%} against the validation's "
-                f"{held_runs / total_runs:.1%}; search p50 {np.percentile(search_ms, 50):.0f} ms, p95 {np.percentile(search_ms, 95):.0f} ms; "
-                f"plans chosen: {dict(chosen)}"
+                f"    its search's own estimate (held rule without the margin ramps, on its {scenes} scenes, never the "
+                f"validation's): {own}/{scenes} = {own / scenes:.1%} against the validation's {held_runs / total_runs:.1%}; "
+                f"search p50 {np.percentile(search_ms, 50):.0f} ms, p95 {np.percentile(search_ms, 95):.0f} ms; plans chosen: {dict(chosen)}"
             )
 
 
@@ -358,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
     parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
     parser.add_argument("--no-repair", action="store_true", help="the pairs without the repair variant")
+    parser.add_argument("--workers", type=int, default=0, help="the pairs' plans in this many processes (0: here)")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="the pairs' plans on this Ray cluster instead (pip install '.[cluster]')")
     parser.add_argument("--only", default="", help="comma-separated label prefixes of the pair variants to run (e.g. JOINT_LINEAR,SIMULATED)")
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS_DIR, help="models/<hand>/ below this (a model seed's own)")
     parser.add_argument("--cross-size", action="store_true", help="only the cross-size table (recorded grasps on other same-shape objects)")
@@ -392,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_cross_size(hand, data, validator, 4 if args.quick else 8)
     if not args.no_pairs:
         only = tuple(p.strip() for p in args.only.split(",") if p.strip())
-        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair, only)
+        bench_pairs(ctx, data, 1 if args.quick else 5, 3, args.pair_seed, args.no_repair, only, args.workers, args.ray)
     return 0
 
 

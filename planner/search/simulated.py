@@ -28,6 +28,8 @@ from planner.search.config import (
     SEARCH_HOLD_S,
     SPEED_CAP,
     SPEED_WEIGHT,
+    CONFIRM_SCENES,
+    FINALISTS,
     SearchConfig,
 )
 from planner.search.paths import KnotPath
@@ -36,6 +38,8 @@ from planner.types import ObjectConfig, SearchReport, ValidationSpec, frozen_arr
 # Candidates are simulated this long at a time, and the runs that broke the held rule are not
 # simulated further (Validator.continued).
 CHUNK_S = 0.75
+# The finalists' confirmation takes about this share of an iteration's time (its deadline check).
+CONFIRM_SHARE = 0.5
 # The warm start the path's theta = 0 is, by space.
 LINE_OF_SPACE = {"synergy": "linear", "joint": "joint_linear"}
 # An iteration is started only while this many times the last one's duration is left before the
@@ -96,49 +100,54 @@ def search_plan(
     template = ValidationSpec(
         obj, frozen_array(line_positions), frozen_array(times_s), frozen_array(path.initial_deg), config.scenes, seed, last_grips=True
     )
-    scene_runs = range(FIRST_SCENE_RUN, FIRST_SCENE_RUN + config.scenes)
-    start = validator.settled_start(template, scene_runs, settings, threads)
-    settled = [r for r in range(config.scenes) if validator.outcome(start, r).held]
-    simulated_s = config.scenes * start.schedule.exec_start * config.timestep_s
+    simulated_s = 0.0
     line_sq = float(np.sum(np.diff(np.vstack([path.initial_deg, path.target_deg]), axis=0) ** 2)) / path.steps
     fixed = {name: plan for name, plan in warm.items() if name != line_name}
-
-    def report(status: str, iterations: int, rollouts: int, scored: int, best: "_Best", warm_scores: dict) -> SearchReport:
-        return SearchReport(
-            space=path.space, status=status, iterations=iterations, rollouts=rollouts, candidates=scored, scenes=config.scenes,
-            first_scene_run=FIRST_SCENE_RUN, timestep_s=config.timestep_s, chosen=best.label, cost=best.cost,
-            held_scenes=best.held, warm_costs={k: v[0] for k, v in warm_scores.items()},
-            warm_held_scenes={k: v[1] for k, v in warm_scores.items()},
-            search_ms=(time.perf_counter() - started) * 1e3, simulated_s=simulated_s,
-        )
-
-    if not settled:  # the grasp held now drops the object by itself in every scene: nothing to search
-        best = _Best(float("inf"), line_positions, line_latent, f"warm start {line_name}", 0)
-        return SearchResult(line_positions, line_latent, report("settle", 0, 0, 0, best, {}))
-    start = replace(
-        start, models=[start.models[r] for r in settled], states=start.states[settled], sensors=start.sensors[settled],
-        perturbations=[start.perturbations[r] for r in settled],
-    )
     chunk_steps = max(1, round(CHUNK_S / config.timestep_s))
 
-    def score(plans: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(cost, held scenes) of each plan."""
+    def settle(first: int, n: int):
+        """The scenes first .. first + n - 1 settled, those whose held grasp kept the object only."""
+        nonlocal simulated_s
+        start = validator.settled_start(template, range(FIRST_SCENE_RUN + first, FIRST_SCENE_RUN + first + n), settings, threads)
+        simulated_s += n * start.schedule.exec_start * config.timestep_s
+        kept = [r for r in range(n) if validator.outcome(start, r).held]
+        return replace(
+            start, models=[start.models[r] for r in kept], states=start.states[kept], sensors=start.sensors[kept],
+            perturbations=[start.perturbations[r] for r in kept],
+        )
+
+    def score(start, plans: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(summed run cost, held scenes) of each plan over ``start``'s scenes."""
         nonlocal simulated_s
         sims = validator.continued(start, settings, path.initial_deg, plans, times_s, threads, chunk_steps)
         exec_start = start.schedule.exec_start
         # the steps rolled out: a run stopped once it broke the rule has NaN states from there
         simulated_s += sum(int(np.isfinite(sim.states[:, exec_start:, 0]).sum()) for sim in sims) * config.timestep_s
         costs, held = np.empty(len(plans)), np.empty(len(plans), dtype=int)
-        for k, (sim, plan) in enumerate(zip(sims, plans)):
-            outcomes = [validator.outcome(sim, r) for r in range(len(settled))]
-            costs[k] = np.mean([run_cost(o) for o in outcomes]) + jump_cost(plan, line_sq)
+        for k, sim in enumerate(sims):
+            outcomes = [validator.outcome(sim, r) for r in range(len(start.models))]
+            costs[k] = sum(run_cost(o) for o in outcomes)
             held[k] = sum(o.held for o in outcomes)
         return costs, held
 
+    def report(status: str, iterations: int, rollouts: int, scored: int, best: "_Scored | None", warm_scores: dict, finalists: int) -> SearchReport:
+        chosen = best or _Scored(line_positions, line_latent, f"warm start {line_name}", 0.0, 0, 0, 0.0, config.scenes)
+        return SearchReport(
+            space=path.space, status=status, iterations=iterations, rollouts=rollouts, candidates=scored, scenes=chosen.scenes_total,
+            first_scene_run=FIRST_SCENE_RUN, timestep_s=config.timestep_s, chosen=chosen.label,
+            cost=chosen.cost if best else float("inf"), held_scenes=chosen.held, warm_costs={k: v[0] for k, v in warm_scores.items()},
+            warm_held_scenes={k: v[1] for k, v in warm_scores.items()}, finalists=finalists,
+            search_ms=(time.perf_counter() - started) * 1e3, simulated_s=simulated_s,
+        )
+
+    start = settle(0, config.scenes)
+    if not start.models:  # the grasp held now drops the object by itself in every scene: nothing to search
+        return SearchResult(line_positions, line_latent, report("settle", 0, 0, 0, None, {}, 0))
+    n_settled = len(start.models)
     cem = CrossEntropy(path.sigma0, config.n_elite, [seed, FIRST_SCENE_RUN])
-    best = _Best(float("inf"), line_positions, line_latent, "", 0)
+    pool: list[_Scored] = []  # every plan scored
     warm_scores: dict[str, tuple[float, int]] = {}
-    rollouts = scored = 0
+    rollouts = 0
     status = "budget"
     last_iteration_s = 0.0
     iteration = 0
@@ -162,25 +171,55 @@ def search_plan(
                 plans.append(np.asarray(positions))
                 latents.append(latent)
                 labels.append(f"warm start {name}")
-        costs, held = score(plans)
-        rollouts += len(plans) * len(settled)
-        scored += len(plans)
-        cem.tell(thetas, costs[: len(thetas)])
-        for k in range(len(plans)):
-            if labels[k].startswith("warm start"):
-                warm_scores[labels[k].removeprefix("warm start ")] = (float(costs[k]), int(held[k]))
-        k = int(np.argmin(costs))
-        if costs[k] < best.cost:
-            best = _Best(float(costs[k]), plans[k], latents[k], labels[k], int(held[k]))
+        sums, held = score(start, plans)
+        rollouts += len(plans) * n_settled
+        scored = [
+            _Scored(plans[k], latents[k], labels[k], float(sums[k]), int(held[k]), n_settled, jump_cost(plans[k], line_sq), config.scenes)
+            for k in range(len(plans))
+        ]
+        pool.extend(scored)
+        cem.tell(thetas, np.array([c.cost for c in scored[: len(thetas)]]))
+        for c in scored:
+            if c.label.startswith("warm start"):
+                warm_scores[c.label.removeprefix("warm start ")] = (c.cost, c.held)
         last_iteration_s = time.perf_counter() - began
     done = iteration + 1 if status == "budget" else iteration
-    return SearchResult(best.positions, best.latent, report(status, done, rollouts, scored, best, warm_scores))
+    ranked = sorted(pool, key=lambda c: c.cost)
+    finalists = ranked[:FINALISTS]
+    left = time_left_s()
+    confirm = (
+        status == "budget" and config.confirms and len(finalists) > 1
+        and (left is None or left - reserve_s >= ITERATION_MARGIN * last_iteration_s * CONFIRM_SHARE)
+    )
+    if confirm:
+        # The winner's curse: the best of many candidates on a few scenes is partly lucky there.
+        # The finalists are simulated in as many scenes again, never seen, and chosen on all.
+        more = settle(config.scenes, CONFIRM_SCENES)
+        if more.models:
+            sums, held = score(more, [c.positions for c in finalists])
+            rollouts += len(finalists) * len(more.models)
+            finalists = [
+                replace(c, run_cost_sum=c.run_cost_sum + float(sums[k]), held=c.held + int(held[k]), n=c.n + len(more.models))
+                for k, c in enumerate(finalists)
+            ]
+        finalists = [replace(c, scenes_total=c.scenes_total + CONFIRM_SCENES) for c in finalists]
+    best = min(finalists, key=lambda c: c.cost)
+    return SearchResult(
+        best.positions, best.latent, report(status, done, rollouts, len(pool), best, warm_scores, len(finalists) if confirm else 0)
+    )
 
 
 @dataclass(frozen=True)
-class _Best:
-    cost: float
+class _Scored:
     positions: np.ndarray
     latent: np.ndarray | None
     label: str
+    run_cost_sum: float  # over the n settled scenes it was simulated in
     held: int
+    n: int
+    jump: float
+    scenes_total: int  # the scenes it was simulated in, those whose held grasp dropped the object included
+
+    @property
+    def cost(self) -> float:
+        return self.run_cost_sum / self.n + self.jump if self.n else float("inf")
