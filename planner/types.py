@@ -180,7 +180,7 @@ class SearchSettings:
     """SIMULATED's knobs; None takes the documented default (planner/search/config.py), and the
     ranges are checked where the request is (planner/planning/spec.py)."""
 
-    space: str | None = None  # one of SEARCH_SPACES
+    space: str | None = None  # one of SEARCH_SPACES (None: "joint")
     candidates: int | None = None  # plans simulated per iteration
     scenes: int | None = None  # perturbed scenes each candidate is simulated in
     rollouts: int | None = None  # the budget: candidate x scene rollouts over the whole search
@@ -402,7 +402,7 @@ class SearchReport:
     iterations: int
     rollouts: int  # candidate x scene rollouts simulated
     candidates: int  # plans scored, the warm starts included
-    scenes: int  # perturbed scenes the chosen plan was simulated in (the finalists' more included)
+    scenes: int  # perturbed scenes each candidate was simulated in
     first_scene_run: int
     timestep_s: float  # the planning model's
     chosen: str  # which plan won: "warm start linear", "warm start joint_linear", "warm start optimised" or "iteration K"
@@ -410,7 +410,6 @@ class SearchReport:
     held_scenes: int  # scenes in which it held, by the held rule without the grip-margin ramps, at the planning timestep
     warm_costs: dict[str, float]  # each warm start's cost
     warm_held_scenes: dict[str, int]  # and its held scenes
-    finalists: int  # plans simulated in more scenes before choosing (0: the budget left none)
     search_ms: float
     simulated_s: float  # simulated seconds over every rollout
 

@@ -57,23 +57,16 @@ def test_a_simulated_plan_is_anchored_within_limits_and_reports_its_search(simul
     inner = plan.positions_deg[1:-1]
     assert np.all(inner >= hand.lower_deg - 1e-9) and np.all(inner <= hand.upper_deg + 1e-9)
     s = plan.search
-    assert plan.planner == PlannerKind.SIMULATED and s.space == "synergy" and s.status == "budget"
-    assert s.iterations == 2 and s.rollouts <= 8 and s.candidates == 8 and s.finalists == 0
+    assert plan.planner == PlannerKind.SIMULATED and s.space == "joint" and s.status == "budget"
+    assert s.iterations == 2 and s.rollouts <= 8 and s.candidates == 8
     # the search's scenes are never the validation's runs
     assert s.first_scene_run == FIRST_SCENE_RUN >= MAX_RUNS
     assert set(s.warm_costs) == {"linear", "joint_linear", "optimised"}
     # the warm starts are candidates too: the chosen plan costs no more than any of them
     assert s.cost <= min(s.warm_costs.values()) + 1e-12
+    assert plan.latent is None or s.chosen in ("warm start linear", "warm start optimised")
     assert 0 <= s.held_scenes <= s.scenes and s.simulated_s > 0
     assert plan.validation is not None and plan.validation.runs == 2
-
-
-def test_the_finalists_are_simulated_in_more_scenes_before_one_is_chosen(ctx):
-    # 20 rollouts: two iterations of 4 candidates in 1 scene, then 4 finalists in 3 scenes more
-    plan = plan_regrasp(request(search=SearchSettings(candidates=4, scenes=1, rollouts=20)), ctx)
-    s = plan.search
-    assert s.iterations == 2 and s.finalists == 4 and s.scenes == 1 + 3
-    assert s.rollouts <= 20 and 0 <= s.held_scenes <= s.scenes
 
 
 def test_nothing_is_searched_when_the_grasp_held_now_drops_the_object(ctx):
@@ -82,7 +75,7 @@ def test_nothing_is_searched_when_the_grasp_held_now_drops_the_object(ctx):
     opened = tuple(m.min_deg if m.role == "flexion" else v for m, v in zip(hand.motors, tripod))
     plan = plan_regrasp(request(initial=JointsGrasp(opened)), ctx)
     s = plan.search
-    assert s.status == "settle" and s.rollouts == 0 and s.held_scenes == 0 and s.chosen == "warm start linear"
+    assert s.status == "settle" and s.rollouts == 0 and s.held_scenes == 0 and s.chosen == "warm start joint_linear"
     np.testing.assert_array_equal(plan.positions_deg[0], opened)
 
 
@@ -92,11 +85,11 @@ def test_the_same_request_gives_the_same_plan(simulated_plan, ctx):
     assert again.search.chosen == simulated_plan.search.chosen and again.search.cost == simulated_plan.search.cost
 
 
-def test_the_joint_space_search_has_no_latent_unless_a_synergy_plan_wins(ctx):
-    plan = plan_regrasp(request(search=dataclasses.replace(SMALL, space="joint")), ctx)
-    assert plan.search.space == "joint"
-    synergy_plan = plan.search.chosen in ("warm start linear", "warm start optimised")
-    assert (plan.latent is not None) == synergy_plan and (plan.model == "cvae") == synergy_plan
+def test_a_synergy_search_answers_latent_points_unless_the_joint_line_wins(ctx):
+    plan = plan_regrasp(request(search=dataclasses.replace(SMALL, space="synergy")), ctx)
+    assert plan.search.space == "synergy"
+    joint_line = plan.search.chosen == "warm start joint_linear"
+    assert (plan.latent is None) == joint_line and (plan.model == "") == joint_line
 
 
 @pytest.mark.parametrize(
@@ -212,7 +205,7 @@ def test_simulated_through_the_server(stub):
     description = stub.DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
     assert pb.SIMULATED in description.planners
     limits = description.search_limits
-    assert limits.default_space == "synergy" and limits.min_candidates <= limits.default_candidates <= limits.max_candidates
+    assert limits.default_space == "joint" and limits.min_candidates <= limits.default_candidates <= limits.max_candidates
     message = pb.PlanRegraspRequest(
         hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
         object=pb.ObjectSpec(configuration_id=2), planner=pb.SIMULATED,

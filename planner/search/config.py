@@ -8,14 +8,16 @@ from dataclasses import dataclass
 from planner.errors import InvalidRequest, quoted
 from planner.types import SEARCH_SPACES, SearchSettings
 
-DEFAULT_SPACE = "synergy"
+# The joint line's: on every draw measured it held more runs than the synergy path's search at
+# the same budget (README, "SIMULATED"); "synergy" searches paper 000's space.
+DEFAULT_SPACE = "joint"
 # (default, lowest, highest) of each knob; DescribeHand and the README state the same.
 CANDIDATES = (16, 4, 64)
 SCENES = (3, 1, 8)
 # Two iterations of 16 candidates x 3 scenes. On the tuning draw (pair seed 4, every third pair,
 # 20 pairs) three iterations (144) held 21/60 validated runs against JOINT_LINEAR's 20, and every
 # plan that held a run was a warm start: the later iterations found none, at half the time.
-ROLLOUTS = (108, 4, 2048)
+ROLLOUTS = (96, 4, 2048)
 # 2.5 times the validator's 2 ms: the same held runs on the tuning draw as 4 ms (21/60 validated,
 # 21/60 of its own scenes), a fifth faster.
 TIMESTEP_S = (0.005, 0.001, 0.006)
@@ -29,10 +31,6 @@ FIRST_SCENE_RUN = 1000
 # Each candidate is held this long after its last waypoint (the validator holds 1.5 s): long
 # enough for the at-rest window (0.5 s) and a slide to show, a third of the cost.
 SEARCH_HOLD_S = 0.6
-# After the iterations the FINALISTS best plans are simulated in CONFIRM_SCENES more scenes and
-# the answer is chosen on all of them (when the budget leaves FINALISTS x CONFIRM_SCENES rollouts).
-FINALISTS = 4
-CONFIRM_SCENES = 3
 ELITE_FRACTION = 0.25  # of each iteration's candidates, the best kept to refit the distribution
 SYNERGY_KNOTS = 5  # latent offsets at this many interior knots: 10 numbers for a 2-D latent
 JOINT_KNOTS = 3  # motor offsets at this many: 27 numbers on the iCub, 63 on the Shadow hand
@@ -69,15 +67,7 @@ class SearchConfig:
 
     @property
     def iterations(self) -> int:
-        per_iteration = self.candidates * self.scenes
-        if self.confirms:
-            return (self.rollouts - FINALISTS * CONFIRM_SCENES) // per_iteration
-        return max(1, self.rollouts // per_iteration)
-
-    @property
-    def confirms(self) -> bool:
-        """Whether the budget leaves the finalists' confirmation its rollouts after one iteration at least."""
-        return self.rollouts - FINALISTS * CONFIRM_SCENES >= self.candidates * self.scenes
+        return max(1, self.rollouts // (self.candidates * self.scenes))
 
     @property
     def n_elite(self) -> int:

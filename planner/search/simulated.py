@@ -28,8 +28,6 @@ from planner.search.config import (
     SEARCH_HOLD_S,
     SPEED_CAP,
     SPEED_WEIGHT,
-    CONFIRM_SCENES,
-    FINALISTS,
     SearchConfig,
 )
 from planner.search.paths import KnotPath
@@ -38,8 +36,6 @@ from planner.types import ObjectConfig, SearchReport, ValidationSpec, frozen_arr
 # Candidates are simulated this long at a time, and the runs that broke the held rule are not
 # simulated further (Validator.continued).
 CHUNK_S = 0.75
-# The finalists' confirmation takes about this share of an iteration's time (its deadline check).
-CONFIRM_SHARE = 0.5
 # The warm start the path's theta = 0 is, by space.
 LINE_OF_SPACE = {"synergy": "linear", "joint": "joint_linear"}
 # An iteration is started only while this many times the last one's duration is left before the
@@ -130,19 +126,19 @@ def search_plan(
             held[k] = sum(o.held for o in outcomes)
         return costs, held
 
-    def report(status: str, iterations: int, rollouts: int, scored: int, best: "_Scored | None", warm_scores: dict, finalists: int) -> SearchReport:
+    def report(status: str, iterations: int, rollouts: int, scored: int, best: "_Scored | None", warm_scores: dict) -> SearchReport:
         chosen = best or _Scored(line_positions, line_latent, f"warm start {line_name}", 0.0, 0, 0, 0.0, config.scenes)
         return SearchReport(
             space=path.space, status=status, iterations=iterations, rollouts=rollouts, candidates=scored, scenes=chosen.scenes_total,
             first_scene_run=FIRST_SCENE_RUN, timestep_s=config.timestep_s, chosen=chosen.label,
             cost=chosen.cost if best else float("inf"), held_scenes=chosen.held, warm_costs={k: v[0] for k, v in warm_scores.items()},
-            warm_held_scenes={k: v[1] for k, v in warm_scores.items()}, finalists=finalists,
+            warm_held_scenes={k: v[1] for k, v in warm_scores.items()},
             search_ms=(time.perf_counter() - started) * 1e3, simulated_s=simulated_s,
         )
 
     start = settle(0, config.scenes)
     if not start.models:  # the grasp held now drops the object by itself in every scene: nothing to search
-        return SearchResult(line_positions, line_latent, report("settle", 0, 0, 0, None, {}, 0))
+        return SearchResult(line_positions, line_latent, report("settle", 0, 0, 0, None, {}))
     n_settled = len(start.models)
     cem = CrossEntropy(path.sigma0, config.n_elite, [seed, FIRST_SCENE_RUN])
     pool: list[_Scored] = []  # every plan scored
@@ -184,29 +180,8 @@ def search_plan(
                 warm_scores[c.label.removeprefix("warm start ")] = (c.cost, c.held)
         last_iteration_s = time.perf_counter() - began
     done = iteration + 1 if status == "budget" else iteration
-    ranked = sorted(pool, key=lambda c: c.cost)
-    finalists = ranked[:FINALISTS]
-    left = time_left_s()
-    confirm = (
-        status == "budget" and config.confirms and len(finalists) > 1
-        and (left is None or left - reserve_s >= ITERATION_MARGIN * last_iteration_s * CONFIRM_SHARE)
-    )
-    if confirm:
-        # The winner's curse: the best of many candidates on a few scenes is partly lucky there.
-        # The finalists are simulated in as many scenes again, never seen, and chosen on all.
-        more = settle(config.scenes, CONFIRM_SCENES)
-        if more.models:
-            sums, held = score(more, [c.positions for c in finalists])
-            rollouts += len(finalists) * len(more.models)
-            finalists = [
-                replace(c, run_cost_sum=c.run_cost_sum + float(sums[k]), held=c.held + int(held[k]), n=c.n + len(more.models))
-                for k, c in enumerate(finalists)
-            ]
-        finalists = [replace(c, scenes_total=c.scenes_total + CONFIRM_SCENES) for c in finalists]
-    best = min(finalists, key=lambda c: c.cost)
-    return SearchResult(
-        best.positions, best.latent, report(status, done, rollouts, len(pool), best, warm_scores, len(finalists) if confirm else 0)
-    )
+    best = min(pool, key=lambda c: c.cost)
+    return SearchResult(best.positions, best.latent, report(status, done, rollouts, len(pool), best, warm_scores))
 
 
 @dataclass(frozen=True)

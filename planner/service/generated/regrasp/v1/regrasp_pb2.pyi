@@ -131,7 +131,7 @@ class SearchSettings(_message.Message):
     def __init__(self, space: _Optional[str] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., rollouts: _Optional[int] = ..., timestep_s: _Optional[float] = ...) -> None: ...
 
 class SearchReport(_message.Message):
-    __slots__ = ("space", "status", "iterations", "rollouts", "candidates", "scenes", "first_scene_run", "timestep_s", "chosen", "cost", "held_scenes", "warm_costs", "warm_held_scenes", "search_ms", "simulated_s", "finalists")
+    __slots__ = ("space", "status", "iterations", "rollouts", "candidates", "scenes", "first_scene_run", "timestep_s", "chosen", "cost", "held_scenes", "warm_costs", "warm_held_scenes", "search_ms", "simulated_s")
     class WarmCostsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -161,7 +161,6 @@ class SearchReport(_message.Message):
     WARM_HELD_SCENES_FIELD_NUMBER: _ClassVar[int]
     SEARCH_MS_FIELD_NUMBER: _ClassVar[int]
     SIMULATED_S_FIELD_NUMBER: _ClassVar[int]
-    FINALISTS_FIELD_NUMBER: _ClassVar[int]
     space: str
     status: str
     iterations: int
@@ -177,8 +176,7 @@ class SearchReport(_message.Message):
     warm_held_scenes: _containers.ScalarMap[str, int]
     search_ms: float
     simulated_s: float
-    finalists: int
-    def __init__(self, space: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., rollouts: _Optional[int] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., first_scene_run: _Optional[int] = ..., timestep_s: _Optional[float] = ..., chosen: _Optional[str] = ..., cost: _Optional[float] = ..., held_scenes: _Optional[int] = ..., warm_costs: _Optional[_Mapping[str, float]] = ..., warm_held_scenes: _Optional[_Mapping[str, int]] = ..., search_ms: _Optional[float] = ..., simulated_s: _Optional[float] = ..., finalists: _Optional[int] = ...) -> None: ...
+    def __init__(self, space: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., rollouts: _Optional[int] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., first_scene_run: _Optional[int] = ..., timestep_s: _Optional[float] = ..., chosen: _Optional[str] = ..., cost: _Optional[float] = ..., held_scenes: _Optional[int] = ..., warm_costs: _Optional[_Mapping[str, float]] = ..., warm_held_scenes: _Optional[_Mapping[str, int]] = ..., search_ms: _Optional[float] = ..., simulated_s: _Optional[float] = ...) -> None: ...
 
 class SearchLimits(_message.Message):
     __slots__ = ("spaces", "default_space", "default_candidates", "min_candidates", "max_candidates", "default_scenes", "min_scenes", "max_scenes", "default_rollouts", "min_rollouts", "max_rollouts", "default_timestep_s", "min_timestep_s", "max_timestep_s", "max_search_run_s", "hold_s")
