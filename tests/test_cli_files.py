@@ -102,6 +102,15 @@ def test_plan_takes_every_request_field_as_a_flag(server_address, tmp_path):
     assert json.loads((tmp_path / "decoded.json").read_text())["held_rad"] is None  # decoded ends: waypoint 0 is not the held grasp
 
 
+def test_plan_takes_the_search_knobs_as_flags(server_address):
+    result = cli(server_address, *PLAN, "--planner", "simulated", "--search-space", "synergy", "--search-candidates", "4",
+                 "--search-scenes", "1", "--search-rollouts", "4", "--search-timestep-s", "0.004")
+    assert result.returncode == 0, result.stderr
+    assert "search (synergy): budget, 1 iterations, " in result.stdout
+    refused = cli(server_address, *PLAN, "--planner", "simulated", "--search-candidates", "3")
+    assert refused.returncode == 1 and "search.candidates: 3 is outside [4, 64]" in refused.stderr
+
+
 def _bad_files(tmp_path, good: dict) -> dict:
     def variant(name: str, change) -> str:
         doc = json.loads(json.dumps(good))

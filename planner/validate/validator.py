@@ -364,19 +364,19 @@ class Validator:
         rows, n_exec = control.shape[:2]
         current = np.tile(start.states[:, -1], (len(plans), 1))
         models = start.models * len(plans)
-        states = np.full((rows, n_exec, start.states.shape[2]), np.nan)
-        sensors = np.zeros((rows, n_exec, start.sensors.shape[2]))
+        # Every row's whole run in one array, the shared start copied in once: a candidate's
+        # Simulation is then a view, not a copy per chunk.
+        n_start = start.states.shape[1]  # the plan's time 0
+        states = np.full((rows, n_start + n_exec, start.states.shape[2]), np.nan)
+        sensors = np.zeros((rows, n_start + n_exec, start.sensors.shape[2]))
+        states[:, :n_start] = np.tile(start.states, (len(plans), 1, 1))
+        sensors[:, :n_start] = np.tile(start.sensors, (len(plans), 1, 1))
         alive = np.ones(rows, dtype=bool)
         chunk = chunk_steps or n_exec
 
         def candidate(k: int, upto: int) -> Simulation:
             sl = slice(k * runs, (k + 1) * runs)
-            return dataclasses.replace(
-                start,
-                schedule=plans[k],
-                states=np.concatenate([start.states, states[sl, :upto]], axis=1),
-                sensors=np.concatenate([start.sensors, sensors[sl, :upto]], axis=1),
-            )
+            return dataclasses.replace(start, schedule=plans[k], states=states[sl, : n_start + upto], sensors=sensors[sl, : n_start + upto])
 
         for begin in range(0, n_exec, chunk):
             end = min(begin + chunk, n_exec)
@@ -386,7 +386,8 @@ class Validator:
             part_states, part_sensors = rollout_pool(nthread).rollout(
                 [models[i] for i in live], datas, current[live], control[live, begin:end], control_spec=CONTROL_SPEC
             )
-            states[live, begin:end], sensors[live, begin:end] = part_states, part_sensors
+            states[live, n_start + begin : n_start + end] = part_states
+            sensors[live, n_start + begin : n_start + end] = part_sensors
             current[live] = part_states[:, -1]
             if end < n_exec:
                 for k in sorted({int(i) // runs for i in live}):
