@@ -141,13 +141,21 @@ def test_the_same_evaluations_on_a_local_ray_cluster_give_the_same_results(ctx, 
 
     pairs = paper_pairs(ctx.hand, load_grasp_data(ctx.hand, data_dir), per_configuration=1)[:4]
     variant = Variant("cvae LINEAR size -0.5", "cvae", PlannerKind.LINEAR, -0.5)
+    # a search in simulation too: another process, the same plan
+    searched = Variant("SIMULATED joint", "cvae", PlannerKind.SIMULATED, -0.5, search_space="joint")
     tasks = [
-        RegraspTask("icub", str(DEFAULT_MODELS_DIR), variant, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), 2)
-        for k, p in enumerate(pairs)
+        RegraspTask("icub", str(DEFAULT_MODELS_DIR), v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), 2)
+        for v, chosen in ((variant, pairs), (searched, pairs[:2]))
+        for k, p in enumerate(chosen)
     ]
+
+    def untimed(results: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in results]
+
     on_ray = map_tasks(run_regrasp_task, tasks, 0, ray_head, "ray")
     local = map_tasks(run_regrasp_task, tasks, 0, None, "local")
-    assert on_ray == local
+    assert untimed(on_ray) == untimed(local)
+    assert all(r["search_scenes"] == 3 for r in local if r["variant"] == "SIMULATED joint")
     # The head is authenticated for real: a driver with another token is turned away.
     stranger = subprocess.run(
         [sys.executable, "-c", f"import ray; ray.init(address={ray_head!r})"],
