@@ -326,7 +326,7 @@ def bench_pairs(
         if v.repair:
             print(f"    repaired plans chosen by change: {dict(Counter(r['repair_chosen'] for r in rows if r['repair_chosen']))}")
         searched = [r for r in rows if r["search_scenes"]]
-        if searched:
+        if searched and v.planner == PlannerKind.SIMULATED:  # a repair's answer is searched only where SIMULATED won
             own, scenes = sum(r["search_held_scenes"] for r in searched), sum(r["search_scenes"] for r in searched)
             chosen = Counter("iteration" if r["search_chosen"].startswith("iteration") else r["search_chosen"] for r in searched)
             search_ms = [r["search_ms"] for r in searched]
