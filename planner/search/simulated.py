@@ -101,10 +101,11 @@ def search_plan(
     fixed = {name: plan for name, plan in warm.items() if name != line_name}
     chunk_steps = max(1, round(CHUNK_S / config.timestep_s))
 
-    def settle(first: int, n: int):
-        """The scenes first .. first + n - 1 settled, those whose held grasp kept the object only."""
+    def settle():
+        """The search's scenes settled in the grasp held now, those in which it kept the object only."""
         nonlocal simulated_s
-        start = validator.settled_start(template, range(FIRST_SCENE_RUN + first, FIRST_SCENE_RUN + first + n), settings, threads)
+        n = config.scenes
+        start = validator.settled_start(template, range(FIRST_SCENE_RUN, FIRST_SCENE_RUN + n), settings, threads)
         simulated_s += n * start.schedule.exec_start * config.timestep_s
         kept = [r for r in range(n) if validator.outcome(start, r).held]
         return replace(
@@ -127,16 +128,16 @@ def search_plan(
         return costs, held
 
     def report(status: str, iterations: int, rollouts: int, scored: int, best: "_Scored | None", warm_scores: dict) -> SearchReport:
-        chosen = best or _Scored(line_positions, line_latent, f"warm start {line_name}", 0.0, 0, 0, 0.0, config.scenes)
+        chosen = best or _Scored(line_positions, line_latent, f"warm start {line_name}", 0.0, 0, 0, 0.0)
         return SearchReport(
-            space=path.space, status=status, iterations=iterations, rollouts=rollouts, candidates=scored, scenes=chosen.scenes_total,
+            space=path.space, status=status, iterations=iterations, rollouts=rollouts, candidates=scored, scenes=config.scenes,
             first_scene_run=FIRST_SCENE_RUN, timestep_s=config.timestep_s, chosen=chosen.label,
             cost=chosen.cost if best else float("inf"), held_scenes=chosen.held, warm_costs={k: v[0] for k, v in warm_scores.items()},
             warm_held_scenes={k: v[1] for k, v in warm_scores.items()},
             search_ms=(time.perf_counter() - started) * 1e3, simulated_s=simulated_s,
         )
 
-    start = settle(0, config.scenes)
+    start = settle()
     if not start.models:  # the grasp held now drops the object by itself in every scene: nothing to search
         return SearchResult(line_positions, line_latent, report("settle", 0, 0, 0, None, {}))
     n_settled = len(start.models)
@@ -170,7 +171,7 @@ def search_plan(
         sums, held = score(start, plans)
         rollouts += len(plans) * n_settled
         scored = [
-            _Scored(plans[k], latents[k], labels[k], float(sums[k]), int(held[k]), n_settled, jump_cost(plans[k], line_sq), config.scenes)
+            _Scored(plans[k], latents[k], labels[k], float(sums[k]), int(held[k]), n_settled, jump_cost(plans[k], line_sq))
             for k in range(len(plans))
         ]
         pool.extend(scored)
@@ -189,11 +190,10 @@ class _Scored:
     positions: np.ndarray
     latent: np.ndarray | None
     label: str
-    run_cost_sum: float  # over the n settled scenes it was simulated in
+    run_cost_sum: float  # over the n scenes it was simulated in (those whose settle kept the object)
     held: int
     n: int
     jump: float
-    scenes_total: int  # the scenes it was simulated in, those whose held grasp dropped the object included
 
     @property
     def cost(self) -> float:
