@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in WEIGHT_NAMES:
         plan.add_argument(f"--weight-{name.replace('_', '-')}", dest=f"weight_{name}", type=float, default=None,
                           metavar="W", help=f"OPTIMISED: the {name} cost weight (unset: the default)")
-    plan.add_argument("--search-space", choices=("synergy", "joint"), default=None, help="SIMULATED: where it searches (default synergy)")
+    plan.add_argument("--search-space", choices=("synergy", "joint"), default=None, help="SIMULATED: where it searches (default joint)")
     for name, kind in (("candidates", int), ("scenes", int), ("rollouts", int), ("timestep_s", float)):
         plan.add_argument(f"--search-{name.replace('_', '-')}", dest=f"search_{name}", type=kind, default=None,
                           help=f"SIMULATED: the search's {name} (unset: the default; see describe)")

@@ -398,7 +398,7 @@ class SearchReport:
     so the held estimate here and the response's validation are independent."""
 
     space: str  # "synergy" or "joint"
-    status: str  # "budget" (spent), "all_held" (a candidate held every scene), "deadline", "settle" (no scene held the grasp held now: nothing to search)
+    status: str  # "budget" (spent), "deadline" (stopped to answer in time), "stopped" (cancelled: the plan then raises), "settle" (no scene held the grasp held now: nothing to search)
     iterations: int
     rollouts: int  # candidate x scene rollouts simulated
     candidates: int  # plans scored, the warm starts included
@@ -411,7 +411,7 @@ class SearchReport:
     warm_costs: dict[str, float]  # each warm start's cost
     warm_held_scenes: dict[str, int]  # and its held scenes
     search_ms: float
-    simulated_s: float  # simulated seconds over every rollout
+    simulated_s: float  # simulated seconds over every settle and rollout
 
 
 @dataclass(frozen=True)

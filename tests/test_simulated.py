@@ -20,6 +20,7 @@ from planner.search.simulated import search_plan
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.types import (
     ConfigurationRef,
+    CustomObject,
     JointsGrasp,
     LibraryGrasp,
     PlannerKind,
@@ -118,10 +119,21 @@ def test_search_knobs_are_only_for_simulated_and_its_plans_are_anchored(ctx):
     with pytest.raises(InvalidRequest) as info:
         resolve(request(decoded_ends=True), ctx)
     assert info.value.field == "decoded_ends"
-    # the cost limit: rollouts x simulated seconds
+    # the cost limits: steps in all, and one iteration's batch
     with pytest.raises(InvalidRequest) as info:
         resolve(request(steps=100, search=SearchSettings(rollouts=2048)), ctx)
     assert info.value.field == "search.rollouts"
+    with pytest.raises(InvalidRequest) as info:
+        resolve(request(search=SearchSettings(candidates=64, scenes=8, rollouts=512)), ctx)
+    assert info.value.field == "search.candidates"
+    # a search simulates its object: a custom one is checked as for a validation
+    with pytest.raises(InvalidRequest) as info:
+        resolve(request(object=CustomObject("ball", (500.0,), 0.5)), ctx)
+    assert info.value.field == "object.custom.dimensions_mm[0]"
+    # its OPTIMISED warm start's solver is checked as OPTIMISED's
+    with pytest.raises(InvalidRequest) as info:
+        resolve(request(solver="snopt"), ctx)
+    assert info.value.field == "solver"
     assert resolve(request(search=None), ctx).search == resolve_search(None)
 
 
@@ -137,6 +149,15 @@ def test_the_search_stops_at_the_deadline_between_iterations(ctx):
 
     found = search_plan(ctx.validator, path, {"joint_linear": (line, None)}, r.object, r.times_s, 0, r.search, time_left_s=time_left_s)
     assert found.report.status == "deadline" and found.report.iterations == 1 and found.report.rollouts == 4
+
+
+def test_an_iteration_past_the_deadline_is_abandoned_between_its_chunks(ctx):
+    r = resolve(request(search=SearchSettings(candidates=4, scenes=1, rollouts=8)), ctx)
+    path = joint_path(ctx.hand, r.initial_deg, r.target_deg, r.steps)
+    line = path.positions(np.zeros(path.dim))[0]
+    found = search_plan(ctx.validator, path, {"joint_linear": (line, None)}, r.object, r.times_s, 0, r.search, time_left_s=lambda: -1.0)
+    assert found.report.status == "deadline" and found.report.iterations == 0 and found.report.rollouts == 0
+    np.testing.assert_array_equal(found.positions_deg, line)
 
 
 def test_the_settled_start_is_the_validators_own_simulation_up_to_time_zero(ctx):
@@ -196,7 +217,10 @@ def test_repair_tries_simulated_last_and_the_cost_limit_counts_it(ctx):
     r = resolve(request(planner=PlannerKind.OPTIMISED, search=None, validate=True, repair=True, runs=1), ctx)
     final = last_resort(r, ctx)
     assert final.change == SIMULATED_CHANGE and final.request.planner == PlannerKind.SIMULATED
-    assert final.request.search == resolve_search(None)
+    assert final.request.search == resolve_search(None) and final.request.solver == "osqp"
+    # a plan the default search cannot afford: no last resort, rather than a search past its limit
+    long = resolve(request(planner=PlannerKind.OPTIMISED, search=None, validate=True, repair=True, runs=1, steps=200), ctx)
+    assert last_resort(long, ctx) is None
     assert 1 + len(candidates(r, ctx)) + 1 <= MAX_REPAIR_ATTEMPTS
     assert last_resort(resolve(request(validate=True, repair=True), ctx), ctx) is None
 
@@ -206,6 +230,7 @@ def test_simulated_through_the_server(stub):
     assert pb.SIMULATED in description.planners
     limits = description.search_limits
     assert limits.default_space == "joint" and limits.min_candidates <= limits.default_candidates <= limits.max_candidates
+    assert limits.max_search_steps == 480_000 and limits.max_iteration_row_steps == 250_000
     message = pb.PlanRegraspRequest(
         hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
         object=pb.ObjectSpec(configuration_id=2), planner=pb.SIMULATED,

@@ -4,6 +4,8 @@ hand, the models and the data once and keeps them for every task it runs."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import multiprocessing
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -22,9 +24,12 @@ from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspReq
 
 
 @lru_cache(maxsize=4)
-def _context(hand: str, models_dir: str, validator_threads: int = 1):
+def _context(hand: str, models_dir: str, validator_threads: int = 1, resize_objects: bool = False):
     # One simulation thread per task by default: the pool's processes already use the cores.
-    return load_context(hand, models_dir=Path(models_dir), validator_threads=validator_threads)
+    ctx = load_context(hand, models_dir=Path(models_dir), validator_threads=validator_threads)
+    if resize_objects:  # the validator's opt-in (python -m planner.bench.validate --resize-objects)
+        ctx = dataclasses.replace(ctx, validation_settings=dataclasses.replace(ctx.validation_settings, resize_object_to_grip=True))
+    return ctx
 
 
 @lru_cache(maxsize=4)
@@ -79,10 +84,11 @@ class RegraspTask:
     runs: int
     steps: int = 10
     sim_threads: int = 1  # rollout threads of the task's validations and search (more when the tasks run one at a time)
+    resize_objects: bool = False  # the validator's opt-in resizing of the object to the grasp
 
 
 def run_regrasp_task(task: RegraspTask) -> dict:
-    ctx = _context(task.hand, task.models_dir, task.sim_threads)
+    ctx = _context(task.hand, task.models_dir, task.sim_threads, task.resize_objects)
     v = task.variant
     request = RegraspRequest(
         task.hand, JointsGrasp(task.initial_deg), JointsGrasp(task.target_deg), ConfigurationRef(task.configuration_id),

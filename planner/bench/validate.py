@@ -300,7 +300,8 @@ def bench_pairs(
     threads = validator.workers if workers <= 0 and not ray_address else 1
     tasks = [
         RegraspTask(
-            ctx.hand.name, str(ctx.models_dir), v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), runs, sim_threads=threads,
+            ctx.hand.name, str(ctx.models_dir), v, k, p.configuration_id, tuple(p.initial_deg), tuple(p.target_deg), runs,
+            sim_threads=threads, resize_objects=ctx.validation_settings.resize_object_to_grip,
         )
         for v in variants
         for k, p in enumerate(pairs)

@@ -106,9 +106,10 @@ def _optimised(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, weights: 
     )
 
 
-# Left before the deadline for the validation of the plan a SIMULATED search returns: about two
-# validations of 3 runs on this machine (README, "Speed").
-VALIDATION_RESERVE_S = 0.6
+# Left before the deadline for the validation of the plan a SIMULATED search returns, per
+# simulated run-second of it: about twice the measured p50 (3 runs of a 10-step plan, 25.8
+# run-seconds, p50 256 ms and p90 384 ms on postures never seen: README, "Measured numbers").
+VALIDATION_S_PER_RUN_S = 0.025
 
 
 def _simulated(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threads: int | None) -> SearchResult:
@@ -131,7 +132,8 @@ def _simulated(r: ResolvedRequest, ctx: HandContext, stop: StopSignal, sim_threa
     return search_plan(
         ctx.validator, path, warm, r.object, r.times_s, r.seed, r.search,
         should_stop=stop.should_stop, time_left_s=stop.time_left_s,
-        reserve_s=VALIDATION_RESERVE_S if r.validate else 0.0, threads=sim_threads,
+        reserve_s=VALIDATION_S_PER_RUN_S * r.runs * ctx.validation_settings.run_seconds(float(r.times_s[-1])) if r.validate else 0.0,
+        threads=sim_threads,
     )
 
 

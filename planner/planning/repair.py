@@ -22,7 +22,8 @@ from dataclasses import replace
 from typing import NamedTuple
 
 from planner.planning.context import HandContext
-from planner.planning.spec import STEP_S_RANGE, ResolvedRequest
+from planner.errors import DeadlineExceeded, InvalidRequest
+from planner.planning.spec import STEP_S_RANGE, ResolvedRequest, check_search_cost
 from planner.planning.stop import StopSignal
 from planner.search.config import resolve_search
 from planner.types import OptimiserWeights, PlannerKind, RegraspPlan, RepairAttempt
@@ -102,14 +103,21 @@ def candidates(resolved: ResolvedRequest, ctx: HandContext) -> list[Candidate]:
 def last_resort(resolved: ResolvedRequest, ctx: HandContext) -> Candidate | None:
     """SIMULATED with its default knobs, tried when every cheaper candidate failed: it searches
     with the object's dynamics (planner/search/), seconds where the others take milliseconds, and
-    even where nothing else held a run (it warm-starts from LINEAR, JOINT_LINEAR and OPTIMISED)."""
+    even where nothing else held a run (it warm-starts from LINEAR, JOINT_LINEAR and OPTIMISED).
+    None for a SIMULATED request, and where the default search is past its cost limits for this
+    plan (a long one): the request never asked for a search, so it is not refused for one."""
     if resolved.planner == PlannerKind.SIMULATED:
         return None
     model = resolved.model if resolved.model in ctx.synergies else next(iter(ctx.synergies))
-    return Candidate(SIMULATED_CHANGE, replace(
+    candidate = replace(
         resolved, planner=PlannerKind.SIMULATED, model=model, search=resolve_search(None),
-        weights=resolved.weights or OptimiserWeights(), solver=resolved.solver, anchored=True,
-    ))
+        weights=resolved.weights or OptimiserWeights(), solver="osqp", anchored=True,
+    )
+    try:
+        check_search_cost(candidate.search, candidate.times_s, ctx)
+    except InvalidRequest:
+        return None
+    return Candidate(SIMULATED_CHANGE, candidate)
 
 
 def nothing_held(tried: list) -> bool:
@@ -168,7 +176,12 @@ def repair(
     left_s = stop.time_left_s()
     if final is not None and (left_s is None or left_s >= TIME_MARGIN * first_s):
         stop.raise_if_stopped("repair")
-        tried.append((final.change, plan_resolved(final.request), final.request))
+        try:
+            tried.append((final.change, plan_resolved(final.request), final.request))
+        except DeadlineExceeded:
+            # the search stops its iterations in time, but its validation may still run past the
+            # deadline: the attempts so far are answered rather than lost with it
+            pass
     best = max(range(len(tried)), key=lambda i: (tried[i][1].validation.held_runs, tried[i][1].validation.grip_margin_n, -i))
     attempts = tuple(_attempt(change, plan, r, chosen=i == best) for i, (change, plan, r) in enumerate(tried))
     chosen = tried[best][1]

@@ -19,7 +19,7 @@ import numpy as np
 
 from planner.errors import InvalidRequest, quoted
 from planner.planning.context import HandContext
-from planner.search.config import MAX_SEARCH_RUN_S, SEARCH_HOLD_S, SearchConfig, resolve_search
+from planner.search.config import MAX_ITERATION_ROW_STEPS, MAX_SEARCH_STEPS, SEARCH_HOLD_S, SearchConfig, resolve_search
 from planner.types import (
     SOLVERS,
     Condition,
@@ -70,7 +70,7 @@ class ResolvedRequest:
     validate: bool
     runs: int
     seed: int
-    weights: OptimiserWeights | None  # None unless OPTIMISED
+    weights: OptimiserWeights | None  # None unless OPTIMISED or SIMULATED (its OPTIMISED warm start)
     solver: str  # one of SOLVERS (OPTIMISED)
     step_s: float  # s between consecutive waypoints
     size_offset: float  # added to the size label when decoding (0 for a model that is not conditional)
@@ -301,8 +301,9 @@ def check_size_offset(request: RegraspRequest, model: str, obj: ObjectConfig, ct
 
 
 def check_optimiser(request: RegraspRequest, steps: int) -> OptimiserWeights | None:
-    """OPTIMISED's weights (the documented defaults when unset) and solver; None for the other planners."""
-    if request.planner != PlannerKind.OPTIMISED:
+    """OPTIMISED's weights (the documented defaults when unset) and solver, and SIMULATED's (its
+    OPTIMISED warm start); None for the other planners."""
+    if request.planner not in (PlannerKind.OPTIMISED, PlannerKind.SIMULATED):
         return None
     weights = (request.weights or OptimiserWeights()).validated("weights")
     if request.solver not in SOLVERS:
@@ -314,12 +315,33 @@ def check_optimiser(request: RegraspRequest, steps: int) -> OptimiserWeights | N
     return weights
 
 
-def search_run_seconds(search: SearchConfig, times_s: np.ndarray, ctx: HandContext) -> float:
-    """Simulated seconds of a SIMULATED search: every scene's close and settle, then each rollout's
-    plan and its hold (planner/search/)."""
+def search_steps(search: SearchConfig, times_s: np.ndarray, ctx: HandContext) -> tuple[int, int]:
+    """(every step a SIMULATED search may simulate, one iteration's rows x steps): each scene's close
+    and settle, then each rollout's plan and its hold, at the planning timestep (planner/search/)."""
     settings = ctx.validation_settings
     settle_s = settings.close_s + settings.closed_hold_s + settings.damped_settle_s + settings.settle_s
-    return search.scenes * settle_s + search.rollouts * (float(times_s[-1]) + SEARCH_HOLD_S)
+    rollout_s = float(times_s[-1]) + SEARCH_HOLD_S
+    total = (search.scenes * settle_s + search.rollouts * rollout_s) / search.timestep_s
+    per_iteration = search.candidates * search.scenes * (settle_s + rollout_s) / search.timestep_s
+    return int(round(total)), int(round(per_iteration))
+
+
+def check_search_cost(search: SearchConfig, times_s: np.ndarray, ctx: HandContext) -> None:
+    total, per_iteration = search_steps(search, times_s, ctx)
+    if total > MAX_SEARCH_STEPS:
+        raise InvalidRequest(
+            "search.rollouts",
+            f"{search.rollouts} rollouts of {float(times_s[-1]) + SEARCH_HOLD_S:.1f} s and {search.scenes} settles at "
+            f"{search.timestep_s:g} s = {total} steps, more than the {MAX_SEARCH_STEPS} one search may simulate: fewer rollouts "
+            "or steps, a shorter step_s or a coarser search.timestep_s",
+        )
+    if per_iteration > MAX_ITERATION_ROW_STEPS:
+        raise InvalidRequest(
+            "search.candidates",
+            f"{search.candidates} candidates x {search.scenes} scenes x {per_iteration // (search.candidates * search.scenes)} steps "
+            f"= {per_iteration} row-steps in one iteration, more than {MAX_ITERATION_ROW_STEPS}: fewer candidates or scenes, "
+            "fewer steps or a coarser search.timestep_s",
+        )
 
 
 def check_search(request: RegraspRequest, model: str, ctx: HandContext) -> SearchConfig | None:
@@ -343,7 +365,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
     if model not in ctx.synergies:
         raise InvalidRequest("model", f"unknown model {quoted(model)}; valid: {', '.join(ctx.synergies)}")
     obj = resolve_object(request.object, ctx)
-    if request.validate:
+    if request.validate or request.planner == PlannerKind.SIMULATED:  # SIMULATED simulates it to plan
         check_simulatable(request.object, obj, ctx)
     initial = resolve_grasp(request.initial, "initial", obj, ctx)
     target = resolve_grasp(request.target, "target", obj, ctx)
@@ -379,13 +401,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         search=search,
     )
     if search is not None:
-        cost_s = search_run_seconds(search, resolved.times_s, ctx)
-        if cost_s > MAX_SEARCH_RUN_S:
-            raise InvalidRequest(
-                "search.rollouts",
-                f"{search.rollouts} rollouts of {float(resolved.times_s[-1]) + SEARCH_HOLD_S:.1f} s and {search.scenes} settles = "
-                f"{cost_s:.0f} simulated seconds, more than the {MAX_SEARCH_RUN_S:g} one search may ask for: fewer rollouts or steps, or a shorter step_s",
-            )
+        check_search_cost(search, resolved.times_s, ctx)
     if request.validate:
         check_simulation_cost(runs, resolved.times_s, ctx, "runs", MAX_REPAIR_ATTEMPTS if request.repair else 1)
     return resolved

@@ -21,10 +21,16 @@ ROLLOUTS = (96, 4, 2048)
 # 2.5 times the validator's 2 ms: the same held runs on the tuning draw as 4 ms (21/60 validated,
 # 21/60 of its own scenes), a fifth faster.
 TIMESTEP_S = (0.005, 0.001, 0.006)
-# The most simulation one search may ask for: rollouts x simulated seconds per rollout. 2 threads
-# of this machine simulate about 210 s of the medium ball's scene a second at 4 ms (52,000 steps/s,
-# python -m planner.bench.simulated), so the cap bounds a search to about 12 s of wall time.
-MAX_SEARCH_RUN_S = 2400.0
+# The most simulation one search may ask for, in steps of its planning model (rollouts x the plan
+# and its hold, and every scene's close and settle, over the timestep): 2400 simulated seconds at
+# the default 5 ms. Two threads of this machine step the medium ball's scene 52,000-68,000 times a
+# second (python -m planner.bench.simulated), so the cap bounds a search to about 10 s of wall time
+# at any timestep.
+MAX_SEARCH_STEPS = 480_000
+# And one iteration's batch (candidates x scenes rows, each its settled start and its rollout):
+# 72 doubles a row-step on the iCub (52 of state, 20 of sensors), so about 140 MB at most; the
+# default batch is 48 x 940 = 45,000.
+MAX_ITERATION_ROW_STEPS = 250_000
 # The search's scenes are the request seed's perturbations from this run index on: the
 # validation's are 0 .. runs - 1 (at most MAX_RUNS = 16), so the two never share one.
 FIRST_SCENE_RUN = 1000

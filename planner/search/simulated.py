@@ -83,9 +83,10 @@ def search_plan(
 
     ``warm``: plans by name ("linear", "joint_linear", "optimised"; (positions, latent)), each
     scored in the first iteration beside the samples; the one the path's theta = 0 is comes from
-    the path. ``should_stop`` and ``time_left_s`` are polled between iterations; the best plan so
-    far is returned, and an iteration is not started when it would end later than ``reserve_s``
-    before the deadline. Deterministic for the same inputs (the seed drives the samples).
+    the path. ``should_stop`` and ``time_left_s`` are polled between iterations and between the
+    rollout chunks of one: the best plan so far is returned, an iteration is not started when it
+    would end later than ``reserve_s`` before the deadline and is abandoned when it gets there.
+    Deterministic for the same inputs (the seed drives the samples).
     """
     started = time.perf_counter()
     should_stop = should_stop or (lambda: False)
@@ -113,10 +114,17 @@ def search_plan(
             perturbations=[start.perturbations[r] for r in kept],
         )
 
-    def score(start, plans: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(summed run cost, held scenes) of each plan over ``start``'s scenes."""
+    def out_of_time() -> bool:
+        left = time_left_s()
+        return should_stop() or (left is not None and left - reserve_s <= 0.0)
+
+    def score(start, plans: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(summed run cost, held scenes) of each plan over ``start``'s scenes; None when the
+        deadline (less the reserve) came or the request was stopped before the batch was done."""
         nonlocal simulated_s
-        sims = validator.continued(start, settings, path.initial_deg, plans, times_s, threads, chunk_steps)
+        sims = validator.continued(start, settings, path.initial_deg, plans, times_s, threads, chunk_steps, out_of_time)
+        if sims is None:
+            return None
         exec_start = start.schedule.exec_start
         # the steps rolled out: a run stopped once it broke the rule has NaN states from there
         simulated_s += sum(int(np.isfinite(sim.states[:, exec_start:, 0]).sum()) for sim in sims) * config.timestep_s
@@ -168,7 +176,11 @@ def search_plan(
                 plans.append(np.asarray(positions))
                 latents.append(latent)
                 labels.append(f"warm start {name}")
-        sums, held = score(start, plans)
+        scores = score(start, plans)
+        if scores is None:
+            status = "stopped" if should_stop() else "deadline"
+            break
+        sums, held = scores
         rollouts += len(plans) * n_settled
         scored = [
             _Scored(plans[k], latents[k], labels[k], float(sums[k]), int(held[k]), n_settled, jump_cost(plans[k], line_sq))
@@ -181,6 +193,8 @@ def search_plan(
                 warm_scores[c.label.removeprefix("warm start ")] = (c.cost, c.held)
         last_iteration_s = time.perf_counter() - began
     done = iteration + 1 if status == "budget" else iteration
+    if not pool:  # stopped inside the first iteration: the path's own line, unscored
+        return SearchResult(line_positions, line_latent, report(status, 0, 0, 0, None, {}))
     best = min(pool, key=lambda c: c.cost)
     return SearchResult(best.positions, best.latent, report(status, done, rollouts, len(pool), best, warm_scores))
 

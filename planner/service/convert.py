@@ -101,7 +101,8 @@ def search_limits_to_pb() -> pb.SearchLimits:
         default_scenes=search_config.SCENES[0], min_scenes=search_config.SCENES[1], max_scenes=search_config.SCENES[2],
         default_rollouts=search_config.ROLLOUTS[0], min_rollouts=search_config.ROLLOUTS[1], max_rollouts=search_config.ROLLOUTS[2],
         default_timestep_s=search_config.TIMESTEP_S[0], min_timestep_s=search_config.TIMESTEP_S[1], max_timestep_s=search_config.TIMESTEP_S[2],
-        max_search_run_s=search_config.MAX_SEARCH_RUN_S, hold_s=search_config.SEARCH_HOLD_S,
+        max_search_steps=search_config.MAX_SEARCH_STEPS, hold_s=search_config.SEARCH_HOLD_S,
+        max_iteration_row_steps=search_config.MAX_ITERATION_ROW_STEPS,
     )
 
 

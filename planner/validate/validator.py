@@ -346,7 +346,8 @@ class Validator:
         times_s: np.ndarray,
         threads: int | None = None,
         chunk_steps: int | None = None,
-    ) -> list["Simulation"]:
+        should_stop: Callable[[], bool] | None = None,
+    ) -> list["Simulation"] | None:
         """Each candidate's waypoints executed from ``start`` (settled_start) in every run: one
         rollout of candidates x runs rows at a time, on this thread's persistent pool of
         ``threads`` (rollout_pool). Returns a Simulation per candidate, the whole protocol but
@@ -355,6 +356,7 @@ class Validator:
         chunk_steps: roll out that many steps at a time and stop the rows that have broken the
         held rule (a failure is final: _trace); their later states are NaN, which the rule reads
         as a divergence at that step, so what was not simulated counts as the grip lost.
+        should_stop: polled between chunks; when it says so the batch is abandoned (None).
         """
         scene, lay, runs = start.scene, start.layout, len(start.models)
         open_deg = self.hand.preshape_deg(current_deg)
@@ -379,6 +381,8 @@ class Validator:
             return dataclasses.replace(start, schedule=plans[k], states=states[sl, : n_start + upto], sensors=sensors[sl, : n_start + upto])
 
         for begin in range(0, n_exec, chunk):
+            if begin and should_stop is not None and should_stop():
+                return None
             end = min(begin + chunk, n_exec)
             live = np.flatnonzero(alive)
             nthread = max(1, min(threads or self.workers, live.size))

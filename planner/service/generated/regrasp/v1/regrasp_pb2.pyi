@@ -179,7 +179,7 @@ class SearchReport(_message.Message):
     def __init__(self, space: _Optional[str] = ..., status: _Optional[str] = ..., iterations: _Optional[int] = ..., rollouts: _Optional[int] = ..., candidates: _Optional[int] = ..., scenes: _Optional[int] = ..., first_scene_run: _Optional[int] = ..., timestep_s: _Optional[float] = ..., chosen: _Optional[str] = ..., cost: _Optional[float] = ..., held_scenes: _Optional[int] = ..., warm_costs: _Optional[_Mapping[str, float]] = ..., warm_held_scenes: _Optional[_Mapping[str, int]] = ..., search_ms: _Optional[float] = ..., simulated_s: _Optional[float] = ...) -> None: ...
 
 class SearchLimits(_message.Message):
-    __slots__ = ("spaces", "default_space", "default_candidates", "min_candidates", "max_candidates", "default_scenes", "min_scenes", "max_scenes", "default_rollouts", "min_rollouts", "max_rollouts", "default_timestep_s", "min_timestep_s", "max_timestep_s", "max_search_run_s", "hold_s")
+    __slots__ = ("spaces", "default_space", "default_candidates", "min_candidates", "max_candidates", "default_scenes", "min_scenes", "max_scenes", "default_rollouts", "min_rollouts", "max_rollouts", "default_timestep_s", "min_timestep_s", "max_timestep_s", "max_search_steps", "hold_s", "max_iteration_row_steps")
     SPACES_FIELD_NUMBER: _ClassVar[int]
     DEFAULT_SPACE_FIELD_NUMBER: _ClassVar[int]
     DEFAULT_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
@@ -194,8 +194,9 @@ class SearchLimits(_message.Message):
     DEFAULT_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
     MIN_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
     MAX_TIMESTEP_S_FIELD_NUMBER: _ClassVar[int]
-    MAX_SEARCH_RUN_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_SEARCH_STEPS_FIELD_NUMBER: _ClassVar[int]
     HOLD_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_ITERATION_ROW_STEPS_FIELD_NUMBER: _ClassVar[int]
     spaces: _containers.RepeatedScalarFieldContainer[str]
     default_space: str
     default_candidates: int
@@ -210,9 +211,10 @@ class SearchLimits(_message.Message):
     default_timestep_s: float
     min_timestep_s: float
     max_timestep_s: float
-    max_search_run_s: float
+    max_search_steps: int
     hold_s: float
-    def __init__(self, spaces: _Optional[_Iterable[str]] = ..., default_space: _Optional[str] = ..., default_candidates: _Optional[int] = ..., min_candidates: _Optional[int] = ..., max_candidates: _Optional[int] = ..., default_scenes: _Optional[int] = ..., min_scenes: _Optional[int] = ..., max_scenes: _Optional[int] = ..., default_rollouts: _Optional[int] = ..., min_rollouts: _Optional[int] = ..., max_rollouts: _Optional[int] = ..., default_timestep_s: _Optional[float] = ..., min_timestep_s: _Optional[float] = ..., max_timestep_s: _Optional[float] = ..., max_search_run_s: _Optional[float] = ..., hold_s: _Optional[float] = ...) -> None: ...
+    max_iteration_row_steps: int
+    def __init__(self, spaces: _Optional[_Iterable[str]] = ..., default_space: _Optional[str] = ..., default_candidates: _Optional[int] = ..., min_candidates: _Optional[int] = ..., max_candidates: _Optional[int] = ..., default_scenes: _Optional[int] = ..., min_scenes: _Optional[int] = ..., max_scenes: _Optional[int] = ..., default_rollouts: _Optional[int] = ..., min_rollouts: _Optional[int] = ..., max_rollouts: _Optional[int] = ..., default_timestep_s: _Optional[float] = ..., min_timestep_s: _Optional[float] = ..., max_timestep_s: _Optional[float] = ..., max_search_steps: _Optional[int] = ..., hold_s: _Optional[float] = ..., max_iteration_row_steps: _Optional[int] = ...) -> None: ...
 
 class OptimiserWeights(_message.Message):
     __slots__ = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
