@@ -29,7 +29,6 @@ from planner.search.config import CANDIDATES, FIRST_SCENE_RUN, SCENES, SEARCH_HO
 from planner.search.paths import joint_path
 from planner.search.simulated import CHUNK_S
 from planner.types import ConfigurationRef, JointsGrasp, PlannerKind, RegraspRequest, uniform_times_s
-from planner.validate.protocol import schedule
 
 
 def bench_throughput(ctx, repeats: int) -> float:
@@ -46,15 +45,8 @@ def bench_throughput(ctx, repeats: int) -> float:
     path = joint_path(hand, tripod, pinch, 10)
     rng = np.random.default_rng(0)
     plans = [path.positions(path.sigma0 * rng.standard_normal(path.dim))[0] for _ in range(CANDIDATES[0])]
-    # the same rows continued() rolls out
-    exec_start = start.schedule.exec_start
-    open_deg = hand.preshape_deg(tripod)
-    control = np.concatenate([
-        np.repeat(schedule(start.scene, hand.coupling, tripod, p, times, open_deg, settings, start.layout).control[None, exec_start:], SCENES[0], axis=0)
-        for p in plans
-    ])
-    states0 = np.tile(start.states[:, -1], (len(plans), 1))
-    models = start.models * len(plans)
+    batch = validator.candidate_batch(start, settings, tripod, plans, times)  # the rows continued() rolls out
+    models, states0, control = batch.models, batch.states0, batch.control
     steps = control.shape[0] * control.shape[1]
     chunk = round(CHUNK_S / settings.timestep_s)
     timings: dict[str, list[float]] = {"plain mujoco.rollout": [], "Validator.continued": [], "continued, failed runs stopped": []}

@@ -108,9 +108,8 @@ def last_resort(resolved: ResolvedRequest, ctx: HandContext) -> Candidate | None
     plan (a long one): the request never asked for a search, so it is not refused for one."""
     if resolved.planner == PlannerKind.SIMULATED:
         return None
-    model = resolved.model if resolved.model in ctx.synergies else next(iter(ctx.synergies))
     candidate = replace(
-        resolved, planner=PlannerKind.SIMULATED, model=model, search=resolve_search(None),
+        resolved, planner=PlannerKind.SIMULATED, search=resolve_search(None),
         weights=resolved.weights or OptimiserWeights(), solver="osqp", anchored=True,
     )
     try:

@@ -318,8 +318,7 @@ def check_optimiser(request: RegraspRequest, steps: int) -> OptimiserWeights | N
 def search_steps(search: SearchConfig, times_s: np.ndarray, ctx: HandContext) -> tuple[int, int]:
     """(every step a SIMULATED search may simulate, one iteration's rows x steps): each scene's close
     and settle, then each rollout's plan and its hold, at the planning timestep (planner/search/)."""
-    settings = ctx.validation_settings
-    settle_s = settings.close_s + settings.closed_hold_s + settings.damped_settle_s + settings.settle_s
+    settle_s = ctx.validation_settings.settle_seconds
     rollout_s = float(times_s[-1]) + SEARCH_HOLD_S
     total = (search.scenes * settle_s + search.rollouts * rollout_s) / search.timestep_s
     per_iteration = search.candidates * search.scenes * (settle_s + rollout_s) / search.timestep_s
@@ -344,16 +343,13 @@ def check_search_cost(search: SearchConfig, times_s: np.ndarray, ctx: HandContex
         )
 
 
-def check_search(request: RegraspRequest, model: str, ctx: HandContext) -> SearchConfig | None:
+def check_search(request: RegraspRequest) -> SearchConfig | None:
     """SIMULATED's knobs (resolve_search); None for the other planners, which take none."""
     if request.planner != PlannerKind.SIMULATED:
         if request.search is not None:
             raise InvalidRequest("search", f"only for the SIMULATED planner, not {request.planner.name}")
         return None
-    search = resolve_search(request.search, "search")
-    if search.space == "synergy" and model not in ctx.synergies:
-        raise InvalidRequest("model", f"unknown model {quoted(model)}; valid: {', '.join(ctx.synergies)}")
-    return search
+    return resolve_search(request.search, "search")
 
 
 def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
@@ -375,7 +371,7 @@ def resolve(request: RegraspRequest, ctx: HandContext) -> ResolvedRequest:
         raise InvalidRequest("decoded_ends", "SIMULATED searches between the requested postures: its plans are anchored")
     size_offset = check_size_offset(request, model, obj, ctx)
     weights = check_optimiser(request, steps)
-    search = check_search(request, model, ctx)
+    search = check_search(request)
     runs = check_runs(request.runs, ctx)
     if request.repair and not request.validate:
         raise InvalidRequest("repair", "repairs what validation finds: set validate too")

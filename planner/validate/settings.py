@@ -164,10 +164,14 @@ class ValidationSettings:
     # (README.md, "Serving"), so a request is bounded to a few seconds and half a gigabyte.
     max_simulated_run_s: float = 600.0
 
+    @property
+    def settle_seconds(self) -> float:
+        """Simulated seconds of a run before the plan's time 0: the close, its hold and both settles."""
+        return self.close_s + self.closed_hold_s + self.damped_settle_s + self.settle_s
+
     def run_seconds(self, last_time_s: float) -> float:
         """Simulated seconds of one run whose last waypoint is commanded at ``last_time_s``."""
-        protocol_s = self.close_s + self.closed_hold_s + self.damped_settle_s + self.settle_s
-        return protocol_s + float(last_time_s) + self.hold_s + self.margin_ramp_s * len(self.margin_directions)
+        return self.settle_seconds + float(last_time_s) + self.hold_s + self.margin_ramp_s * len(self.margin_directions)
 
     def displacement_limit_mm(self, opposition_width_mm: float) -> float:
         return max(self.displacement_bound_mm, self.displacement_bound_width_fraction * opposition_width_mm)

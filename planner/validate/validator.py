@@ -158,6 +158,16 @@ class _Setup:
         )
 
 
+@dataclass(frozen=True, eq=False)
+class CandidateBatch:
+    """Validator.candidate_batch: one schedule per candidate and the rollout's rows."""
+
+    plans: list  # Schedule per candidate
+    models: list  # per row
+    states0: np.ndarray  # (rows, nstate): each run's settled state at the plan's time 0
+    control: np.ndarray  # (rows, n_exec, ncontrol): from the plan's time 0 on
+
+
 @dataclass(frozen=True)
 class RunOutcome:
     """One run judged by the held rule without the grip-margin ramps (Validator.outcome), and its
@@ -358,17 +368,14 @@ class Validator:
         as a divergence at that step, so what was not simulated counts as the grip lost.
         should_stop: polled between chunks; when it says so the batch is abandoned (None).
         """
-        scene, lay, runs = start.scene, start.layout, len(start.models)
-        open_deg = self.hand.preshape_deg(current_deg)
-        plans = [schedule(scene, self.hand.coupling, current_deg, c, times_s, open_deg, settings, lay) for c in candidates_deg]
-        exec_start = start.schedule.exec_start
-        control = np.concatenate([np.repeat(p.control[None, exec_start:], runs, axis=0) for p in plans])
+        batch = self.candidate_batch(start, settings, current_deg, candidates_deg, times_s)
+        plans, models, control = batch.plans, batch.models, batch.control
+        runs = len(start.models)
         rows, n_exec = control.shape[:2]
-        current = np.tile(start.states[:, -1], (len(plans), 1))
-        models = start.models * len(plans)
+        current = batch.states0.copy()
         # Every row's whole run in one array, the shared start copied in once: a candidate's
         # Simulation is then a view, not a copy per chunk.
-        n_start = start.states.shape[1]  # the plan's time 0
+        n_start = start.states.shape[1]  # the plan's time 0 (settled_start)
         states = np.full((rows, n_start + n_exec, start.states.shape[2]), np.nan)
         sensors = np.zeros((rows, n_start + n_exec, start.sensors.shape[2]))
         states[:, :n_start] = np.tile(start.states, (len(plans), 1, 1))
@@ -402,6 +409,16 @@ class Validator:
                 if not alive.any():
                     break
         return [candidate(k, n_exec) for k in range(len(plans))]
+
+    def candidate_batch(
+        self, start: "Simulation", settings: ValidationSettings, current_deg: np.ndarray, candidates_deg: list[np.ndarray], times_s: np.ndarray
+    ) -> "CandidateBatch":
+        """The rows ``continued`` rolls out: candidate-major, each candidate in every run of ``start``."""
+        runs, exec_start = len(start.models), start.schedule.exec_start
+        open_deg = self.hand.preshape_deg(current_deg)
+        plans = [schedule(start.scene, self.hand.coupling, current_deg, c, times_s, open_deg, settings, start.layout) for c in candidates_deg]
+        control = np.concatenate([np.repeat(p.control[None, exec_start:], runs, axis=0) for p in plans])
+        return CandidateBatch(plans, start.models * len(plans), np.tile(start.states[:, -1], (len(plans), 1)), control)
 
     def plain_rollout(
         self, models: list[mujoco.MjModel], states0: np.ndarray, control: np.ndarray, threads: int | None = None
