@@ -56,7 +56,7 @@ def _row(name: str, values: dict[str, np.ndarray]) -> str:
     )
 
 
-PHASES = ("decode", "kinematics", "distances", "assembly", "qp")
+PHASES = ("decode", "kinematic rows", "assembly", "qp")
 
 
 def _best_ms(call, repeats: int = 5) -> float:
@@ -70,21 +70,15 @@ def _best_ms(call, repeats: int = 5) -> float:
 
 def phase_times_ms(problem, functions, terms) -> dict[str, float]:
     """What one SQP iteration spends, by phase, timed at the straight line (best of 5): the
-    decoder (CasADi), Pinocchio's fingertips and Jacobians, coal's distances and their
-    gradients (the pairs a DistanceScreen at the line keeps, as the SQP reads them), and the
+    decoder, the kinematic rows and their Jacobian (forward kinematics, every pair's distance
+    and gradient: compiled C, or CasADi's virtual machine; coal for a cylinder's pairs), and the
     assembly of the residuals, J and the QP's values (the QP's own solve time comes from the
     solver's runs)."""
-    scratch = terms.scratch()
     z = problem.z_line
     interior = interior_postures(problem, functions, z).positions_deg
-    tips = (problem.thumb_tip, *problem.aperture_tips)
     decode = _best_ms(lambda: interior_postures(problem, functions, z))
-    kinematics = _best_ms(lambda: terms.evaluate(interior, distances=False, scratch=scratch, tips=tips))
-    # as the SQP reads them: through a screen referenced at the line (query.DistanceScreen)
-    screen = terms.screen(problem.n_interior)
-    screen.remember_postures(interior, problem.line.distances_mm)
-    with_distances = _best_ms(lambda: kinematic_residuals(problem, terms, interior, scratch, screen))
-    residuals = _best_ms(lambda: residuals_at(problem, terms, interior, z, scratch, screen))
+    rows = _best_ms(lambda: kinematic_residuals(problem, terms, interior))
+    residuals = _best_ms(lambda: residuals_at(problem, terms, interior, z))
     pattern = QpPattern(problem)
     it = problem.line
 
@@ -93,9 +87,8 @@ def phase_times_ms(problem, functions, terms) -> dict[str, float]:
 
     return {
         "decode": decode,
-        "kinematics": kinematics,
-        "distances": max(with_distances - kinematics, 0.0),
-        "assembly": max(residuals - with_distances, 0.0) + _best_ms(linearise),
+        "kinematic rows": rows,
+        "assembly": max(residuals - rows, 0.0) + _best_ms(linearise),
     }
 
 

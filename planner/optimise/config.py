@@ -20,6 +20,9 @@ if TYPE_CHECKING:
 # is also what the plan metrics measure.
 DEFAULT_OPPOSING: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
+# The objective's terms (planner/optimise/problem.py), in the order costs and weights list them.
+TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
+
 
 @dataclass(frozen=True)
 class OptimiserSettings:

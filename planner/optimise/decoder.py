@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.anchor import faded
+from planner.optimise.compiled import BufferedCall
 from planner.synergy.exported import Synergy as ExportedCVAE
 
 
@@ -52,6 +53,10 @@ class DecoderFunctions:
         self.prior_centre = box.mean(axis=1)
         self.prior_scale = np.maximum(0.5 * (box[:, 1] - box[:, 0]), 1e-9)
         self._mapped: dict[tuple[int, bool], casadi.Function] = {}  # (m, fade_in)
+        # per thread: a BufferedCall of each mapped function. Not compiled C: CasADi's generated
+        # code for the dense layers (its sparse matrix product) ran slower than its virtual
+        # machine, 0.49 against 0.40 ms for 9 waypoints faded (the layers are the cost, not the calls).
+        self._calls = threading.local()
         self._lock = threading.Lock()
 
     def mapped(self, m: int, fade_in: bool = False) -> casadi.Function:
@@ -73,6 +78,13 @@ class DecoderFunctions:
                 function = self._build_batch(m, fade_in)
                 self._mapped[(m, fade_in)] = function
             return function
+
+    def _call(self, m: int, fade_in: bool) -> BufferedCall:
+        calls = self._calls.__dict__
+        found = calls.get((m, fade_in))
+        if found is None:
+            found = calls[(m, fade_in)] = BufferedCall(self.mapped(m, fade_in))
+        return found
 
     def decode_graph(self, z: casadi.MX, c: casadi.MX) -> casadi.MX:
         """Q (n_motors, m) for Z (latent_dim, m) under one condition c (condition_dim, 1), as an MX
@@ -126,11 +138,11 @@ class DecoderFunctions:
         z = np.asarray(latent, dtype=np.float64)
         m = z.shape[0]
         c = np.asarray(condition, dtype=np.float64)
+        call = self._call(m, plain_condition is not None)
         if plain_condition is None:
-            stacked = self.mapped(m)(z.T, c)
+            (stacked,) = call(z.T, c)
         else:
-            w = np.asarray(fade, dtype=np.float64).reshape(1, m)
-            stacked = self.mapped(m, fade_in=True)(z.T, c, np.asarray(plain_condition, dtype=np.float64), w)
+            (stacked,) = call(z.T, c, np.asarray(plain_condition, dtype=np.float64), np.asarray(fade, dtype=np.float64).reshape(1, m))
         blocks = np.asarray(stacked).reshape(1 + self.latent_dim, self.n_motors, m)
         positions = blocks[0].T
         jacobians = np.moveaxis(blocks[1:], 0, -1).transpose(1, 0, 2)  # (m, n_motors, d)

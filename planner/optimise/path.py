@@ -100,7 +100,7 @@ def optimise_path(
         plain_condition=encode_c if anchored and synergy.conditional else None,
         object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
     )
-    solved = _solve(problem, functions, terms, settings, should_stop, scratch, time_left_s)
+    solved = _solve(problem, functions, terms, settings, should_stop, time_left_s)
     chosen, status, fell_back, message = _chosen(solved, settings)
     min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
     report = SolverReport(
@@ -142,19 +142,18 @@ def _solve(
     terms: DistanceQuery,
     settings: OptimiserSettings,
     should_stop: Callable[[], bool] | None,
-    scratch,
     time_left_s: Callable[[], float | None] | None,
 ) -> _Solved:
     """The problem solved by the settings' solver: the SQP over OSQP, or IPOPT on the symbolic NLP."""
     if settings.solver == "osqp":
-        sqp = solve_sqp(problem, functions, terms, settings, should_stop, scratch, time_left_s)
+        sqp = solve_sqp(problem, functions, terms, settings, should_stop, time_left_s)
         return _Solved(
             sqp.start, sqp.best, sqp.iterations, sqp.status, sqp.converged, sqp.status == "failed", sqp.message,
             dict(accepted_steps=sqp.accepted_steps, qp_ms=sqp.qp_s * 1e3),
         )
     # the symbolic NLP (planner/optimise/symbolic/), built once per structure and cached
     choice = SolverChoice("ipopt", max_iterations=settings.ipopt_max_iterations, tolerance=settings.ipopt_tolerance)
-    ipopt = solve_symbolic(problem, functions, terms, choice, scratch, settings, should_stop)
+    ipopt = solve_symbolic(problem, functions, terms, choice, settings, should_stop)
     status = "cancelled" if ipopt.cancelled else ("converged" if ipopt.success else "failed")
     return _Solved(
         ipopt.start, ipopt.best, ipopt.iterations, status, ipopt.success, not ipopt.success and not ipopt.cancelled,

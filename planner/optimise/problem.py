@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -44,126 +43,14 @@ from planner.anchor import end_offsets_deg, firmness_weights, interpolation_time
 from planner.hands import limit_excess_deg as hand_limit_excess_deg
 from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, DistanceQuery
 from planner.kinematics.placement import grasp_frame, object_placements_blended, object_shape
-from planner.optimise.config import OptimiserSettings
+from planner.optimise.config import TERMS, OptimiserSettings
 from planner.optimise.decoder import DecodedBatch, DecoderFunctions
+from planner.optimise.path_problem import Iterate, PathProblem, Residuals
 from planner.types import ObjectConfig, OptimiserWeights
 
-TERMS = ("joint_jump", "max_jump", "aperture", "prior", "collision", "grip")
 # A motor past its bound is asked back by at most this fraction of the most a step inside the
 # trust region can move it (build_qp): below 1, so a single such demand is always feasible.
 LIMIT_RECOVERY = 0.5
-
-
-@dataclass(frozen=True, eq=False)
-class PathProblem:
-    """Everything fixed for one request. Shapes: N = steps, m = N - 1 interior waypoints."""
-
-    steps: int
-    latent_dim: int
-    n_motors: int
-    z_first: np.ndarray  # (latent_dim,)
-    z_last: np.ndarray
-    q_first_deg: np.ndarray  # (n_motors,), decoded under decode_condition
-    q_last_deg: np.ndarray
-    decode_condition: np.ndarray
-    weights: OptimiserWeights
-    lower_deg: np.ndarray  # (n_motors,), effective bounds (see module docstring)
-    upper_deg: np.ndarray
-    aperture_tips: tuple[int, ...]  # indices into the fingertips of the opposing fingers
-    thumb_tip: int
-    aperture_targets_mm: np.ndarray  # (m, n_aperture)
-    all_object_placements: tuple[pin.SE3 | None, ...]  # (N + 1,) object pose in the palm per waypoint
-    thresholds_mm: np.ndarray  # (m, n_pairs): penetration below this is penalised
-    z_line: np.ndarray  # (m, latent_dim): the straight line's interior waypoints
-    # Scales of the QP only (the objective is unchanged): OSQP's ADMM converges in ~10x fewer
-    # iterations when the QP's cost is O(1) and the slack is in units of the line's largest
-    # squared jump rather than in deg² (measured: 500-900 -> 50-100 iterations).
-    cost_scale: float = 1.0  # the straight line's total cost
-    slack_scale_deg2: float = 1.0  # the straight line's largest squared jump
-    end_distances_mm: np.ndarray | None = None  # (2, n_pairs) at the two ends
-    line: "Iterate | None" = None  # the straight line evaluated (the solvers' start)
-    prior_centre: np.ndarray | None = None  # (latent_dim,) centre of the training encodings
-    prior_scale: np.ndarray | None = None  # (latent_dim,) their spread (1 std)
-    # Anchored plans (planner/anchor.py): interior posture i = plain(z_i) + fade_i (firm(z_i) -
-    # plain(z_i)) + offsets_i, firm decoded under decode_condition, plain under plain_condition
-    # (None: no fade, posture = firm + offsets). Unanchored: offsets 0, no plain condition.
-    plain_condition: np.ndarray | None = None
-    fade: np.ndarray | None = None  # (m,)
-    offsets_deg: np.ndarray | None = None  # (m, n_motors)
-    # Grip term: per holding finger g, which pairs are its finger-object pairs, and how far from
-    # the object it may be at each interior waypoint (the blend of its end distances + the band).
-    grip_masks: np.ndarray | None = None  # (n_grip, n_pairs) bool
-    grip_limits_mm: np.ndarray | None = None  # (m, n_grip)
-
-    def prior_residual(self, latent: np.ndarray) -> np.ndarray:
-        """(z - centre) / scale for each interior waypoint, shape (m, latent_dim)."""
-        centre = 0.0 if self.prior_centre is None else self.prior_centre
-        scale = 1.0 if self.prior_scale is None else self.prior_scale
-        return (latent - centre) / scale
-
-    @property
-    def object_placements(self) -> tuple[pin.SE3 | None, ...]:
-        return self.all_object_placements[1:-1]
-
-    @property
-    def n_interior(self) -> int:
-        return self.steps - 1
-
-    @property
-    def n_variables(self) -> int:
-        return self.n_interior * self.latent_dim
-
-    @property
-    def uses_slack(self) -> bool:
-        return self.weights.max_jump > 0
-
-    @property
-    def uses_collision(self) -> bool:
-        return self.weights.collision > 0
-
-    @property
-    def n_grip(self) -> int:
-        return 0 if self.grip_masks is None else int(self.grip_masks.shape[0])
-
-    @property
-    def uses_grip(self) -> bool:
-        return self.weights.grip > 0 and self.n_grip > 0
-
-    def full_latent(self, interior: np.ndarray) -> np.ndarray:
-        return np.vstack([self.z_first, np.reshape(interior, (self.n_interior, self.latent_dim)), self.z_last])
-
-
-class Residuals(NamedTuple):
-    """Every least-squares term, weighted, as a function of the interior postures and latents.
-
-    The objective's sum-of-squares part as the SQP evaluates it (Pinocchio/coal), chained through
-    the decoder Jacobians (least_squares). symbolic/ writes the same terms as a CasADi graph
-    for IPOPT; tests/test_symbolic.py holds the two equal at the straight line.
-    Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint its kinematic residuals
-    (n_kin), then sqrt(w_prior) (z - centre) / scale (m x latent_dim). Their derivatives are
-    kept as the blocks they are: a jump row depends on two consecutive postures (by +-sqrt(w_jump)),
-    a kinematic row on its waypoint's posture, a prior row on its latent coordinate.
-    """
-
-    values: np.ndarray  # (n_res,) weighted residuals; cost of term t = sum(values[segments[t]]²)
-    kinematic_by_posture: np.ndarray  # (m, n_kin, n_motors): d kinematic rows of waypoint i / d q_i
-    root_jump: float  # sqrt(w_jump): d jump row / d posture is +-root_jump
-    prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
-    segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)
-    jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    distances_mm: np.ndarray  # (m, n_pairs); NaN for pairs the screen proved inactive (query.py)
-
-
-class Iterate(NamedTuple):
-    """The problem evaluated at one Z, with every derivative the QP needs."""
-
-    latent: np.ndarray  # (m, latent_dim) interior
-    positions_deg: np.ndarray  # (N + 1, n_motors), ends included
-    dq_dz: np.ndarray  # (m, n_motors, latent_dim)
-    jumps_deg: np.ndarray  # (N, n_motors)
-    residuals: Residuals
-    distances_mm: np.ndarray  # (m, n_pairs)
-    costs: dict[str, float]
 
 
 class LeastSquares(NamedTuple):
@@ -479,7 +366,7 @@ def build_problem(
         **grip,
     )
     # the line's costs do not depend on the bounds, which it widens
-    start = evaluate(problem, functions, terms, problem.z_line, scratch)
+    start = evaluate(problem, functions, terms, problem.z_line)
     line = start.positions_deg
     line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
     return dataclasses.replace(
@@ -493,75 +380,20 @@ def build_problem(
     )
 
 
-def kinematic_residuals(
-    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, scratch=None, screen=None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The Pinocchio/coal residuals at interior postures (m, n_motors), weighted.
+def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted kinematic residuals at interior postures (m, n_motors), their Jacobians in
+    the postures and the pair distances: symbolic/residuals.py's rows (aperture sqrt(w_ap) (D - D*)
+    per opposing finger, penetration sqrt(w_coll) max(0, d* - d) per pair, grip sqrt(w_grip)
+    max(0, d - limit) per holding finger), the one definition IPOPT's NLP also squares, evaluated
+    by compiled C (symbolic/evaluation.py)."""
+    # imported at the call: the symbolic package's __init__ loads its solvers, which import this
+    # module (evaluation.py itself needs only path_problem.py: no cycle, test_layering.py)
+    from planner.optimise.symbolic.evaluation import kinematic_residuals as evaluated
 
-    Returns (residuals (m, n_ap + n_pairs), d residuals / d q_i (m, n_ap + n_pairs, n_motors),
-    distances_mm (m, n_pairs)). Aperture residuals sqrt(w_ap) (D - D*), then penetration
-    residuals sqrt(w_coll) max(0, d* - d). screen: a DistanceScreen over the interior waypoints
-    (query.py): pairs it proves above their threshold are not read (distance NaN); the
-    residuals and their derivatives are the same as without it.
-    """
-    w = problem.weights
-    use_collision, use_grip = problem.uses_collision, problem.uses_grip
-    gradient_below = None
-    if use_collision or use_grip:
-        gradient_below = problem.thresholds_mm if use_collision else np.full_like(problem.thresholds_mm, -np.inf)
-        if use_grip:  # every holding finger's pairs: the nearest one can change between iterates
-            gradient_below = np.where(problem.grip_masks.any(axis=0)[None, :], np.inf, gradient_below)
-    values = terms.evaluate(
-        positions_deg,
-        problem.object_placements,
-        gradient_below_mm=gradient_below,
-        scratch=scratch,
-        distances=use_collision or use_grip,
-        tips=(problem.thumb_tip, *problem.aperture_tips),
-        screen=screen,
-    )
-    thumb = problem.thumb_tip
-    tips = list(problem.aperture_tips)
-    difference = values.tips_m[:, tips, :] - values.tips_m[:, [thumb], :]  # (m, n_ap, 3)
-    length = np.linalg.norm(difference, axis=-1)  # metres
-    unit = np.divide(difference, length[..., None], out=np.zeros_like(difference), where=length[..., None] > 0)
-    d_difference = values.tip_jacobians_m_per_deg[:, tips] - values.tip_jacobians_m_per_deg[:, [thumb]]
-    aperture_grad = 1000.0 * np.einsum("mac,macn->man", unit, d_difference)
-    root_ap = np.sqrt(w.aperture)
-    aperture_res = root_ap * (1000.0 * length - problem.aperture_targets_mm)
-
-    n_pairs = problem.thresholds_mm.shape[1]
-    m = positions_deg.shape[0]
-    if use_collision:
-        root_c = np.sqrt(w.collision)
-        shortfall = problem.thresholds_mm - values.distances_mm
-        active = shortfall > 0
-        penetration_res = root_c * np.where(active, shortfall, 0.0)
-        penetration_grad = -root_c * values.distance_gradients_mm_per_deg * active[..., None]
-    else:
-        penetration_res = np.zeros((m, n_pairs))
-        penetration_grad = np.zeros((m, n_pairs, problem.n_motors))
-    grip_res = np.zeros((m, problem.n_grip))
-    grip_grad = np.zeros((m, problem.n_grip, problem.n_motors))
-    if use_grip:
-        # a finger's distance is its nearest capsule's; the gradient is that pair's
-        root_g = np.sqrt(w.grip)
-        masked = np.where(problem.grip_masks[None, :, :], values.distances_mm[:, None, :], np.inf)  # (m, n_grip, n_pairs)
-        nearest = np.argmin(masked, axis=2)  # (m, n_grip)
-        distance = np.take_along_axis(masked, nearest[..., None], axis=2)[..., 0]
-        excess = distance - problem.grip_limits_mm
-        active = excess > 0
-        grip_res = root_g * np.where(active, excess, 0.0)
-        gradients = np.take_along_axis(values.distance_gradients_mm_per_deg, nearest[..., None], axis=1)  # (m, n_grip, n_motors)
-        grip_grad = root_g * gradients * active[..., None]
-    residuals = np.concatenate([aperture_res, penetration_res, grip_res], axis=1)
-    jacobian = np.concatenate([root_ap * aperture_grad, penetration_grad, grip_grad], axis=1)
-    return residuals, jacobian, values.distances_mm
+    return evaluated(problem, terms, positions_deg)
 
 
-def residuals_at(
-    problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray, scratch=None, screen=None
-) -> Residuals:
+def residuals_at(problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray) -> Residuals:
     """All least-squares terms at interior postures Q (m, n_motors) and latents Z (m, latent_dim).
 
     Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint the kinematic residuals
@@ -572,7 +404,7 @@ def residuals_at(
     interior = np.reshape(np.asarray(interior_deg, dtype=np.float64), (m, n_motors))
     latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
     jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
-    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, scratch, screen)
+    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior)
     n_kin = kin_res.shape[1]
     root_j, root_p = float(np.sqrt(w.joint_jump)), np.sqrt(w.prior)
     scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
@@ -592,18 +424,12 @@ def residuals_at(
     return Residuals(values, kin_jac, root_j, root_p / scale, segments, jumps, distances)
 
 
-def evaluate(
-    problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray, scratch=None, screen=None
-) -> Iterate:
-    """Decode Z, run Pinocchio/coal on the interior postures, and price every term.
-
-    screen: a per-request DistanceScreen (query.py), which lets coal's results of pairs proven
-    far from their threshold go unread; None reads every pair.
-    """
+def evaluate(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray) -> Iterate:
+    """Decode Z, evaluate the kinematic residuals at the interior postures, and price every term."""
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
     decoded = interior_postures(problem, functions, latent)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
-    residuals = residuals_at(problem, terms, decoded.positions_deg, latent, scratch, screen)
+    residuals = residuals_at(problem, terms, decoded.positions_deg, latent)
     costs = objective_costs(problem, residuals)
     return Iterate(latent, positions, decoded.jacobians_deg_per_latent, residuals.jumps_deg, residuals, residuals.distances_mm, costs)
 
@@ -660,7 +486,7 @@ def build_qp(
     the demands to come back make the QP infeasible together).
     """
     pattern = QpPattern(problem) if pattern is None else pattern
-    n, n_motors, steps, d = problem.n_variables, problem.n_motors, problem.steps, problem.latent_dim
+    n, n_motors, steps = problem.n_variables, problem.n_motors, problem.steps
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
     scale, S = problem.cost_scale, problem.slack_scale_deg2

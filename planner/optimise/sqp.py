@@ -97,23 +97,16 @@ def solve_sqp(
     terms: DistanceQuery,
     settings: OptimiserSettings,
     should_stop: Callable[[], bool] | None = None,
-    scratch=None,
     time_left_s: Callable[[], float | None] | None = None,
 ) -> SqpResult:
     """From the straight line, accept steps that decrease the true objective (so the result is
     never worse than the line) and adapt the trust radius by the ratio of actual to predicted
     decrease."""
-    scratch = terms.scratch() if scratch is None else scratch
-    current = problem.line if problem.line is not None else evaluate(problem, functions, terms, problem.z_line, scratch)
+    current = problem.line if problem.line is not None else evaluate(problem, functions, terms, problem.z_line)
     start = current
     if problem.n_variables == 0 or settings.max_iterations == 0:
         return SqpResult(current, start, "converged" if problem.n_variables == 0 else "max_iterations", 0, 0, problem.n_variables == 0)
     pattern = QpPattern(problem)
-    # coal computes every pair; reading them into Python is most of an evaluation, so each
-    # trial reads only the pairs that may be active (query.DistanceScreen), from the line's
-    screen = terms.screen(problem.n_interior)
-    if not np.any(np.isnan(current.distances_mm)):
-        screen.remember_postures(current.positions_deg[1:-1], current.distances_mm)
     radius = settings.trust_radius
     multipliers = None
     if problem.uses_slack:  # the largest jump is the active one on the line
@@ -162,7 +155,7 @@ def solve_sqp(
         if predicted <= tiny and not at_boundary:
             status, converged = "converged", True
             break
-        trial = evaluate(problem, functions, terms, current.latent.ravel() + step, scratch, screen)
+        trial = evaluate(problem, functions, terms, current.latent.ravel() + step)
         actual = current.costs["total"] - trial.costs["total"]
         rho = actual / predicted if predicted > 0 else -np.inf
         feasible = limit_excess_deg(problem, trial.positions_deg) <= settings.limit_tolerance_deg

@@ -32,6 +32,16 @@ _DEFAULT_GJK_GUESS = np.array([1.0, 0.0, 0.0])
 _DEFAULT_SUPPORT_GUESS = np.zeros(2, dtype=np.int32)
 
 
+def object_query(kinematics: HandKinematics, kind: str, dimensions: np.ndarray, parts: tuple[str, ...]) -> DistanceQuery:
+    """A query of the ``parts`` against a numerical shape alone (no finger pairs), shared through
+    the hand's query cache: the finger-object pairs of the optimiser's query, in its order."""
+    if kind != SHAPE_CYLINDER:
+        raise NotImplementedError(kind)
+    key = tuple(np.round(np.asarray(dimensions, dtype=np.float64), 12))
+    radius, half_length = float(key[0]), float(key[1])
+    return kinematics.distance_query((), ("symbolic", kind, key), lambda: coal.Cylinder(radius, 2.0 * half_length), parts)
+
+
 class _CoalJacobian(casadi.Callback):
     """d distances / d (motors, pose, dimensions) of _CoalDistances: coal's gradients, zero for the pose."""
 
@@ -95,12 +105,7 @@ class _CoalDistances(casadi.Callback):
         key = tuple(np.round(dimensions, 12))
         found = self._queries.get(key)
         if found is None:
-            if self._kind != SHAPE_CYLINDER:
-                raise NotImplementedError(self._kind)
-            radius, half_length = float(dimensions[0]), float(dimensions[1])
-            query = self._kinematics.distance_query(
-                (), ("symbolic", self._kind, key), lambda: coal.Cylinder(radius, 2.0 * half_length), self._parts
-            )
+            query = object_query(self._kinematics, self._kind, dimensions, self._parts)
             found = (query, query.scratch())
             self._queries[key] = found
         return found

@@ -11,28 +11,22 @@ import casadi
 import numpy as np
 
 from planner.cache import LruCache
-from planner.kinematics import (
-    FINGER_FINGER,
-    FINGER_OBJECT,
-    DistanceQuery,
-    HandKinematics,
-)
+from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
 from planner.optimise.decoder import DecoderFunctions
 from planner.optimise.problem import TERMS, PathProblem
 from planner.optimise.symbolic.callbacks import _CoalDistances
-from planner.optimise.symbolic.distances import (
-    N_DIMENSIONS,
-    NUMERICAL_SHAPES,
-    SHAPE_NONE,
-    _norm,
-    _pose_from_vector,
-    capsule_object_distance_m,
-    object_dimensions_m,
-    object_kind,
-    pose_vector,
-    segment_segment_distance_m,
-)
+from planner.optimise.symbolic.distances import N_DIMENSIONS, SHAPE_NONE, object_kind
+from planner.optimise.symbolic.evaluation import problem_stage_layout, stage_parameters, term_weights
 from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+from planner.optimise.symbolic.residuals import (
+    PARAMETERS,
+    StageLayout,
+    finger_distances_mm,
+    object_distances_mm,
+    parameter_symbols,
+    residual_rows,
+    stage_layout,
+)
 
 
 @dataclass(frozen=True)
@@ -43,58 +37,25 @@ class NlpStructure:
     latent_dim: int
     condition_dim: int
     n_motors: int
-    thumb_tip: int
-    n_tips: int
-    finger_pairs: tuple[tuple[int, int], ...]  # capsule columns (SymbolicKinematics) per finger-finger pair
-    object_capsules: tuple[int, ...]  # capsule column per finger-object pair
-    object_fingers: tuple[int, ...]  # the fingertip (finger) index owning each finger-object pair
-    kind: str  # SHAPE_*
+    stage: StageLayout  # the tips, pairs and object kind of the kinematic rows (residuals.py)
     fade: bool  # anchored with a plain condition: q = plain + fade (firm - plain) + offsets
 
     @property
     def n_interior(self) -> int:
         return self.steps - 1
 
-
-def _pair_structure(terms: DistanceQuery) -> tuple[tuple[tuple[int, int], ...], tuple[int, ...], tuple[int, ...]]:
-    """(finger-finger capsule column pairs, finger-object capsule columns, their fingertip indices)."""
-    kin = symbolic_kinematics(terms.kinematics)
-    column = {g: k for k, g in enumerate(kin.capsule_geometries)}
-    kinds = terms.pair_kinds
-    if np.any(np.diff(kinds) < 0):
-        raise ValueError("the query's finger-finger pairs must come before its finger-object pairs")
-    finger_pairs, object_capsules, object_fingers = [], [], []
-    for (i, j), kind, label in zip(terms.pairs, kinds, terms.pair_labels):
-        if i not in column or (kind == FINGER_FINGER and j not in column):
-            raise NotImplementedError(f"pair {label}: only capsules of the hand have symbolic distances")
-        if kind == FINGER_FINGER:
-            finger_pairs.append((column[i], column[j]))
-        else:
-            object_capsules.append(column[i])
-            object_fingers.append(terms.tip_names.index(label[0]) if label[0] in terms.tip_names else -1)
-    return tuple(finger_pairs), tuple(object_capsules), tuple(object_fingers)
+    @property
+    def kind(self) -> str:
+        return self.stage.kind
 
 
 def nlp_structure(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery) -> NlpStructure:
-    finger_pairs, object_capsules, object_fingers = _pair_structure(terms)
-    placed = [p is not None for p in problem.object_placements]
-    if any(placed) and not all(placed):
-        raise NotImplementedError("an object at some interior waypoints only")
-    has_object = bool(placed) and all(placed)
-    kind = object_kind(terms) if has_object else SHAPE_NONE
-    if kind == SHAPE_NONE:
-        object_capsules, object_fingers = (), ()
     return NlpStructure(
         steps=problem.steps,
         latent_dim=problem.latent_dim,
         condition_dim=functions.condition_dim,
         n_motors=problem.n_motors,
-        thumb_tip=problem.thumb_tip,
-        n_tips=len(terms.tip_names),
-        finger_pairs=finger_pairs,
-        object_capsules=object_capsules,
-        object_fingers=object_fingers,
-        kind=kind,
+        stage=problem_stage_layout(problem, terms),
         fade=problem.plain_condition is not None,
     )
 
@@ -122,7 +83,7 @@ class _Layout:
 
 
 def _layout(s: NlpStructure) -> _Layout:
-    m, n_ff, n_fo = s.n_interior, len(s.finger_pairs), len(s.object_capsules)
+    m, n_tips = s.n_interior, s.stage.n_tips
     layout = _Layout()
     layout.add("q_first_deg", s.n_motors)
     layout.add("q_last_deg", s.n_motors)
@@ -130,15 +91,15 @@ def _layout(s: NlpStructure) -> _Layout:
     layout.add("plain_condition", s.condition_dim)
     layout.add("fade", 1, m)
     layout.add("offsets_deg", s.n_motors, m)
-    layout.add("aperture_targets_mm", s.n_tips, m)  # one row per fingertip (the thumb's unused)
-    layout.add("aperture_mask", s.n_tips)
-    layout.add("finger_thresholds_mm", n_ff, m)
-    layout.add("object_thresholds_mm", n_fo, m)
+    layout.add("aperture_targets_mm", n_tips, m)  # one row per fingertip (the thumb's unused)
+    layout.add("aperture_mask", n_tips)
+    layout.add("thresholds_mm", s.stage.n_pairs, m)
     layout.add("object_poses", 12, m)
     layout.add("object_dimensions_m", N_DIMENSIONS)
-    layout.add("grip_limits_mm", s.n_tips, m)
-    layout.add("grip_mask", s.n_tips)
+    layout.add("grip_limits_mm", n_tips, m)
+    layout.add("grip_mask", n_tips)
     layout.add("weights", len(TERMS))  # TERMS order: joint_jump, max_jump, aperture, prior, collision, grip
+    layout.add("root_weights", len(TERMS))  # their square roots (residuals.PARAMETERS)
     layout.add("prior_centre", s.latent_dim)
     layout.add("prior_scale", s.latent_dim)
     layout.add("cost_scale", 1)
@@ -155,77 +116,44 @@ def _postures(s: NlpStructure, functions: DecoderFunctions, latents: casadi.MX, 
     return q + v["offsets_deg"]
 
 
-def _finger_distances_mm(pairs: tuple[tuple[int, int], ...], kin: SymbolicKinematics, starts, ends) -> list:
-    radii = kin.capsule_radii_m
-    return [1000.0 * (segment_segment_distance_m(starts[:, i], ends[:, i], starts[:, j], ends[:, j]) - radii[i] - radii[j])
-            for i, j in pairs]
-
-
-def _object_distances_mm(kind: str, capsules: tuple[int, ...], kin: SymbolicKinematics, starts, ends, pose, dimensions) -> list:
-    rotation, translation = _pose_from_vector(pose)
-    radii = kin.capsule_radii_m
-    return [1000.0 * capsule_object_distance_m(kind, starts[:, i], ends[:, i], radii[i], rotation, translation, dimensions)
-            for i in capsules]
-
-
 def distance_function(terms: DistanceQuery) -> casadi.Function:
     """(motors_deg, object pose (12: rotation column-major, translation), dimensions (3)) -> distances_mm
     (n_pairs,) in the query's pair order: terms.evaluate's distances, for analytic object kinds."""
     kin = symbolic_kinematics(terms.kinematics)
-    finger_pairs, capsules, _ = _pair_structure(terms)
-    kind = object_kind(terms)
+    layout = stage_layout(terms, object_kind(terms), 0)
     motors = casadi.SX.sym("motors_deg", terms.n_motors)
     pose, dimensions = casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
     _, starts, ends = kin.function(motors)
-    distances = _finger_distances_mm(finger_pairs, kin, starts, ends)
-    if kind != SHAPE_NONE:
-        distances += _object_distances_mm(kind, capsules, kin, starts, ends, pose, dimensions)
+    distances = finger_distances_mm(layout, kin, starts, ends)
+    if layout.kind != SHAPE_NONE:
+        distances += object_distances_mm(layout, kin, starts, ends, pose, dimensions)
     return casadi.Function("pair_distances", [motors, pose, dimensions], [casadi.vertcat(*distances)],
                            ["motors_deg", "pose", "dimensions_m"], ["distances_mm"])
 
 
 def _stage_function(s: NlpStructure, kin: SymbolicKinematics) -> casadi.Function:
-    """One interior waypoint's weighted kinematic costs (aperture, collision, grip) from its posture.
+    """One interior waypoint's weighted kinematic costs (aperture, collision, grip) from its
+    posture: the squares of residuals.py's rows, the distances inlined as SX expressions (so that
+    IPOPT's derivatives are exact and sparse).
 
-    Inputs: q, aperture targets and mask, finger and object thresholds, object pose and
-    dimensions, grip limits and mask, weights, and (numerical shapes only) the object distances.
+    Inputs: q, residuals.PARAMETERS, and (numerical shapes only) the object distances.
     """
+    layout = s.stage
     q = casadi.SX.sym("q_deg", s.n_motors)
-    targets, mask = casadi.SX.sym("targets_mm", s.n_tips), casadi.SX.sym("mask", s.n_tips)
-    n_ff, n_fo = len(s.finger_pairs), len(s.object_capsules)
-    ff_threshold, fo_threshold = casadi.SX.sym("ff_mm", n_ff), casadi.SX.sym("fo_mm", n_fo)
-    pose, dimensions = casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
-    grip_limits, grip_mask = casadi.SX.sym("grip_mm", s.n_tips), casadi.SX.sym("grip_mask", s.n_tips)
-    weights = casadi.SX.sym("weights", len(TERMS))
-    numeric = casadi.SX.sym("object_mm", n_fo if s.kind in NUMERICAL_SHAPES else 0)
-    w = dict(zip(TERMS, casadi.vertsplit(weights)))
+    parameters = parameter_symbols(layout, casadi.SX.sym)
+    pose, dimensions = parameters[PARAMETERS.index("pose")], parameters[PARAMETERS.index("dimensions_m")]
+    numeric = casadi.SX.sym("object_mm", len(layout.object_capsules) if layout.numeric else 0)
     tips, starts, ends = kin.function(q)
-
-    thumb = tips[:, s.thumb_tip]
-    aperture = 0
-    for f in range(s.n_tips):
-        if f != s.thumb_tip:
-            aperture += mask[f] * (1000.0 * _norm(tips[:, f] - thumb) - targets[f]) ** 2
-
-    ff = _finger_distances_mm(s.finger_pairs, kin, starts, ends)
-    if s.kind in NUMERICAL_SHAPES:
-        fo = casadi.vertsplit(numeric) if n_fo else []
-    else:
-        fo = _object_distances_mm(s.kind, s.object_capsules, kin, starts, ends, pose, dimensions)
-    collision = 0
-    for distance, threshold in zip(ff + fo, casadi.vertsplit(ff_threshold) + casadi.vertsplit(fo_threshold)):
-        collision += casadi.fmax(threshold - distance, 0.0) ** 2
-    grip = 0
-    for f in range(s.n_tips):
-        own = [d for d, owner in zip(fo, s.object_fingers) if owner == f]
-        if own:  # a holding finger's distance is its nearest capsule's (problem.py's grip term)
-            grip += grip_mask[f] * casadi.fmax(casadi.mmin(casadi.vertcat(*own)) - grip_limits[f], 0.0) ** 2
-    costs = casadi.vertcat(w["aperture"] * aperture, w["collision"] * collision, w["grip"] * grip)
-    distances = casadi.vertcat(*ff, *fo)
-    return casadi.Function(
-        "stage", [q, targets, mask, ff_threshold, fo_threshold, pose, dimensions, grip_limits, grip_mask, weights, numeric],
-        [costs, distances],
-    )
+    distances = finger_distances_mm(layout, kin, starts, ends)
+    if layout.numeric:
+        distances += casadi.vertsplit(numeric)
+    elif layout.kind != SHAPE_NONE:
+        distances += object_distances_mm(layout, kin, starts, ends, pose, dimensions)
+    distances = casadi.vertcat(*distances)
+    rows = residual_rows(layout, tips, distances, *parameters)
+    blocks = layout.blocks()
+    costs = casadi.vertcat(*[casadi.sumsqr(rows[blocks[t].tolist()]) for t in ("aperture", "collision", "grip")])
+    return casadi.Function("stage", [q, *parameters, numeric], [costs, distances])
 
 
 def _stage_curvature_function(s: NlpStructure, stage: casadi.Function) -> casadi.Function:
@@ -364,19 +292,19 @@ def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKin
 
     postures = _postures(s, functions, latents, v)  # (n_motors, m)
     callback = None
-    n_fo = len(s.object_capsules)
+    n_fo = len(s.stage.object_capsules)
     numeric = casadi.MX(0, m)
-    if s.kind in NUMERICAL_SHAPES and n_fo:
+    if s.stage.numeric:
         callback = _CoalDistances("coal_distances", kinematics, s.kind, object_parts, n_fo)
         numeric = casadi.horzcat(*[
             callback(postures[:, k], v["object_poses"][:, k], v["object_dimensions_m"]) for k in range(m)
         ])
     stage = _stage_function(s, kin)
-    stage_costs, distances = stage.map(m)(
-        postures, v["aperture_targets_mm"], each(v["aperture_mask"]), v["finger_thresholds_mm"],
-        v["object_thresholds_mm"], v["object_poses"], each(v["object_dimensions_m"]), v["grip_limits_mm"],
-        each(v["grip_mask"]), each(v["weights"]), numeric,
-    )
+    stage_inputs = [  # residuals.PARAMETERS
+        v["aperture_targets_mm"], each(v["aperture_mask"]), v["thresholds_mm"], v["object_poses"],
+        each(v["object_dimensions_m"]), v["grip_limits_mm"], each(v["grip_mask"]), each(v["root_weights"]),
+    ]
+    stage_costs, distances = stage.map(m)(postures, *stage_inputs, numeric)
     path = casadi.horzcat(v["q_first_deg"], postures, v["q_last_deg"])
     jumps = path[:, 1:] - path[:, :-1]  # (n_motors, steps)
     squared_jumps = casadi.sum1(jumps**2).T  # (steps,)
@@ -398,10 +326,6 @@ def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKin
     costs = casadi.Function(
         "symbolic_costs", [x, p], [casadi.vertcat(*[term_costs[t] for t in TERMS]), distances], ["x", "p"], ["costs", "distances_mm"]
     )
-    stage_inputs = [
-        v["aperture_targets_mm"], each(v["aperture_mask"]), v["finger_thresholds_mm"], v["object_thresholds_mm"],
-        v["object_poses"], each(v["object_dimensions_m"]), v["grip_limits_mm"], each(v["grip_mask"]), each(v["weights"]),
-    ]
     slopes = casadi.MX(0, s.n_motors * m)
     if callback is not None:
         q_s, pose_s, dims_s = casadi.MX.sym("q", n_motors), casadi.MX.sym("pose", 12), casadi.MX.sym("dims", N_DIMENSIONS)
@@ -437,26 +361,7 @@ def clear_cache() -> None:
 def nlp_parameters(nlp: SymbolicNlp, problem: PathProblem, terms: DistanceQuery) -> np.ndarray:
     """p for this request: every number of the PathProblem the objective reads."""
     s, m = nlp.structure, problem.n_interior
-    kinds = terms.pair_kinds
-    n_ff = int(np.sum(kinds == FINGER_FINGER))
-    targets = np.zeros((m, s.n_tips))
-    mask = np.zeros(s.n_tips)
-    for k, tip in enumerate(problem.aperture_tips):
-        targets[:, tip] = problem.aperture_targets_mm[:, k]
-        mask[tip] = 1.0
-    grip_limits, grip_mask = np.zeros((m, s.n_tips)), np.zeros(s.n_tips)
-    if s.kind != SHAPE_NONE and problem.grip_masks is not None and problem.uses_grip:
-        for row, limits in zip(problem.grip_masks, problem.grip_limits_mm.T):
-            owners = {s.object_fingers[p - n_ff] for p in np.flatnonzero(row)}
-            if len(owners) != 1:
-                raise ValueError("a grip row must name the finger-object pairs of one finger")
-            owner = owners.pop()
-            grip_limits[:, owner], grip_mask[owner] = limits, 1.0
-    w = problem.weights
-    weights = np.array([getattr(w, t) for t in TERMS])
-    if not problem.uses_grip:
-        weights[TERMS.index("grip")] = 0.0
-    poses = np.stack([pose_vector(pl) for pl in problem.object_placements], axis=1) if m else np.zeros((12, 0))
+    stage = stage_parameters(s.stage, problem, terms)
     centre = np.zeros(s.latent_dim) if problem.prior_centre is None else problem.prior_centre
     scale = np.ones(s.latent_dim) if problem.prior_scale is None else problem.prior_scale
     plain = problem.plain_condition if problem.plain_condition is not None else problem.decode_condition
@@ -467,15 +372,15 @@ def nlp_parameters(nlp: SymbolicNlp, problem: PathProblem, terms: DistanceQuery)
         "plain_condition": plain,
         "fade": (problem.fade if problem.fade is not None else np.ones(m))[None, :],
         "offsets_deg": (problem.offsets_deg if problem.offsets_deg is not None else np.zeros((m, s.n_motors))).T,
-        "aperture_targets_mm": targets.T,
-        "aperture_mask": mask,
-        "finger_thresholds_mm": problem.thresholds_mm[:, :n_ff].T,
-        "object_thresholds_mm": problem.thresholds_mm[:, n_ff:].T if s.kind != SHAPE_NONE else np.zeros((0, m)),
-        "object_poses": poses,
-        "object_dimensions_m": object_dimensions_m(terms) if s.kind != SHAPE_NONE else np.zeros(N_DIMENSIONS),
-        "grip_limits_mm": grip_limits.T,
-        "grip_mask": grip_mask,
-        "weights": weights,
+        "aperture_targets_mm": stage["targets_mm"],
+        "aperture_mask": stage["mask"],
+        "thresholds_mm": stage["thresholds_mm"],
+        "object_poses": stage["pose"],
+        "object_dimensions_m": stage["dimensions_m"],
+        "grip_limits_mm": stage["grip_mm"],
+        "grip_mask": stage["grip_mask"],
+        "weights": term_weights(problem),
+        "root_weights": stage["root_weights"],
         "prior_centre": centre,
         "prior_scale": scale,
         "cost_scale": [problem.cost_scale],

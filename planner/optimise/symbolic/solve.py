@@ -165,7 +165,6 @@ def solve_symbolic(
     functions: DecoderFunctions,
     terms: DistanceQuery,
     choice: SolverChoice = SolverChoice(),
-    scratch=None,
     settings: OptimiserSettings = OptimiserSettings(),
     should_stop=None,
 ) -> SymbolicResult:
@@ -174,8 +173,7 @@ def solve_symbolic(
     settings: only limit_tolerance_deg (success needs the result within the limits).
     should_stop: polled by IPOPT once per iteration (sqpmethod: not polled); True stops it.
     """
-    scratch = terms.scratch() if scratch is None else scratch
-    start = problem.line if problem.line is not None else evaluate(problem, functions, terms, problem.z_line, scratch)
+    start = problem.line if problem.line is not None else evaluate(problem, functions, terms, problem.z_line)
     if problem.n_interior == 0:
         return SymbolicResult(problem.z_line, start, start, choice.name, "Solve_Succeeded", True, 0, 0.0, 0.0, start.costs["total"])
     nlp = symbolic_nlp(problem, functions, terms)
@@ -202,7 +200,7 @@ def solve_symbolic(
         stats = _stats(nlpsol)
     x = np.asarray(solution["x"]).ravel()
     latent = x[:-1].reshape(m, problem.latent_dim)
-    best = evaluate(problem, functions, terms, latent, scratch)
+    best = evaluate(problem, functions, terms, latent)
     feasible = limit_excess_deg(problem, best.positions_deg) <= settings.limit_tolerance_deg
     return SymbolicResult(
         latent=latent,

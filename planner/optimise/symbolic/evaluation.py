@@ -1,0 +1,172 @@
+"""The SQP's kinematic residuals at the interior postures, from residuals.py's graph: every
+waypoint's rows and their Jacobian in one call of compiled C (CasADi's virtual machine without
+a compiler, planner/optimise/compiled.py). coal computes only what has no formula here: the
+finger-object distances of a cylinder (NUMERICAL_SHAPES) and their gradients."""
+
+from __future__ import annotations
+
+import threading
+import weakref
+
+import casadi
+import numpy as np
+
+from planner.cache import LruCache
+from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
+from planner.optimise.compiled import BufferedCall, compiled
+from planner.optimise.config import TERMS
+from planner.optimise.path_problem import PathProblem
+from planner.optimise.symbolic.callbacks import _forget_gjk_guesses, object_query
+from planner.optimise.symbolic.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
+from planner.optimise.symbolic.kinematics import symbolic_kinematics
+from planner.optimise.symbolic.residuals import PARAMETERS, StageLayout, stage_evaluation, stage_layout
+
+
+def problem_stage_layout(problem: PathProblem, terms: DistanceQuery) -> StageLayout:
+    """The StageLayout of a problem: its object's kind where it has one at every interior waypoint."""
+    placed = [p is not None for p in problem.object_placements]
+    if any(placed) and not all(placed):
+        raise NotImplementedError("an object at some interior waypoints only")
+    has_object = bool(placed) and all(placed)
+    return stage_layout(terms, object_kind(terms) if has_object else SHAPE_NONE, problem.thumb_tip)
+
+
+def term_weights(problem: PathProblem) -> np.ndarray:
+    """The weights in TERMS order, the grip's 0 where the problem has no grip rows."""
+    weights = np.array([getattr(problem.weights, t) for t in TERMS], dtype=np.float64)
+    if not problem.uses_grip:
+        weights[TERMS.index("grip")] = 0.0
+    return weights
+
+
+def stage_parameters(layout: StageLayout, problem: PathProblem, terms: DistanceQuery) -> dict[str, np.ndarray]:
+    """residuals.PARAMETERS of a problem, a column per interior waypoint (or one for all)."""
+    m, n_tips = problem.n_interior, layout.n_tips
+    targets, mask = np.zeros((n_tips, m)), np.zeros(n_tips)
+    for k, tip in enumerate(problem.aperture_tips):
+        targets[tip] = problem.aperture_targets_mm[:, k]
+        mask[tip] = 1.0
+    n_ff = len(layout.finger_pairs)
+    grip_limits, grip_mask = np.zeros((n_tips, m)), np.zeros(n_tips)
+    if layout.kind != SHAPE_NONE and problem.grip_masks is not None and problem.uses_grip:
+        for row, limits in zip(problem.grip_masks, problem.grip_limits_mm.T):
+            owners = {layout.object_fingers[p - n_ff] for p in np.flatnonzero(row)}
+            if len(owners) != 1:
+                raise ValueError("a grip row must name the finger-object pairs of one finger")
+            owner = owners.pop()
+            grip_limits[owner], grip_mask[owner] = limits, 1.0
+    has_object = layout.kind != SHAPE_NONE
+    poses = np.stack([pose_vector(pl) for pl in problem.object_placements], axis=1) if m else np.zeros((12, 0))
+    return {
+        "targets_mm": targets,
+        "mask": mask,
+        "thresholds_mm": np.ascontiguousarray(problem.thresholds_mm[:, : layout.n_pairs].T),
+        "pose": poses,
+        "dimensions_m": object_dimensions_m(terms) if has_object else np.zeros(3),
+        "grip_mm": grip_limits,
+        "grip_mask": grip_mask,
+        "root_weights": np.sqrt(term_weights(problem)),
+    }
+
+
+MAX_STAGES = 64  # hands x object kinds x a few pair sets, and their maps over a few step counts
+_stages: LruCache[casadi.Function] = LruCache(MAX_STAGES)
+
+
+def stage_function(kinematics: HandKinematics, layout: StageLayout) -> casadi.Function:
+    """One waypoint's stage_evaluation, compiled once per hand and layout (cached on disk too)."""
+    return _stages.get_or_build((kinematics, layout), lambda: compiled(stage_evaluation(layout, symbolic_kinematics(kinematics))))
+
+
+def mapped_stage(kinematics: HandKinematics, layout: StageLayout, m: int) -> casadi.Function:
+    """stage_function over m waypoints (a loop in CasADi around the one compiled waypoint)."""
+    return _stages.get_or_build((kinematics, layout, m), lambda: stage_function(kinematics, layout).map(m))
+
+
+def clear_cache() -> None:
+    """Forget the built stage functions (tests switch the compiler off and on)."""
+    _stages.clear()
+
+
+class _Request:
+    """What one problem's evaluations share: its layout, parameters, and the mapped function."""
+
+    def __init__(self, problem: PathProblem, terms: DistanceQuery) -> None:
+        self.layout = problem_stage_layout(problem, terms)
+        m = problem.n_interior
+        parameters = stage_parameters(self.layout, problem, terms)
+        self.call = BufferedCall(mapped_stage(terms.kinematics, self.layout, m))
+        for index, name in enumerate(PARAMETERS, start=1):
+            value = parameters[name]
+            self.call.set_input(index, np.repeat(value[:, None], m, axis=1) if value.ndim == 1 else value)
+        blocks = self.layout.blocks()
+        n_ff = len(self.layout.finger_pairs)
+        grip_tips = []
+        if problem.grip_masks is not None:
+            for row in problem.grip_masks:
+                owner = {self.layout.object_fingers[p - n_ff] for p in np.flatnonzero(row) if p >= n_ff}
+                grip_tips.append(owner.pop() if len(owner) == 1 else -1)
+        # the Residuals' kinematic rows: the aperture tips, every pair of the query, the grip fingers
+        self.aperture_rows = blocks["aperture"][list(problem.aperture_tips)]
+        self.collision_rows = blocks["collision"]
+        self.grip_rows = np.array([blocks["grip"][t] if t >= 0 else -1 for t in grip_tips], dtype=np.int64)
+        self.n_query_pairs = terms.n_pairs
+        self.objects = None
+        if self.layout.numeric:
+            parts = tuple(dict.fromkeys(label[0] for label, kind in zip(terms.pair_labels, terms.pair_kinds) if kind == FINGER_OBJECT))
+            query = object_query(terms.kinematics, self.layout.kind, object_dimensions_m(terms), parts)
+            self.objects = (query, query.scratch(), np.full((m, query.n_pairs), np.inf))  # every gradient
+
+
+_requests: "weakref.WeakKeyDictionary[PathProblem, _Request]" = weakref.WeakKeyDictionary()
+_requests_lock = threading.Lock()
+
+
+def _request(problem: PathProblem, terms: DistanceQuery) -> _Request:
+    with _requests_lock:
+        found = _requests.get(problem)
+    if found is None:
+        found = _Request(problem, terms)
+        with _requests_lock:
+            _requests[problem] = found
+    return found
+
+
+def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted kinematic residuals at interior postures (m, n_motors), as problem.Residuals
+    lays them out per waypoint: sqrt(w_ap) (D - D*) per opposing finger, sqrt(w_coll) max(0, d* - d)
+    per pair of the query, sqrt(w_grip) max(0, d - limit) per holding finger.
+
+    Returns (residuals (m, n_kin), d residuals / d q_i (m, n_kin, n_motors), distances_mm (m, n_pairs)).
+    """
+    q = np.asarray(positions_deg, dtype=np.float64)
+    m, n = q.shape
+    if m == 0:  # one step: no interior waypoint
+        n_kin = len(problem.aperture_tips) + terms.n_pairs + problem.n_grip
+        return np.zeros((0, n_kin)), np.zeros((0, n_kin, n)), np.zeros((0, terms.n_pairs))
+    request = _request(problem, terms)
+    layout = request.layout
+    n_numeric = len(layout.object_capsules) if layout.numeric else 0
+    if request.objects is not None:
+        query, object_scratch, every_gradient = request.objects
+        _forget_gjk_guesses(object_scratch)  # a posture's distances, whatever coal was asked before
+        values = query.evaluate(q, problem.object_placements, gradient_below_mm=every_gradient, scratch=object_scratch, tips=(), tip_jacobians=False)
+        request.call.set_input(len(PARAMETERS) + 1, values.distances_mm.T)
+        request.call.set_input(len(PARAMETERS) + 2, np.transpose(values.distance_gradients_mm_per_deg, (1, 0, 2)).reshape(n_numeric, m * n))
+    rows, jacobian, distances = request.call(q.T)
+    rows = rows.T  # (m, n_rows)
+    jacobian = jacobian.reshape(layout.n_rows, m, n).transpose(1, 0, 2)  # (m, n_rows, n)
+    all_distances = np.full((m, request.n_query_pairs), np.inf)  # no object: its pairs never come near
+    all_distances[:, : layout.n_pairs] = distances.T
+    pair_rows = np.zeros((m, request.n_query_pairs))
+    pair_rows[:, : layout.n_pairs] = rows[:, request.collision_rows]
+    pair_jacobian = np.zeros((m, request.n_query_pairs, n))
+    pair_jacobian[:, : layout.n_pairs] = jacobian[:, request.collision_rows]
+    grip = np.zeros((m, request.grip_rows.size))
+    grip_jacobian = np.zeros((m, request.grip_rows.size, n))
+    known = request.grip_rows >= 0
+    grip[:, known] = rows[:, request.grip_rows[known]]
+    grip_jacobian[:, known] = jacobian[:, request.grip_rows[known]]
+    residuals = np.concatenate([rows[:, request.aperture_rows], pair_rows, grip], axis=1)
+    jacobians = np.concatenate([jacobian[:, request.aperture_rows], pair_jacobian, grip_jacobian], axis=1)
+    return residuals, jacobians, all_distances

@@ -1,0 +1,228 @@
+"""One waypoint's kinematic residual rows: the one definition of the aperture, collision and grip
+terms. IPOPT's NLP squares them into its costs (nlp.py); the SQP evaluates them with their
+Jacobian in the motors through ``stage_evaluation`` (compiled C, or CasADi's virtual machine).
+
+Rows, for a hand with T fingertips and P distance pairs (finger-finger first, then finger-object):
+
+    aperture   (T)  sqrt(w_ap) mask_f (1000 |tip_f - thumb| - target_f)      mm, 0 for the thumb
+    collision  (P)  sqrt(w_coll) max(0, d*_p - d_p)                          mm
+    grip       (T)  sqrt(w_grip) mask_f max(0, min_{p of f} d_p - limit_f)   mm, a finger's nearest capsule
+
+``stage_evaluation`` is an MX graph of small SX functions: the forward kinematics with its
+Jacobian, one pair distance of each kind with its gradient, mapped over the pairs, and the rows
+chained through them. The generated C then holds each formula once (inlined into one SX
+expression, the iCub's 79 pairs and their Jacobian are 0.9 MB of C that gcc needs 20-40 s for).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi
+import numpy as np
+
+from planner.kinematics import FINGER_FINGER, DistanceQuery
+from planner.optimise.config import TERMS
+from planner.optimise.symbolic.distances import (
+    N_DIMENSIONS,
+    NUMERICAL_SHAPES,
+    SHAPE_NONE,
+    _norm,
+    _pose_from_vector,
+    capsule_object_distance_m,
+    segment_segment_distance_m,
+)
+from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """What the rows are built for: the hand's tips and pairs, and the object's kind."""
+
+    kind: str  # SHAPE_*
+    thumb_tip: int
+    n_tips: int
+    finger_pairs: tuple[tuple[int, int], ...]  # capsule columns (SymbolicKinematics) per finger-finger pair
+    object_capsules: tuple[int, ...]  # capsule column per finger-object pair
+    object_fingers: tuple[int, ...]  # the fingertip owning each finger-object pair (-1: none)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.finger_pairs) + len(self.object_capsules)
+
+    @property
+    def n_rows(self) -> int:
+        return 2 * self.n_tips + self.n_pairs
+
+    @property
+    def numeric(self) -> bool:
+        """The object distances come from coal (a shape without a formula)."""
+        return self.kind in NUMERICAL_SHAPES and bool(self.object_capsules)
+
+    def blocks(self) -> dict[str, np.ndarray]:
+        """The row indices of each term."""
+        t, p = self.n_tips, self.n_pairs
+        return {"aperture": np.arange(t), "collision": t + np.arange(p), "grip": t + p + np.arange(t)}
+
+
+def stage_layout(terms: DistanceQuery, kind: str, thumb_tip: int) -> StageLayout:
+    """The query's pairs as capsule columns of the symbolic kinematics; ``kind``: the object's
+    shape at the waypoints (SHAPE_NONE: no object, its pairs left out)."""
+    kin = symbolic_kinematics(terms.kinematics)
+    column = {g: k for k, g in enumerate(kin.capsule_geometries)}
+    kinds = terms.pair_kinds
+    if np.any(np.diff(kinds) < 0):
+        raise ValueError("the query's finger-finger pairs must come before its finger-object pairs")
+    finger_pairs, object_capsules, object_fingers = [], [], []
+    for (i, j), pair_kind, label in zip(terms.pairs, kinds, terms.pair_labels):
+        if i not in column or (pair_kind == FINGER_FINGER and j not in column):
+            raise NotImplementedError(f"pair {label}: only capsules of the hand have symbolic distances")
+        if pair_kind == FINGER_FINGER:
+            finger_pairs.append((column[i], column[j]))
+        elif kind != SHAPE_NONE:
+            object_capsules.append(column[i])
+            object_fingers.append(terms.tip_names.index(label[0]) if label[0] in terms.tip_names else -1)
+    return StageLayout(kind, thumb_tip, len(terms.tip_names), tuple(finger_pairs), tuple(object_capsules), tuple(object_fingers))
+
+
+# The stage's request-specific inputs after q, in order; the NLP and the SQP pass them alike.
+# root_weights: the square roots of the weights (TERMS order), taken outside the graph: the
+# derivative of sqrt at a weight of 0 is infinite, and IPOPT's multipliers differentiate in p.
+PARAMETERS = ("targets_mm", "mask", "thresholds_mm", "pose", "dimensions_m", "grip_mm", "grip_mask", "root_weights")
+
+
+def parameter_symbols(layout: StageLayout, symbol) -> list:
+    t = layout.n_tips
+    sizes = (t, t, layout.n_pairs, 12, N_DIMENSIONS, t, t, len(TERMS))
+    return [symbol(name, size) for name, size in zip(PARAMETERS, sizes)]
+
+
+def residual_rows(layout: StageLayout, tips, distances, targets, mask, thresholds, pose, dimensions, grip_limits, grip_mask, root_weights):
+    """The rows (n_rows,) from the fingertips (3, T, metres) and the pair distances (P, mm)."""
+    del pose, dimensions  # the distances already carry the object
+    root = dict(zip(TERMS, casadi.vertsplit(root_weights)))
+    thumb = tips[:, layout.thumb_tip]
+    aperture = []
+    for f in range(layout.n_tips):
+        gap_mm = 1000.0 * _norm(tips[:, f] - thumb) if f != layout.thumb_tip else 0.0
+        aperture.append(root["aperture"] * mask[f] * (gap_mm - targets[f]))
+    collision = root["collision"] * casadi.fmax(thresholds - distances, 0.0)
+    n_ff = len(layout.finger_pairs)
+    grip = []
+    for f in range(layout.n_tips):
+        own = [n_ff + k for k, owner in enumerate(layout.object_fingers) if owner == f]
+        if own:
+            grip.append(root["grip"] * grip_mask[f] * casadi.fmax(casadi.mmin(distances[own]) - grip_limits[f], 0.0))
+        else:
+            grip.append(0.0 * grip_mask[f])
+    return casadi.vertcat(*aperture, collision, *grip)
+
+
+def finger_distances_mm(layout: StageLayout, kin: SymbolicKinematics, starts, ends) -> list:
+    """The finger-finger signed distances (mm), one expression each (the NLP's inlined graph)."""
+    radii = kin.capsule_radii_m
+    return [1000.0 * (segment_segment_distance_m(starts[:, i], ends[:, i], starts[:, j], ends[:, j]) - radii[i] - radii[j])
+            for i, j in layout.finger_pairs]
+
+
+def object_distances_mm(layout: StageLayout, kin: SymbolicKinematics, starts, ends, pose, dimensions) -> list:
+    """The finger-object signed distances (mm) of an analytic shape, one expression each."""
+    rotation, translation = _pose_from_vector(pose)
+    radii = kin.capsule_radii_m
+    return [1000.0 * capsule_object_distance_m(layout.kind, starts[:, i], ends[:, i], radii[i], rotation, translation, dimensions)
+            for i in layout.object_capsules]
+
+
+def _kinematics_with_jacobian(kin: SymbolicKinematics) -> casadi.Function:
+    """q -> tips (3, T), their Jacobians (3 n, T: column f is d tip_f / dq, column-major), and the
+    same for the capsules' start and end points."""
+    q = casadi.SX.sym("q_deg", kin.function.size1_in(0))
+    n = q.shape[0]
+    outputs = []
+    for points in kin.function(q):
+        columns = points.shape[1]
+        jacobians = [casadi.reshape(casadi.jacobian(points[:, k], q), 3 * n, 1) for k in range(columns)]
+        outputs += [points, casadi.horzcat(*jacobians) if jacobians else casadi.SX(3 * n, 0)]
+    return casadi.Function("kinematics_jacobian", [q], outputs)
+
+
+def _chained(distance, points: list, jacobians: list, n: int):
+    """d distance / dq (1, n) through the points (3-vectors) and their Jacobians (3 n, column-major)."""
+    gradient = 0
+    for point, jacobian in zip(points, jacobians):
+        gradient = gradient + casadi.mtimes(casadi.gradient(distance, point).T, casadi.reshape(jacobian, 3, n))
+    return gradient
+
+
+def _finger_pair_function(n: int) -> casadi.Function:
+    points = [casadi.SX.sym(name, 3) for name in ("p0", "p1", "q0", "q1")]
+    jacobians = [casadi.SX.sym(f"J{name}", 3 * n) for name in ("p0", "p1", "q0", "q1")]
+    radii = casadi.SX.sym("radii", 2)
+    distance = 1000.0 * (segment_segment_distance_m(*points) - radii[0] - radii[1])
+    return casadi.Function("finger_pair", [*points, *jacobians, radii], [distance, _chained(distance, points, jacobians, n)])
+
+
+def _object_pair_function(kind: str, n: int) -> casadi.Function:
+    points = [casadi.SX.sym("p0", 3), casadi.SX.sym("p1", 3)]
+    jacobians = [casadi.SX.sym("Jp0", 3 * n), casadi.SX.sym("Jp1", 3 * n)]
+    radius, pose, dimensions = casadi.SX.sym("radius"), casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
+    rotation, translation = _pose_from_vector(pose)
+    distance = 1000.0 * capsule_object_distance_m(kind, *points, radius, rotation, translation, dimensions)
+    return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, _chained(distance, points, jacobians, n)])
+
+
+def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
+    """(tips, their Jacobians, distances, their gradients (P, n), parameters) -> (rows, d rows / dq)."""
+    t, p = layout.n_tips, layout.n_pairs
+    tips, tip_jacobians = casadi.SX.sym("tips_m", 3, t), casadi.SX.sym("tip_jacobians", 3 * n, t)
+    distances, gradients = casadi.SX.sym("distances_mm", p), casadi.SX.sym("gradients", p, n)
+    parameters = parameter_symbols(layout, casadi.SX.sym)
+    rows = residual_rows(layout, tips, distances, *parameters)
+    by_tips = casadi.jacobian(rows, casadi.vec(tips))  # (rows, 3 t), tip-major
+    by_motors = casadi.mtimes(by_tips, casadi.vertcat(*[casadi.reshape(tip_jacobians[:, f], 3, n) for f in range(t)]))
+    jacobian = by_motors + casadi.mtimes(casadi.jacobian(rows, distances), gradients)
+    return casadi.Function("rows_jacobian", [tips, tip_jacobians, distances, gradients, *parameters], [rows, casadi.densify(jacobian)])
+
+
+def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics) -> casadi.Function:
+    """(q, PARAMETERS..., object_mm, object_slopes) -> (rows (n_rows,), d rows / dq (n_rows, n),
+    distances_mm (P,)) at one waypoint, an MX Function of the SX pieces above.
+
+    object_mm, object_slopes: a numerical shape's finger-object distances and their gradients
+    (n_fo, n) from coal; empty otherwise.
+    """
+    n = int(kin.function.size1_in(0))
+    n_ff, n_fo = len(layout.finger_pairs), len(layout.object_capsules)
+    n_numeric = n_fo if layout.numeric else 0
+    q = casadi.MX.sym("q_deg", n)
+    parameters = parameter_symbols(layout, casadi.MX.sym)
+    pose, dimensions = parameters[3], parameters[4]
+    numeric, slopes = casadi.MX.sym("object_mm", n_numeric), casadi.MX.sym("object_slopes", n_numeric, n)
+    tips, tip_j, starts, start_j, ends, end_j = _kinematics_with_jacobian(kin)(q)
+    radii = casadi.DM(kin.capsule_radii_m).T
+    distances, gradients = [], []
+    if n_ff:
+        i, j = [a for a, _ in layout.finger_pairs], [b for _, b in layout.finger_pairs]
+        d, g = _finger_pair_function(n).map(n_ff)(
+            starts[:, i], ends[:, i], starts[:, j], ends[:, j], start_j[:, i], end_j[:, i], start_j[:, j], end_j[:, j],
+            casadi.vertcat(radii[:, i], radii[:, j]),
+        )
+        distances.append(d.T)
+        gradients.append(casadi.reshape(g, n, n_ff).T)
+    if n_numeric:
+        distances.append(numeric)
+        gradients.append(slopes)
+    elif n_fo and layout.kind != SHAPE_NONE:
+        c = list(layout.object_capsules)
+        d, g = _object_pair_function(layout.kind, n).map(n_fo)(
+            starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
+        )
+        distances.append(d.T)
+        gradients.append(casadi.reshape(g, n, n_fo).T)
+    distances = casadi.vertcat(*distances) if distances else casadi.MX(0, 1)
+    gradients = casadi.vertcat(*gradients) if gradients else casadi.MX(0, n)
+    rows, jacobian = _rows_with_jacobian(layout, n)(tips, tip_j, distances, gradients, *parameters)
+    return casadi.Function(
+        "stage_evaluation", [q, *parameters, numeric, slopes], [rows, jacobian, distances],
+        ["q_deg", *PARAMETERS, "object_mm", "object_slopes"], ["rows", "rows_jacobian", "distances_mm"],
+    )
