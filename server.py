@@ -16,6 +16,7 @@ import threading
 from pathlib import Path
 
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
+from planner.optimise.compiled import backend
 from planner.service.logs import configure_logging
 
 
@@ -118,9 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     running.server.start()
     log.info(
-        "serving hands=%s address=%s port=%d tls=%s mutual_tls=%s reflection=%s workers=%d max_in_flight=%d",
+        "serving hands=%s address=%s port=%d tls=%s mutual_tls=%s reflection=%s workers=%d max_in_flight=%d evaluations=%s",
         ",".join(hands.names), address, running.port, tls is not None, args.tls_client_ca is not None, args.reflection,
-        args.workers, args.max_in_flight,
+        args.workers, args.max_in_flight, backend().describe(),
     )
     if not args.log_json:
         print(f"listening on port {running.port}", flush=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from planner.optimise.compiled import backend
 from planner.planning.context import HandContext
 from planner.planning.spec import MAX_IPOPT_STEPS, MAX_STEPS
 from planner.search import config as search_config
@@ -231,6 +232,7 @@ def hand_description_to_pb(
         max_simulated_run_s=ctx.validation_settings.max_simulated_run_s,
         served_hands=list(served_hands),
         search_limits=search_limits_to_pb(),
+        evaluation_backend=backend().describe(),
     )
 
 

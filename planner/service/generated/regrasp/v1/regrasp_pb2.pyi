@@ -513,7 +513,7 @@ class ObjectConfiguration(_message.Message):
     def __init__(self, id: _Optional[int] = ..., name: _Optional[str] = ..., shape: _Optional[_Union[Shape, str]] = ..., dimensions_mm: _Optional[_Iterable[float]] = ..., size_label: _Optional[float] = ..., opposition_width_mm: _Optional[float] = ..., material: _Optional[str] = ..., in_training: _Optional[bool] = ..., library_grasps: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class HandDescription(_message.Message):
-    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps", "max_runs", "max_ipopt_steps", "max_simulated_run_s", "served_hands", "search_limits")
+    __slots__ = ("hand", "description", "motors", "limit_tolerance_deg", "fingertips", "grasp_types", "objects", "planners", "models", "default_size_offset", "size_label_min", "size_label_max", "max_steps", "max_runs", "max_ipopt_steps", "max_simulated_run_s", "served_hands", "search_limits", "evaluation_backend")
     HAND_FIELD_NUMBER: _ClassVar[int]
     DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
     MOTORS_FIELD_NUMBER: _ClassVar[int]
@@ -532,6 +532,7 @@ class HandDescription(_message.Message):
     MAX_SIMULATED_RUN_S_FIELD_NUMBER: _ClassVar[int]
     SERVED_HANDS_FIELD_NUMBER: _ClassVar[int]
     SEARCH_LIMITS_FIELD_NUMBER: _ClassVar[int]
+    EVALUATION_BACKEND_FIELD_NUMBER: _ClassVar[int]
     hand: str
     description: str
     motors: _containers.RepeatedCompositeFieldContainer[Motor]
@@ -550,4 +551,5 @@ class HandDescription(_message.Message):
     max_simulated_run_s: float
     served_hands: _containers.RepeatedScalarFieldContainer[str]
     search_limits: SearchLimits
-    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ..., max_runs: _Optional[int] = ..., max_ipopt_steps: _Optional[int] = ..., max_simulated_run_s: _Optional[float] = ..., served_hands: _Optional[_Iterable[str]] = ..., search_limits: _Optional[_Union[SearchLimits, _Mapping]] = ...) -> None: ...
+    evaluation_backend: str
+    def __init__(self, hand: _Optional[str] = ..., description: _Optional[str] = ..., motors: _Optional[_Iterable[_Union[Motor, _Mapping]]] = ..., limit_tolerance_deg: _Optional[float] = ..., fingertips: _Optional[_Iterable[str]] = ..., grasp_types: _Optional[_Iterable[str]] = ..., objects: _Optional[_Iterable[_Union[ObjectConfiguration, _Mapping]]] = ..., planners: _Optional[_Iterable[_Union[Planner, str]]] = ..., models: _Optional[_Iterable[str]] = ..., default_size_offset: _Optional[float] = ..., size_label_min: _Optional[float] = ..., size_label_max: _Optional[float] = ..., max_steps: _Optional[int] = ..., max_runs: _Optional[int] = ..., max_ipopt_steps: _Optional[int] = ..., max_simulated_run_s: _Optional[float] = ..., served_hands: _Optional[_Iterable[str]] = ..., search_limits: _Optional[_Union[SearchLimits, _Mapping]] = ..., evaluation_backend: _Optional[str] = ...) -> None: ...

@@ -1,0 +1,266 @@
+"""The optimiser's kinematic rows (planner/optimise/symbolic/residuals.py) as compiled C and in
+CasADi's virtual machine: the same values, equal to what Pinocchio and coal compute, a Jacobian
+equal to their finite differences; without a compiler every plan still runs, the same, and the
+server starts and says which backend it uses."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import grpc
+import numpy as np
+import pytest
+
+from planner.hands import REPO_ROOT
+from planner.kinematics import FINGER_OBJECT
+from planner.optimise import OptimiserWeights, compiled, optimise_path
+from planner.optimise.decoder import decoder_functions
+from planner.optimise.path import kinematic_terms, object_placer
+from planner.optimise.problem import build_problem, interior_postures, kinematic_residuals
+from planner.optimise.config import OptimiserSettings
+from planner.optimise.symbolic import evaluation
+from planner.optimise.symbolic.distances import object_kind
+from planner.optimise.symbolic.kinematics import symbolic_kinematics
+from planner.optimise.symbolic.residuals import stage_evaluation
+from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
+from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
+from planner.service.ports import free_port
+from planner.types import Condition
+
+HAS_COMPILER = compiled.backend().name == "compiled"
+# (configuration id, initial and target library grasp index): a ball, a box and a cylinder
+SHAPES = {"ball": (1, 0, 1), "box": (16, 1, 0), "cylinder": (5, 0, 2)}
+# the grip term on, so that its rows are exercised too
+WEIGHTS = OptimiserWeights(grip=1.0)
+
+
+def _problem(ctx, configuration_id: int, a: int, b: int, weights: OptimiserWeights = WEIGHTS, with_object: bool = True):
+    hand, synergy = ctx.hand, ctx.synergies["cvae"]
+    obj = hand.configurations[configuration_id]
+    types = ctx.library.grasp_types_for(configuration_id)
+    first, second = types[a % len(types)], types[b % len(types)]
+    initial = ctx.library.lookup(configuration_id, first, "initial").positions_deg
+    target = ctx.library.lookup(configuration_id, second, "target").positions_deg
+    condition = Condition(obj.size_label, obj.shape)
+    encode, decode = condition.vector(hand.shapes), condition.shifted(hand.default_size_offset).vector(hand.shapes)
+    settings = OptimiserSettings().for_hand(hand)
+    functions = decoder_functions(synergy)
+    terms = kinematic_terms(hand, settings, obj if with_object else None)
+    problem = build_problem(
+        terms, functions, obj if with_object else None, synergy.encode(initial, encode), synergy.encode(target, encode),
+        decode, 10, weights, settings, hand.lower_deg, hand.upper_deg, first, second,
+        anchor_deg=(initial, target), plain_condition=encode,
+        object_placer=object_placer(hand, obj) if with_object else None,
+    )
+    return problem, functions, terms
+
+
+def _postures(problem, functions, seed: int = 0) -> np.ndarray:
+    """The line's interior postures moved by up to 5 deg: away from where the line was evaluated."""
+    line = interior_postures(problem, functions, problem.z_line).positions_deg
+    return line + np.random.default_rng(seed).uniform(-5.0, 5.0, line.shape)
+
+
+@pytest.fixture(scope="module", params=[*SHAPES, "none"])
+def case(request, ctx):
+    if request.param == "none":
+        problem, functions, terms = _problem(ctx, *SHAPES["box"], with_object=False)
+    else:
+        problem, functions, terms = _problem(ctx, *SHAPES[request.param])
+        assert object_kind(terms) == request.param
+    return request.param, problem, functions, terms
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
+def test_compiled_c_and_the_virtual_machine_give_the_same_rows(case):
+    _, problem, functions, terms = case
+    layout = evaluation.problem_stage_layout(problem, terms)
+    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
+    built = evaluation.stage_function(terms.kinematics, layout)
+    assert built is not machine and built.is_a("External")  # a loaded library, not the graph
+    parameters = evaluation.stage_parameters(layout, problem, terms)
+    n_numeric = len(layout.object_capsules) if layout.numeric else 0
+    rng = np.random.default_rng(3)
+    for k, q in enumerate(_postures(problem, functions)):
+        at_waypoint = [value[:, k] if value.ndim == 2 else value for value in parameters.values()]
+        args = [q, *at_waypoint, rng.normal(size=n_numeric), rng.normal(size=(n_numeric, q.size))]
+        for ours, theirs in zip(built(*args), machine(*args)):
+            np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=1e-12, atol=1e-9)
+
+
+def test_the_rows_are_what_pinocchio_and_coal_compute(case):
+    """The aperture rows from Pinocchio's fingertips, the collision and grip rows from coal's
+    distances: the compiled graph is the objective the SQP solved with coal before."""
+    kind, problem, functions, terms = case
+    q = _postures(problem, functions)
+    residuals, _, distances = kinematic_residuals(problem, terms, q)
+    coal = terms.evaluate(q, problem.object_placements, tips=None, tip_jacobians=False)
+    object_pairs = terms.pair_kinds == FINGER_OBJECT
+    # boxes: an exact formula against coal's GJK/EPA at its default tolerance (up to 7e-4 mm)
+    tolerance_mm = 2e-3 if kind == "box" else 1e-6
+    if kind == "none":
+        assert np.all(np.isinf(distances[:, object_pairs]))
+        finite = ~object_pairs
+    else:
+        finite = np.ones(terms.n_pairs, dtype=bool)
+    np.testing.assert_allclose(distances[:, finite], coal.distances_mm[:, finite], atol=tolerance_mm)
+
+    w = problem.weights
+    tips = list(problem.aperture_tips)
+    gaps_mm = 1000.0 * np.linalg.norm(coal.tips_m[:, tips] - coal.tips_m[:, [problem.thumb_tip]], axis=-1)
+    n_ap, n_pairs = len(tips), terms.n_pairs
+    np.testing.assert_allclose(residuals[:, :n_ap], np.sqrt(w.aperture) * (gaps_mm - problem.aperture_targets_mm), atol=1e-9)
+    expected = np.sqrt(w.collision) * np.maximum(problem.thresholds_mm - coal.distances_mm, 0.0)
+    np.testing.assert_allclose(residuals[:, n_ap : n_ap + n_pairs][:, finite], expected[:, finite], atol=10 * tolerance_mm)
+    grip = residuals[:, n_ap + n_pairs :]
+    if problem.uses_grip:
+        nearest = np.stack([np.min(np.where(mask, coal.distances_mm, np.inf), axis=1) for mask in problem.grip_masks], axis=1)
+        np.testing.assert_allclose(grip, np.sqrt(w.grip) * np.maximum(nearest - problem.grip_limits_mm, 0.0), atol=10 * tolerance_mm)
+        assert np.any(grip > 0)  # the 5 deg moves open some holding finger past its band
+    else:
+        assert kind == "none" and grip.size == 0
+
+
+def test_the_jacobian_is_the_rows_finite_differences(case):
+    """Analytic shapes (a cylinder's object rows chain coal's gradients, tested against coal's
+    finite differences in test_optimise.py; coal's distances are too coarse for these steps)."""
+    kind, problem, functions, terms = case
+    if kind == "cylinder":
+        pytest.skip("the object rows' slopes are coal's gradients")
+    q = _postures(problem, functions, seed=1)
+    residuals, jacobian, _ = kinematic_residuals(problem, terms, q)
+    h = 1e-5
+    checked = 0
+    for j in range(q.shape[1]):
+        step = np.zeros_like(q)
+        step[:, j] = h
+        up, down = kinematic_residuals(problem, terms, q + step)[0], kinematic_residuals(problem, terms, q - step)[0]
+        fd = (up - down) / (2 * h)
+        # a row whose hinge or nearest pair switches within the step has no derivative there
+        smooth = np.abs((up - residuals) - (residuals - down)) < 1e-6 * (1.0 + np.abs(up - down))
+        np.testing.assert_allclose(jacobian[..., j][smooth], fd[smooth], rtol=1e-4, atol=1e-4)
+        checked += int(smooth.sum())
+    assert checked > 0.95 * jacobian.size
+
+
+@pytest.fixture
+def no_compiler(monkeypatch, tmp_path):
+    """The process as on a machine without a C compiler; the caches of compiled functions forgotten before and after."""
+    monkeypatch.setenv(compiled.COMPILER_ENV, "none")
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    compiled.reset()
+    evaluation.clear_cache()
+    yield
+    monkeypatch.undo()
+    compiled.reset()
+    evaluation.clear_cache()
+
+
+def _optimised(ctx, configuration_id: int, a: int, b: int):
+    problem, _, _ = _problem(ctx, configuration_id, a, b)
+    request = dict(
+        hand=ctx.hand, synergy=ctx.synergies["cvae"], obj=ctx.hand.configurations[configuration_id],
+        initial_deg=problem.q_first_deg, target_deg=problem.q_last_deg,
+    )
+    condition = Condition(request["obj"].size_label, request["obj"].shape)
+    return optimise_path(
+        **request, encode_condition=condition.vector(ctx.hand.shapes),
+        decode_condition=condition.shifted(ctx.hand.default_size_offset).vector(ctx.hand.shapes), steps=10,
+    )
+
+
+def test_without_a_compiler_the_optimiser_runs_in_the_virtual_machine_and_plans_the_same(ctx, no_compiler):
+    assert compiled.backend().name == "vm" and "CasADi virtual machine" in compiled.backend().describe()
+    in_machine = _optimised(ctx, *SHAPES["box"])
+    layout = evaluation.problem_stage_layout(*_problem(ctx, *SHAPES["box"])[::2])
+    assert not evaluation.stage_function(ctx.hand.kinematics, layout).is_a("External")
+    compiled.reset()
+    evaluation.clear_cache()
+    os.environ.pop(compiled.COMPILER_ENV)
+    if compiled.backend().name != "compiled":
+        pytest.skip(f"no C compiler to compare with: {compiled.backend().reason}")
+    as_c = _optimised(ctx, *SHAPES["box"])
+    np.testing.assert_allclose(as_c.positions_deg, in_machine.positions_deg, atol=1e-9)
+    assert as_c.report.cost_after["total"] == pytest.approx(in_machine.report.cost_after["total"], rel=1e-12)
+
+
+def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, monkeypatch, tmp_path, caplog):
+    failing = shutil.which("false")
+    assert failing is not None
+    monkeypatch.setenv(compiled.COMPILER_ENV, failing)
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    compiled.reset()
+    evaluation.clear_cache()
+    try:
+        problem, _, terms = _problem(ctx, *SHAPES["ball"])
+        layout = evaluation.problem_stage_layout(problem, terms)
+        machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
+        with caplog.at_level("WARNING", logger="planner.optimise.compiled"):
+            fallback = compiled.compiled(machine)
+        assert fallback is machine
+        assert "compiling failed" in caplog.text
+        assert "1 build(s) failed" in compiled.backend().describe()
+        assert list(tmp_path.glob("*.so")) == []
+    finally:
+        monkeypatch.undo()
+        compiled.reset()
+        evaluation.clear_cache()
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
+def test_a_library_is_built_once_and_found_again_by_its_source(ctx, monkeypatch, tmp_path):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    compiled.reset()
+    try:
+        problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
+        layout = evaluation.problem_stage_layout(problem, terms)
+        graph = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
+        compiled.compiled(graph)
+        (library,) = tmp_path.glob("stage_evaluation-*.so")
+        built_at = library.stat().st_mtime_ns
+        compiled.reset()  # a new process: the same source finds the same file
+        again = compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
+        assert again.is_a("External") and library.stat().st_mtime_ns == built_at
+        assert list(tmp_path.glob("*.so")) == [library]
+        # another graph (other pairs) gets a library of its own
+        other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
+        compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
+        assert len(list(tmp_path.glob("stage_evaluation-*.so"))) == 2
+    finally:
+        monkeypatch.undo()
+        compiled.reset()
+        evaluation.clear_cache()
+
+
+def test_the_server_starts_without_a_compiler_plans_and_says_which_backend():
+    port = free_port()
+    environment = {**os.environ, compiled.COMPILER_ENV: "none"}
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO_ROOT / "server.py"), "--hand", "icub", "--port", str(port), "--host", "127.0.0.1",
+         "--workers", "1", "--fast-lane", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=environment,
+    )
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as ch:
+            grpc.channel_ready_future(ch).result(timeout=120)
+            stub = pb_grpc.RegraspPlannerStub(ch)
+            described = stub.DescribeHand(pb.DescribeHandRequest(hand="icub"), timeout=10)
+            assert described.evaluation_backend == f"CasADi virtual machine ({compiled.COMPILER_ENV}=none)"
+            request = pb.PlanRegraspRequest(
+                hand="icub", initial=pb.GraspSpec(library_grasp="tripod"), target=pb.GraspSpec(library_grasp="palmar_pinch"),
+                object=pb.ObjectSpec(configuration_id=2), planner=pb.OPTIMISED,
+            )
+            response = stub.PlanRegrasp(request, timeout=60)
+            assert len(response.waypoints) == 11 and response.solver.iterations > 0
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, output
+    assert "evaluations=CasADi virtual machine" in output, output
