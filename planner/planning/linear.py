@@ -23,13 +23,17 @@ def synergy_line(
 
     anchored: the ends are the requested postures and the firmness fades in and out
     (planner/anchor.py); False: the decoded path as paper 000 publishes it."""
-    z0 = synergy.encode(initial_deg, encode_condition)
-    z1 = synergy.encode(target_deg, encode_condition)
+    # one encoder call for both grasps and one decoder call for both conditions: each network
+    # call costs tens of microseconds of numpy overhead, the arithmetic little
+    z0, z1 = synergy.encode(np.vstack([initial_deg, target_deg]), encode_condition)
     latent = latent_line(z0, z1, steps)
-    firm = synergy.decode(latent, decode_condition)
     if not anchored:
-        return latent, firm
-    plain = synergy.decode(latent, encode_condition) if synergy.conditional else firm
+        return latent, synergy.decode(latent, decode_condition)
+    if not synergy.conditional:
+        firm = synergy.decode(latent, decode_condition)
+        return latent, anchored_positions_deg(firm, firm, initial_deg, target_deg)
+    conditions = np.repeat(np.vstack([decode_condition, encode_condition]), len(latent), axis=0)
+    firm, plain = np.split(synergy.decode(np.vstack([latent, latent]), conditions), 2)
     return latent, anchored_positions_deg(plain, firm, initial_deg, target_deg)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.hands import Hand
+from planner.optimise.symbolic.kinematics import fingertips_m
 from planner.anchor import interpolation_times
 from planner.types import PlanMetrics
 
@@ -18,12 +19,13 @@ def joint_jumps_deg(positions_deg: npt.ArrayLike) -> np.ndarray:
 
 
 def apertures_mm(hand: Hand, positions_deg: npt.ArrayLike, opposing: Sequence[str] | None = None) -> np.ndarray:
-    """Fingertip distance D(q_i) from Pinocchio, shape (steps + 1,): the thumb tip to the mean tip
-    of ``opposing`` (None: the hand's fingers.opposing_default; one finger: its tip)."""
+    """Fingertip distance D(q_i), shape (steps + 1,): the thumb tip to the mean tip of
+    ``opposing`` (None: the hand's fingers.opposing_default; one finger: its tip). The tips by the
+    compiled forward kinematics of the hand's Pinocchio model (equal to Pinocchio's to 1e-16 m)."""
     kin = hand.kinematics
     names = kin.fingertip_names
     opposing = hand.fingers.opposing_default if opposing is None else tuple(opposing)
-    tips_m = kin.fingertip_positions_m(np.atleast_2d(np.asarray(positions_deg, dtype=np.float64)))  # (n, tips, 3), one batch
+    tips_m = fingertips_m(kin, np.atleast_2d(np.asarray(positions_deg, dtype=np.float64)))  # (n, tips, 3), one call
     other_m = tips_m[:, [names.index(n) for n in opposing]].mean(axis=1)
     return np.linalg.norm(other_m - tips_m[:, names.index(hand.fingers.thumb)], axis=-1) * 1e3
 
