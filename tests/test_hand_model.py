@@ -19,7 +19,7 @@ import pytest
 from planner.hands import fingers_from_toml, load_hand, motors_from_toml
 from planner.kinematics import Coupling
 
-from tests.conftest import ICUB_DIR, REPO_ROOT, TOLERANCE_M
+from tests.conftest import ICUB_DIR, TOLERANCE_M
 from tests.geometry_checks import assert_pinocchio_places_the_collision_geoms_as_mujoco
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from planner.kinematics import Coupling, HandKinematics
 
-from tests.conftest import ICUB_DIR, REPO_ROOT, TOLERANCE_M
+from tests.conftest import ICUB_DIR, TOLERANCE_M
 
 
 @pytest.fixture(scope="module")
