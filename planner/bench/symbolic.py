@@ -7,7 +7,7 @@ Pairs: planner.bench.pairs.paper_pairs per seed, ``--pairs`` per training config
 request is built as optimise_path builds it (anchored, the validator's object placement). Per
 pair: our SQP through optimise_path (cost after, its whole-request time), then on the same
 PathProblem the symbolic NLP solved by IPOPT (exact Hessian) and by CasADi's sqpmethod (exact
-Hessian with "regularize", and BFGS), each priced by problem.evaluate (the Pinocchio/coal
+Hessian with "regularize", and BFGS), each priced by problem.evaluate (the SQP's
 objective) so the costs compare. Times: the nlpsol call alone; each structure's build (graph and
 nlpsol) is paid once and listed apart. Memory: peak RSS of a fresh process that builds and
 solves one request per object kind at each of ``--memory-steps`` (ru_maxrss is a process peak).

@@ -1,11 +1,14 @@
-"""The OPTIMISED planner: latent waypoints optimised with CasADi (decoder) + Pinocchio/coal
-(fingertips, distances) + OSQP (SQP steps); the same NLP written symbolically in CasADi and
-solved by IPOPT as the reference (solver "ipopt").
+"""The OPTIMISED planner: latent waypoints optimised with CasADi (the decoder; the kinematic rows
+from the hand's Pinocchio model as one graph, compiled to C; coal for a cylinder's distances) +
+OSQP (SQP steps); the same NLP written symbolically in CasADi and solved by IPOPT as the
+reference (solver "ipopt").
 
-Layout: config (settings; the weights and the report are in planner/types.py), decoder (cached CasADi Functions), problem (build,
-evaluate with Pinocchio/coal, linearise into QP matrices: no solver), sqp (the OSQP loop),
-symbolic (the NLP as a CasADi graph: kinematics from the Pinocchio tree, analytic distances,
-IPOPT / sqpmethod), path (optimise_path).
+Layout: config (settings; the weights and the report are in planner/types.py), decoder (cached
+CasADi Functions), path_problem (the problem and its iterates as data), problem (build, evaluate,
+linearise into QP matrices: no solver), sqp (the OSQP loop), compiled (CasADi's generated C built
+and cached, or its virtual machine), symbolic (the NLP as a CasADi graph: kinematics from the
+Pinocchio tree, analytic distances, the kinematic rows both solvers use, IPOPT / sqpmethod),
+path (optimise_path).
 """
 
 from planner.optimise.config import OptimisedPath, OptimiserSettings

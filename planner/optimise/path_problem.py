@@ -96,7 +96,7 @@ class PathProblem:
 class Residuals(NamedTuple):
     """Every least-squares term, weighted, as a function of the interior postures and latents.
 
-    The objective's sum-of-squares part as the SQP evaluates it (Pinocchio/coal), chained through
+    The objective's sum-of-squares part as the SQP evaluates it (symbolic/evaluation.py), chained through
     the decoder Jacobians (least_squares). symbolic/ writes the same terms as a CasADi graph
     for IPOPT; tests/test_symbolic.py holds the two equal at the straight line.
     Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint its kinematic residuals
@@ -111,7 +111,7 @@ class Residuals(NamedTuple):
     prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
     segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none
+    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none, NaN where coal's screen left a pair unread
 
 
 class Iterate(NamedTuple):

@@ -37,7 +37,7 @@ built once and reused across requests:
   finger-object pairs overlapping): FK 4e-17 m
   from Pinocchio; capsule-capsule and capsule-ball 1e-11 mm from coal; capsule-box 1e-11 mm from
   coal run to convergence (gjk/epa_tolerance 1e-12), up to 7e-4 mm from coal at its default 1e-6.
-  The cylinder callback resets coal's cached GJK guesses before each posture (_forget_gjk_guesses):
+  The cylinder callback resets coal's cached GJK guesses before each posture (query.forget_guesses):
   without that coal's result depends on the postures queried before, by up to 0.018 mm.
 * The NLP (``symbolic_nlp``): x = (Z, sigma), Z the interior latents waypoint-major as the SQP
   flattens them, sigma = s / slack_scale_deg2 the max-jump slack; f = problem.py's total cost

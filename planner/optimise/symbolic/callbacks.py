@@ -10,26 +10,10 @@ import pinocchio as pin
 
 from planner.cache import LruCache
 from planner.kinematics import DistanceQuery, HandKinematics
+from planner.kinematics.query import forget_guesses
 from planner.optimise.symbolic.distances import N_DIMENSIONS, SHAPE_CYLINDER
 
 MAX_CACHED_POSTURES = 256  # coal results kept by the fallback callback (a few iterates' waypoints)
-
-
-def _forget_gjk_guesses(scratch: tuple[pin.Data, pin.GeometryData]) -> None:
-    """Start every GJK from coal's default guess.
-
-    coal seeds each GJK with the previous call's result (the requests' cached guesses, used
-    although gjk_initial_guess reads DefaultGuess): on cylinders the same posture then gave
-    distances differing by up to 0.018 mm depending on the postures queried before, noise that
-    made IPOPT's line search fail. Reset, a posture's distances are a function of the posture.
-    """
-    for request in scratch[1].distanceRequests:
-        request.cached_gjk_guess = _DEFAULT_GJK_GUESS
-        request.cached_support_func_guess = _DEFAULT_SUPPORT_GUESS
-
-
-_DEFAULT_GJK_GUESS = np.array([1.0, 0.0, 0.0])
-_DEFAULT_SUPPORT_GUESS = np.zeros(2, dtype=np.int32)
 
 
 def object_query(kinematics: HandKinematics, kind: str, dimensions: np.ndarray, parts: tuple[str, ...]) -> DistanceQuery:
@@ -118,7 +102,7 @@ class _CoalDistances(casadi.Callback):
 
         def evaluate() -> tuple[np.ndarray, np.ndarray]:
             query, scratch = self._query(dimensions)
-            _forget_gjk_guesses(scratch)
+            forget_guesses(scratch[1])  # without it, noise that made IPOPT's line search fail
             placement = pin.SE3(pose[:9].reshape(3, 3, order="F"), pose[9:12])
             values = query.evaluate(
                 motors[None], [placement], gradient_below_mm=np.full((1, query.n_pairs), np.inf), scratch=scratch, tips=()

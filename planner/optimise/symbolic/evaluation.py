@@ -1,7 +1,9 @@
 """The SQP's kinematic residuals at the interior postures, from residuals.py's graph: every
 waypoint's rows and their Jacobian in one call of compiled C (CasADi's virtual machine without
 a compiler, planner/optimise/compiled.py). coal computes only what has no formula here: the
-finger-object distances of a cylinder (NUMERICAL_SHAPES) and their gradients."""
+finger-object distances of a cylinder (NUMERICAL_SHAPES) and their gradients, through a query of
+those pairs alone and a DistanceScreen that leaves unread the pairs it proves inactive (a
+cylinder's rows 2.4 -> 1.4-1.9 ms for 9 waypoints; a ball's or a box's, all compiled, 0.26-0.3 ms)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
 from planner.optimise.compiled import BufferedCall, compiled
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
-from planner.optimise.symbolic.callbacks import _forget_gjk_guesses, object_query
+from planner.optimise.symbolic.callbacks import object_query
 from planner.optimise.symbolic.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
 from planner.optimise.symbolic.kinematics import symbolic_kinematics
 from planner.optimise.symbolic.residuals import PARAMETERS, StageLayout, stage_evaluation, stage_layout
@@ -69,6 +71,7 @@ def stage_parameters(layout: StageLayout, problem: PathProblem, terms: DistanceQ
     }
 
 
+UNREAD_MM = 1e9  # what the rows get for a pair the screen left unread (above any threshold or grip limit)
 MAX_STAGES = 64  # hands x object kinds x a few pair sets, and their maps over a few step counts
 _stages: LruCache[casadi.Function] = LruCache(MAX_STAGES)
 
@@ -88,17 +91,27 @@ def clear_cache() -> None:
     _stages.clear()
 
 
+_calls = threading.local()  # per thread: a BufferedCall of each mapped stage
+
+
+def _thread_call(kinematics: HandKinematics, layout: StageLayout, m: int) -> BufferedCall:
+    calls = _calls.__dict__.setdefault("stages", {})
+    key = (id(kinematics), layout, m)
+    found = calls.get(key)
+    if found is None:
+        found = calls[key] = BufferedCall(mapped_stage(kinematics, layout, m))
+    return found
+
+
 class _Request:
-    """What one problem's evaluations share: its layout, parameters, and the mapped function."""
+    """What one problem's evaluations share: its layout, the stage's inputs, the row indices, and
+    (a cylinder) the object query with its screen."""
 
     def __init__(self, problem: PathProblem, terms: DistanceQuery) -> None:
         self.layout = problem_stage_layout(problem, terms)
         m = problem.n_interior
         parameters = stage_parameters(self.layout, problem, terms)
-        self.call = BufferedCall(mapped_stage(terms.kinematics, self.layout, m))
-        for index, name in enumerate(PARAMETERS, start=1):
-            value = parameters[name]
-            self.call.set_input(index, np.repeat(value[:, None], m, axis=1) if value.ndim == 1 else value)
+        self.inputs = [np.repeat(v[:, None], m, axis=1) if v.ndim == 1 else v for v in (parameters[name] for name in PARAMETERS)]
         blocks = self.layout.blocks()
         n_ff = len(self.layout.finger_pairs)
         grip_tips = []
@@ -113,9 +126,20 @@ class _Request:
         self.n_query_pairs = terms.n_pairs
         self.objects = None
         if self.layout.numeric:
-            parts = tuple(dict.fromkeys(label[0] for label, kind in zip(terms.pair_labels, terms.pair_kinds) if kind == FINGER_OBJECT))
+            object_pairs = terms.pair_kinds == FINGER_OBJECT
+            parts = tuple(dict.fromkeys(label[0] for label, is_object in zip(terms.pair_labels, object_pairs) if is_object))
             query = object_query(terms.kinematics, self.layout.kind, object_dimensions_m(terms), parts)
-            self.objects = (query, query.scratch(), np.full((m, query.n_pairs), np.inf))  # every gradient
+            # coal's gradients where a row can use them: a pair deeper than its collision
+            # threshold, and every pair of a holding finger (its nearest can change); the screen
+            # (query.DistanceScreen) leaves unread the pairs it proves above those bounds
+            below = problem.thresholds_mm[:, object_pairs] if problem.uses_collision else np.full((m, query.n_pairs), -np.inf)
+            if problem.uses_grip:
+                below = np.where(problem.grip_masks.any(axis=0)[object_pairs][None, :], np.inf, below)
+            # its own scratch: coal seeds each GJK with the pair's previous result, so a distance
+            # depends (by up to 0.018 mm on cylinders) on what was computed before; per problem,
+            # the same request gives the same distances (resetting the guesses at every posture
+            # instead cost 0.4 ms an evaluation)
+            self.objects = (query, below, query.screen(m), query.scratch())
 
 
 _requests: "weakref.WeakKeyDictionary[PathProblem, _Request]" = weakref.WeakKeyDictionary()
@@ -146,18 +170,27 @@ def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_de
         return np.zeros((0, n_kin)), np.zeros((0, n_kin, n)), np.zeros((0, terms.n_pairs))
     request = _request(problem, terms)
     layout = request.layout
-    n_numeric = len(layout.object_capsules) if layout.numeric else 0
+    call = _thread_call(terms.kinematics, layout, m)
+    for index, value in enumerate(request.inputs, start=1):
+        call.set_input(index, value)
     if request.objects is not None:
-        query, object_scratch, every_gradient = request.objects
-        _forget_gjk_guesses(object_scratch)  # a posture's distances, whatever coal was asked before
-        values = query.evaluate(q, problem.object_placements, gradient_below_mm=every_gradient, scratch=object_scratch, tips=(), tip_jacobians=False)
-        request.call.set_input(len(PARAMETERS) + 1, values.distances_mm.T)
-        request.call.set_input(len(PARAMETERS) + 2, np.transpose(values.distance_gradients_mm_per_deg, (1, 0, 2)).reshape(n_numeric, m * n))
-    rows, jacobian, distances = request.call(q.T)
+        query, below, screen, scratch = request.objects
+        values = query.evaluate(
+            q, problem.object_placements, gradient_below_mm=below, scratch=scratch, tips=(), tip_jacobians=False, screen=screen
+        )
+        # a pair the screen left unread is proven above its threshold, so no row of it is active:
+        # a finite stand-in (inf would make a row of weight 0 NaN), reported unknown (NaN) below
+        unread = np.isnan(values.distances_mm)
+        call.set_input(len(PARAMETERS) + 1, np.where(unread, UNREAD_MM, values.distances_mm).T)
+        slopes = np.transpose(values.distance_gradients_mm_per_deg, (1, 0, 2)).reshape(len(layout.object_capsules), m * n)
+        call.set_input(len(PARAMETERS) + 2, slopes)
+    rows, jacobian, distances = call(q.T)
     rows = rows.T  # (m, n_rows)
     jacobian = jacobian.reshape(layout.n_rows, m, n).transpose(1, 0, 2)  # (m, n_rows, n)
     all_distances = np.full((m, request.n_query_pairs), np.inf)  # no object: its pairs never come near
     all_distances[:, : layout.n_pairs] = distances.T
+    if request.objects is not None:
+        all_distances[:, len(layout.finger_pairs) : layout.n_pairs][unread] = np.nan
     pair_rows = np.zeros((m, request.n_query_pairs))
     pair_rows[:, : layout.n_pairs] = rows[:, request.collision_rows]
     pair_jacobian = np.zeros((m, request.n_query_pairs, n))

@@ -141,7 +141,7 @@ def solver(nlp: SymbolicNlp, choice: SolverChoice = SolverChoice()) -> tuple[cas
 @dataclass(frozen=True)
 class SymbolicResult:
     latent: np.ndarray  # (m, latent_dim) the solver's interior latents
-    best: Iterate  # those latents evaluated by problem.evaluate (Pinocchio/coal), as the SQP's
+    best: Iterate  # those latents evaluated by problem.evaluate, as the SQP's
     start: Iterate
     method: str  # SolverChoice.name
     status: str  # the solver's return status
