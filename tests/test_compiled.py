@@ -82,7 +82,7 @@ def test_compiled_c_and_the_virtual_machine_give_the_same_rows(case):
     _, problem, functions, terms = case
     layout = evaluation.problem_stage_layout(problem, terms)
     machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
-    built = evaluation.stage_function(terms.kinematics, layout)
+    built = evaluation.stage_function(terms.kinematics, layout, wait=True)
     assert built is not machine and built.is_a("External")  # a loaded library, not the graph
     parameters = evaluation.stage_parameters(layout, problem, terms)
     n_numeric = len(layout.object_capsules) if layout.numeric else 0
@@ -207,12 +207,13 @@ def test_without_a_compiler_the_optimiser_runs_in_the_virtual_machine_and_plans_
     assert compiled.backend().name == "vm" and "CasADi virtual machine" in compiled.backend().describe()
     in_machine = _optimised(ctx, *SHAPES["box"])
     layout = evaluation.problem_stage_layout(*_problem(ctx, *SHAPES["box"])[::2])
-    assert not evaluation.stage_function(ctx.hand.kinematics, layout).is_a("External")
+    assert not evaluation.stage_function(ctx.hand.kinematics, layout, wait=True).is_a("External")
     compiled.reset()
     evaluation.clear_cache()
     os.environ.pop(compiled.COMPILER_ENV)
     if compiled.backend().name != "compiled":
         pytest.skip(f"no C compiler to compare with: {compiled.backend().reason}")
+    assert evaluation.stage_function(ctx.hand.kinematics, layout, wait=True).is_a("External")
     as_c = _optimised(ctx, *SHAPES["box"])
     np.testing.assert_allclose(as_c.positions_deg, in_machine.positions_deg, atol=1e-9)
     assert as_c.report.cost_after["total"] == pytest.approx(in_machine.report.cost_after["total"], rel=1e-12)
@@ -231,7 +232,7 @@ def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, m
         machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
         with caplog.at_level("WARNING", logger="planner.optimise.compiled"):
             fallback = compiled.compiled(machine)
-        assert fallback is machine
+        assert not fallback.is_a("External")  # the graph (the problem built above made the same one)
         assert "compiling failed" in caplog.text
         assert "1 build(s) failed" in compiled.backend().describe()
         assert list(tmp_path.glob("*.so")) == []
@@ -260,6 +261,24 @@ def test_a_library_is_built_once_and_found_again_by_its_source(ctx, monkeypatch,
         other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
         compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
         assert len(list(tmp_path.glob("stage_evaluation-*.so"))) == 2
+    finally:
+        monkeypatch.undo()
+        compiled.reset()
+        evaluation.clear_cache()
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
+def test_a_library_to_build_is_built_in_the_background_and_the_graph_runs_meanwhile(ctx, monkeypatch, tmp_path):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    compiled.reset()
+    try:
+        problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
+        graph = stage_evaluation(evaluation.problem_stage_layout(problem, terms), symbolic_kinematics(terms.kinematics))
+        handle = compiled.compiled_later(graph)
+        # at once, the graph: nothing waits for the compiler
+        assert not handle.is_compiled and not handle.current.is_a("External")
+        assert handle.wait(timeout_s=300) and handle.is_compiled and handle.current.is_a("External")
+        assert compiled.compiled_later(graph) is handle  # one build per source in a process
     finally:
         monkeypatch.undo()
         compiled.reset()

@@ -9,6 +9,7 @@ the same Function runs in CasADi's virtual machine: the same values, slower.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import logging
 import os
@@ -41,7 +42,7 @@ class Backend:
 
     def describe(self) -> str:
         if self.name == "compiled":
-            failed = sum(1 for loaded in _built.values() if loaded is None)
+            failed = failed_builds()
             fallback = f"; {failed} build(s) failed, those in CasADi's virtual machine" if failed else ""
             return f"compiled C ({self.compiler} {FLAGS[0]}, cached in {self.cache_dir}{fallback})"
         return f"CasADi virtual machine ({self.reason})"
@@ -68,7 +69,7 @@ def _compiler() -> tuple[str | None, str]:
 
 _lock = threading.Lock()
 _backend: Backend | None = None
-_built: dict[str, casadi.Function | None] = {}  # source hash -> the loaded library's Function (None: its build failed)
+_handles: dict[str, "Compiled"] = {}  # source hash -> its handle, one per process
 
 
 def backend() -> Backend:
@@ -81,12 +82,19 @@ def backend() -> Backend:
         return _backend
 
 
+def failed_builds() -> int:
+    with _lock:
+        return sum(1 for handle in _handles.values() if handle.failed)
+
+
 def reset() -> None:
     """Read the environment again at the next call (tests hide the compiler)."""
     global _backend
+    for handle in list(_handles.values()):
+        handle.wait()
     with _lock:
         _backend = None
-        _built.clear()
+        _handles.clear()
 
 
 def _generate(function: casadi.Function) -> str:
@@ -99,42 +107,101 @@ def _generate(function: casadi.Function) -> str:
 
 
 def _build(source: str, library: Path, compiler: str) -> None:
-    """Compile into a temporary file beside ``library``, then rename: a concurrent process sees
-    either no library or a whole one."""
+    """Compile into a temporary file beside ``library``, then rename, under a lock file: a
+    concurrent process (the server's other workers) waits for this build and then finds it,
+    and sees either no library or a whole one."""
     library.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=library.parent) as directory:
-        c_file = Path(directory, library.stem + ".c")
-        c_file.write_text(source)
-        built = Path(directory, library.name)
-        subprocess.run([compiler, *FLAGS, str(c_file), "-o", str(built), "-lm"], check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
-        os.replace(built, library)
+    with open(library.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if library.is_file():
+            return
+        with tempfile.TemporaryDirectory(dir=library.parent) as directory:
+            c_file = Path(directory, library.stem + ".c")
+            c_file.write_text(source)
+            built = Path(directory, library.name)
+            subprocess.run([compiler, *FLAGS, str(c_file), "-o", str(built), "-lm"], check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
+            os.replace(built, library)
 
 
-def compiled(function: casadi.Function) -> casadi.Function:
-    """``function`` as compiled C (built on first use, then loaded from the cache), or itself
-    where the backend is the virtual machine or its build fails (logged once)."""
+class Compiled:
+    """A Function and its compiled library: ``current`` is the library once it is loaded, the
+    Function (CasADi's virtual machine: the same values) until then, or for good where the
+    backend is the virtual machine or the build failed (logged). A library already in the cache
+    loads at once; one to build is built on a thread of its own (4-13 s for a hand's stage), so
+    no request waits for a compiler."""
+
+    def __init__(self, function: casadi.Function, source: str | None, library: Path | None, compiler: str | None) -> None:
+        self.function = function
+        self._loaded: casadi.Function | None = None
+        self.failed = False
+        self._done = threading.Event()
+        if source is None or library is None or compiler is None:
+            self._done.set()
+        elif library.is_file():
+            self._load(library)
+        else:
+            threading.Thread(target=self._build, args=(source, library, compiler), name=f"compile-{function.name()}", daemon=True).start()
+
+    @property
+    def current(self) -> casadi.Function:
+        return self._loaded if self._loaded is not None else self.function
+
+    @property
+    def is_compiled(self) -> bool:
+        return self._loaded is not None
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Block until the build is over (built, failed, or none to do); True if it is."""
+        return self._done.wait(timeout_s)
+
+    def _load(self, library: Path) -> None:
+        try:
+            self._loaded = casadi.external(self.function.name(), str(library))
+        except RuntimeError as error:
+            self._fail(str(error))
+        finally:
+            self._done.set()
+
+    def _build(self, source: str, library: Path, compiler: str) -> None:
+        try:
+            _build(source, library, compiler)
+        except (OSError, subprocess.SubprocessError) as error:
+            self._fail((getattr(error, "stderr", b"") or str(error).encode()).decode(errors="replace"))
+            self._done.set()
+            return
+        self._load(library)
+
+    def _fail(self, detail: str) -> None:
+        self.failed = True
+        log.warning("%s: compiling failed (%s); it runs in CasADi's virtual machine", self.function.name(), detail[-300:])
+
+
+def compiled_later(function: casadi.Function) -> Compiled:
+    """``function``'s Compiled handle (one per source and process: the same graph built twice
+    shares one library)."""
     chosen = backend()
     if chosen.name != "compiled":
-        return function
+        return Compiled(function, None, None, None)
     try:
         source = _generate(function)
     except RuntimeError as error:  # a graph CasADi cannot generate (a Python callback inside)
         log.warning("%s: no C generated (%s); it runs in CasADi's virtual machine", function.name(), error.args[0].splitlines()[-1])
-        return function
+        return Compiled(function, None, None, None)
     digest = hashlib.sha256("\n".join([source, chosen.compiler or "", *FLAGS, casadi.__version__]).encode()).hexdigest()[:24]
-    with _lock:  # one build per source at a time; the others wait for it
-        if digest not in _built:
+    with _lock:
+        handle = _handles.get(digest)
+        if handle is None:
             library = chosen.cache_dir / f"{function.name()}-{digest}.so"
-            try:
-                if not library.is_file():
-                    _build(source, library, chosen.compiler)
-                _built[digest] = casadi.external(function.name(), str(library))
-            except (OSError, RuntimeError, subprocess.SubprocessError) as error:
-                detail = getattr(error, "stderr", b"") or str(error).encode()
-                log.warning("%s: compiling failed (%s); it runs in CasADi's virtual machine", function.name(), detail.decode(errors="replace")[-300:])
-                _built[digest] = None
-        loaded = _built[digest]
-    return function if loaded is None else loaded
+            handle = _handles[digest] = Compiled(function, source, library, chosen.compiler)
+    return handle
+
+
+def compiled(function: casadi.Function) -> casadi.Function:
+    """``function`` as compiled C, waiting for its build if there is one to do (tests, benches);
+    itself where the backend is the virtual machine or the build fails."""
+    handle = compiled_later(function)
+    handle.wait()
+    return handle.current
 
 
 class BufferedCall:

@@ -14,10 +14,14 @@ from planner.hands import Hand
 from planner.kinematics import DistanceQuery
 from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import object_shape, shape_key
+from planner.optimise.compiled import Compiled
 from planner.optimise.config import OptimisedPath, OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions, decoder_functions
 from planner.optimise.problem import Iterate, PathProblem, build_problem, min_distances_mm
 from planner.optimise.symbolic import SolverChoice, solve_symbolic
+from planner.optimise.symbolic.distances import object_kind
+from planner.optimise.symbolic.evaluation import stage_handle
+from planner.optimise.symbolic.residuals import stage_layout
 from planner.optimise.sqp import solve_sqp
 from planner.synergy.exported import ExportedCVAE
 from planner.types import ObjectConfig, OptimiserWeights, SolverReport, frozen_array
@@ -38,6 +42,21 @@ def object_placer(hand: Hand, obj: ObjectConfig):
     return lambda posture_deg: place_object(
         hand.kinematics, hand.fingers.thumb, obj, posture_deg, hand.preshape_deg(posture_deg)
     ).shape_pose(obj)
+
+
+def start_compiling(hand: Hand, settings: OptimiserSettings = OptimiserSettings()) -> list[Compiled]:
+    """Start building the compiled stage of every object kind the hand's configurations have (and
+    of no object), in the background: a server calls this at start-up, so that its first request
+    of each kind finds the library (on a fresh machine; later starts load them from the cache)."""
+    settings = settings.for_hand(hand)
+    thumb = hand.kinematics.fingertip_names.index(settings.thumb)
+    handles: dict[str, Compiled] = {}
+    for obj in (None, *hand.configurations.values()):
+        terms = kinematic_terms(hand, settings, obj)
+        kind = object_kind(terms)
+        if kind not in handles:
+            handles[kind] = stage_handle(hand.kinematics, stage_layout(terms, kind, thumb))
+    return list(handles.values())
 
 
 def _vector(values: npt.ArrayLike, size: int, field: str) -> np.ndarray:

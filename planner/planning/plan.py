@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from planner.optimise import OptimisedPath, OptimiserSettings, optimise_path
+from planner.optimise.path import start_compiling as start_optimiser_builds
 from planner.planning.context import HandContext
 from planner.planning.linear import joint_line, synergy_line
 from planner.planning.metrics import plan_metrics
@@ -18,6 +19,12 @@ from planner.search.paths import joint_path, synergy_path
 from planner.search.simulated import SearchResult, search_plan
 from planner.types import OptimiserWeights, PlannerKind, RegraspPlan, RegraspRequest, ValidateRequest, ValidationReport, frozen_array
 from planner.validate.gripped import object_as_gripped
+
+
+def start_compiling(ctx: HandContext) -> None:
+    """Start building, in the background, the optimiser's compiled evaluations for every object
+    kind of the hand (planner/optimise/compiled.py): a server's workers call this at start-up."""
+    start_optimiser_builds(ctx.hand)
 
 
 def plan_regrasp(

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from planner.errors import Cancelled, DeadlineExceeded, Overloaded, PlanningError, Unavailable
-from planner.planning import HandContext, ServedHands, load_hands, plan_regrasp, validate_trajectory
+from planner.planning import HandContext, ServedHands, load_hands, plan_regrasp, start_compiling, validate_trajectory
 from planner.planning.recorded import RecordedRequest, record
 from planner.planning.stop import StopSignal
 from planner.service.logs import configure_logging
@@ -95,6 +95,8 @@ def _warm_up_planners(ctx: HandContext, fast_lane: bool = False) -> None:
     """One OPTIMISED plan with a one-run validation, so the CasADi functions of the optimiser and
     the simulator (its scenes compiled) are built at start-up rather than in the first client's
     request. The fast lane only ever runs cheap plans: one LINEAR plan, and no MuJoCo at all."""
+    if not fast_lane:
+        start_compiling(ctx)
     configuration = next(c for c in ctx.hand.training_configuration_ids if len(ctx.library.grasp_types_for(c)) >= 2)
     first, second = ctx.library.grasp_types_for(configuration)[:2]
     request = RegraspRequest(

@@ -15,7 +15,7 @@ import numpy as np
 
 from planner.cache import LruCache
 from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
-from planner.optimise.compiled import BufferedCall, compiled
+from planner.optimise.compiled import BufferedCall, Compiled, compiled_later
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
 from planner.optimise.symbolic.callbacks import object_query
@@ -76,14 +76,25 @@ MAX_STAGES = 64  # hands x object kinds x a few pair sets, and their maps over a
 _stages: LruCache[casadi.Function] = LruCache(MAX_STAGES)
 
 
-def stage_function(kinematics: HandKinematics, layout: StageLayout) -> casadi.Function:
-    """One waypoint's stage_evaluation, compiled once per hand and layout (cached on disk too)."""
-    return _stages.get_or_build((kinematics, layout), lambda: compiled(stage_evaluation(layout, symbolic_kinematics(kinematics))))
+def stage_handle(kinematics: HandKinematics, layout: StageLayout) -> Compiled:
+    """One waypoint's stage_evaluation and its compiled library, built once per hand and layout
+    (in the background; cached on disk)."""
+    return _stages.get_or_build((kinematics, layout), lambda: compiled_later(stage_evaluation(layout, symbolic_kinematics(kinematics))))
+
+
+def stage_function(kinematics: HandKinematics, layout: StageLayout, wait: bool = False) -> casadi.Function:
+    """The compiled library where it is loaded, else the graph in CasADi's virtual machine (the
+    same values); ``wait``: for its build first."""
+    handle = stage_handle(kinematics, layout)
+    if wait:
+        handle.wait()
+    return handle.current
 
 
 def mapped_stage(kinematics: HandKinematics, layout: StageLayout, m: int) -> casadi.Function:
     """stage_function over m waypoints (a loop in CasADi around the one compiled waypoint)."""
-    return _stages.get_or_build((kinematics, layout, m), lambda: stage_function(kinematics, layout).map(m))
+    current = stage_function(kinematics, layout)
+    return _stages.get_or_build((kinematics, layout, m, id(current)), lambda: current.map(m))
 
 
 def clear_cache() -> None:
@@ -97,10 +108,11 @@ _calls = threading.local()  # per thread: a BufferedCall of each mapped stage
 def _thread_call(kinematics: HandKinematics, layout: StageLayout, m: int) -> BufferedCall:
     calls = _calls.__dict__.setdefault("stages", {})
     key = (id(kinematics), layout, m)
+    function = mapped_stage(kinematics, layout, m)
     found = calls.get(key)
-    if found is None:
-        found = calls[key] = BufferedCall(mapped_stage(kinematics, layout, m))
-    return found
+    if found is None or found[0] is not function:  # first use, or its library has loaded since
+        found = calls[key] = (function, BufferedCall(function))
+    return found[1]
 
 
 class _Request:

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.kinematics import HandKinematics
-from planner.optimise.compiled import BufferedCall, compiled
+from planner.optimise.compiled import BufferedCall, Compiled, compiled_later
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,8 +83,8 @@ def _build_kinematics(kinematics: HandKinematics) -> SymbolicKinematics:
     return SymbolicKinematics(function, kinematics.fingertip_names, tuple(columns), np.array(radii))
 
 
-_TIPS: dict[int, casadi.Function] = {}
-_TIP_CALLS = threading.local()  # per thread: {(id(kinematics), n): BufferedCall}
+_TIPS: dict[int, Compiled] = {}
+_TIP_CALLS = threading.local()  # per thread: {(id(kinematics), n): (the function, its BufferedCall)}
 
 
 def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarray:
@@ -93,21 +93,21 @@ def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarr
     a tenth of its time for a plan's 11 postures (one Python call, not one per posture)."""
     motors = np.atleast_2d(np.asarray(motors_deg, dtype=np.float64))
     n = motors.shape[0]
-    key = (id(kinematics), n)
-    calls = _TIP_CALLS.__dict__
-    call = calls.get(key)
-    if call is None:
+    with _KINEMATICS_LOCK:
+        handle = _TIPS.get(id(kinematics))
+    if handle is None:
+        function = symbolic_kinematics(kinematics).function
+        q = casadi.SX.sym("motors_deg", kinematics.n_motors)
+        built = compiled_later(casadi.Function("fingertips", [q], [casadi.vec(function(q)[0])]))
         with _KINEMATICS_LOCK:
-            single = _TIPS.get(id(kinematics))
-        if single is None:
-            function = symbolic_kinematics(kinematics).function
-            q = casadi.SX.sym("motors_deg", kinematics.n_motors)
-            single = compiled(casadi.Function("fingertips", [q], [casadi.vec(function(q)[0])]))
-            with _KINEMATICS_LOCK:
-                single = _TIPS.setdefault(id(kinematics), single)
-                weakref.finalize(kinematics, _TIPS.pop, id(kinematics), None)
-        call = calls[key] = BufferedCall(single.map(n))
-    (tips,) = call(motors.T)  # (3 n_tips, n): each column a posture's tips, tip-major
+            handle = _TIPS.setdefault(id(kinematics), built)
+            weakref.finalize(kinematics, _TIPS.pop, id(kinematics), None)
+    calls = _TIP_CALLS.__dict__
+    single = handle.current
+    found = calls.get((id(kinematics), n))
+    if found is None or found[0] is not single:  # first use, or the library has loaded since
+        found = calls[(id(kinematics), n)] = (single, BufferedCall(single.map(n)))
+    (tips,) = found[1](motors.T)  # (3 n_tips, n): each column a posture's tips, tip-major
     return tips.T.reshape(n, -1, 3)
 
 
