@@ -178,16 +178,23 @@ def test_a_cylinder_s_rows_are_the_same_whichever_pairs_coal_s_screen_leaves_unr
 
 
 @pytest.fixture
-def no_compiler(monkeypatch, tmp_path):
-    """The process as on a machine without a C compiler; the caches of compiled functions forgotten before and after."""
-    monkeypatch.setenv(compiled.COMPILER_ENV, "none")
+def empty_cache(monkeypatch, tmp_path):
+    """A library folder of its own, nothing built in it; the process's compiled functions
+    forgotten before and after (and the environment restored)."""
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     compiled.reset()
     evaluation.clear_cache()
-    yield
+    yield tmp_path
     monkeypatch.undo()
     compiled.reset()
     evaluation.clear_cache()
+
+
+@pytest.fixture
+def no_compiler(monkeypatch, empty_cache):
+    """The process as on a machine without a C compiler."""
+    monkeypatch.setenv(compiled.COMPILER_ENV, "none")
+    compiled.reset()
 
 
 def _optimised(ctx, configuration_id: int, a: int, b: int):
@@ -219,70 +226,48 @@ def test_without_a_compiler_the_optimiser_runs_in_the_virtual_machine_and_plans_
     assert as_c.report.cost_after["total"] == pytest.approx(in_machine.report.cost_after["total"], rel=1e-12)
 
 
-def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, monkeypatch, tmp_path, caplog):
+def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, monkeypatch, empty_cache, caplog):
     failing = shutil.which("false")
     assert failing is not None
     monkeypatch.setenv(compiled.COMPILER_ENV, failing)
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     compiled.reset()
-    evaluation.clear_cache()
-    try:
-        problem, _, terms = _problem(ctx, *SHAPES["ball"])
-        layout = evaluation.problem_stage_layout(problem, terms)
-        machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
-        with caplog.at_level("WARNING", logger="planner.optimise.compiled"):
-            fallback = compiled.compiled(machine)
-        assert not fallback.is_a("External")  # the graph (the problem built above made the same one)
-        assert "compiling failed" in caplog.text
-        assert "1 build(s) failed" in compiled.backend().describe()
-        assert list(tmp_path.glob("*.so")) == []
-    finally:
-        monkeypatch.undo()
-        compiled.reset()
-        evaluation.clear_cache()
+    problem, _, terms = _problem(ctx, *SHAPES["ball"])
+    layout = evaluation.problem_stage_layout(problem, terms)
+    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
+    with caplog.at_level("WARNING", logger="planner.optimise.compiled"):
+        fallback = compiled.compiled(machine)
+    assert not fallback.is_a("External")  # the graph (the problem built above made the same one)
+    assert "compiling failed" in caplog.text
+    assert "1 build(s) failed" in compiled.backend().describe()
+    assert list(empty_cache.glob("*.so")) == []
 
 
 @pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
-def test_a_library_is_built_once_and_found_again_by_its_source(ctx, monkeypatch, tmp_path):
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    compiled.reset()
-    try:
-        problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
-        layout = evaluation.problem_stage_layout(problem, terms)
-        graph = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
-        compiled.compiled(graph)
-        (library,) = tmp_path.glob("stage_evaluation-*.so")
-        built_at = library.stat().st_mtime_ns
-        compiled.reset()  # a new process: the same source finds the same file
-        again = compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
-        assert again.is_a("External") and library.stat().st_mtime_ns == built_at
-        assert list(tmp_path.glob("*.so")) == [library]
-        # another graph (other pairs) gets a library of its own
-        other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
-        compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
-        assert len(list(tmp_path.glob("stage_evaluation-*.so"))) == 2
-    finally:
-        monkeypatch.undo()
-        compiled.reset()
-        evaluation.clear_cache()
+def test_a_library_is_built_once_and_found_again_by_its_source(ctx, empty_cache):
+    problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
+    layout = evaluation.problem_stage_layout(problem, terms)
+    compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
+    (library,) = empty_cache.glob("stage_evaluation-*.so")
+    built_at = library.stat().st_mtime_ns
+    compiled.reset()  # as a new process: the same source finds the same file
+    again = compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
+    assert again.is_a("External") and library.stat().st_mtime_ns == built_at
+    assert list(empty_cache.glob("*.so")) == [library]
+    # another graph (other pairs) gets a library of its own
+    other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
+    compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
+    assert len(list(empty_cache.glob("stage_evaluation-*.so"))) == 2
 
 
 @pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
-def test_a_library_to_build_is_built_in_the_background_and_the_graph_runs_meanwhile(ctx, monkeypatch, tmp_path):
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    compiled.reset()
-    try:
-        problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
-        graph = stage_evaluation(evaluation.problem_stage_layout(problem, terms), symbolic_kinematics(terms.kinematics))
-        handle = compiled.compiled_later(graph)
-        # at once, the graph: nothing waits for the compiler
-        assert not handle.is_compiled and not handle.current.is_a("External")
-        assert handle.wait(timeout_s=300) and handle.is_compiled and handle.current.is_a("External")
-        assert compiled.compiled_later(graph) is handle  # one build per source in a process
-    finally:
-        monkeypatch.undo()
-        compiled.reset()
-        evaluation.clear_cache()
+def test_a_library_to_build_is_built_in_the_background_and_the_graph_runs_meanwhile(ctx, empty_cache):
+    problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
+    graph = stage_evaluation(evaluation.problem_stage_layout(problem, terms), symbolic_kinematics(terms.kinematics))
+    handle = compiled.compiled_later(graph)
+    # at once, the graph: nothing waits for the compiler
+    assert not handle.is_compiled and not handle.current.is_a("External")
+    assert handle.wait(timeout_s=300) and handle.is_compiled and handle.current.is_a("External")
+    assert compiled.compiled_later(graph) is handle  # one build per source in a process
 
 
 def test_the_server_starts_without_a_compiler_plans_and_says_which_backend():
