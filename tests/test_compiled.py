@@ -12,7 +12,9 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 
+import casadi
 import grpc
 import numpy as np
 import pytest
@@ -257,6 +259,19 @@ def test_a_library_is_built_once_and_found_again_by_its_source(ctx, empty_cache)
     other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
     compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
     assert len(list(empty_cache.glob("stage_evaluation-*.so"))) == 2
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
+def test_a_build_removes_the_folders_of_builds_abandoned_long_ago_and_leaves_recent_ones(empty_cache):
+    abandoned, recent = empty_cache / f"{compiled.BUILD_PREFIX}killed", empty_cache / f"{compiled.BUILD_PREFIX}running"
+    for folder in (abandoned, recent):
+        folder.mkdir()
+        (folder / "part.c").write_text("/* a build that never finished */")
+    long_ago = time.time() - 3 * compiled.COMPILE_TIMEOUT_S
+    os.utime(abandoned, (long_ago, long_ago))
+    q = casadi.SX.sym("q", 2)
+    assert compiled.compiled(casadi.Function("twice", [q], [2 * q])).is_a("External")
+    assert not abandoned.exists() and recent.exists()
 
 
 @pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")

@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ COMPILER_ENV = "REGRASP_CC"
 CACHE_ENV = "REGRASP_COMPILED_DIR"
 FLAGS = ("-O2", "-shared", "-fPIC")  # -O2: 5.4 s for the iCub's stage, a third faster to run than -O1 (3.4 s)
 COMPILE_TIMEOUT_S = 300.0
+BUILD_PREFIX = ".build-"  # a build's temporary folder inside the library folder
 
 log = logging.getLogger(__name__)
 
@@ -115,12 +117,23 @@ def _build(source: str, library: Path, compiler: str) -> None:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if library.is_file():
             return
-        with tempfile.TemporaryDirectory(dir=library.parent) as directory:
+        _remove_abandoned(library.parent)
+        with tempfile.TemporaryDirectory(prefix=BUILD_PREFIX, dir=library.parent) as directory:
             c_file = Path(directory, library.stem + ".c")
             c_file.write_text(source)
             built = Path(directory, library.name)
             subprocess.run([compiler, *FLAGS, str(c_file), "-o", str(built), "-lm"], check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
             os.replace(built, library)
+
+
+def _remove_abandoned(folder: Path) -> None:
+    """The build folders of processes killed while they compiled (older than any build can take)."""
+    for build in folder.glob(BUILD_PREFIX + "*"):
+        try:
+            if time.time() - build.stat().st_mtime > 2 * COMPILE_TIMEOUT_S:
+                shutil.rmtree(build, ignore_errors=True)
+        except OSError:  # another process removed it first
+            pass
 
 
 class Compiled:
