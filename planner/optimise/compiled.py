@@ -252,3 +252,19 @@ class BufferedCall:
         if self._buffer.ret() != 0:
             raise RuntimeError(f"{self._function.name()}: evaluation failed (return code {self._buffer.ret()})")
         return [out.reshape(shape, order="F").copy() for out, shape in zip(self._outputs, self._shapes)]
+
+
+class ThreadCalls:
+    """Per thread, a BufferedCall for each key (a FunctionBuffer holds its own work vectors), made
+    again when the Function it was made from is another one (its library has loaded since)."""
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def get(self, key, source: casadi.Function, make=None) -> BufferedCall:
+        """The thread's BufferedCall of ``make()`` (default: ``source`` itself) under ``key``."""
+        calls = self._local.__dict__
+        found = calls.get(key)
+        if found is None or found[0] is not source:
+            found = calls[key] = (source, BufferedCall(source if make is None else make()))
+        return found[1]

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.anchor import faded
-from planner.optimise.compiled import BufferedCall
+from planner.optimise.compiled import ThreadCalls
 from planner.synergy.exported import Synergy as ExportedCVAE
 
 
@@ -56,7 +56,7 @@ class DecoderFunctions:
         # per thread: a BufferedCall of each mapped function. Not compiled C: CasADi's generated
         # code for the dense layers (its sparse matrix product) ran slower than its virtual
         # machine, 0.49 against 0.40 ms for 9 waypoints faded (the layers are the cost, not the calls).
-        self._calls = threading.local()
+        self._calls = ThreadCalls()
         self._lock = threading.Lock()
 
     def mapped(self, m: int, fade_in: bool = False) -> casadi.Function:
@@ -78,13 +78,6 @@ class DecoderFunctions:
                 function = self._build_batch(m, fade_in)
                 self._mapped[(m, fade_in)] = function
             return function
-
-    def _call(self, m: int, fade_in: bool) -> BufferedCall:
-        calls = self._calls.__dict__
-        found = calls.get((m, fade_in))
-        if found is None:
-            found = calls[(m, fade_in)] = BufferedCall(self.mapped(m, fade_in))
-        return found
 
     def decode_graph(self, z: casadi.MX, c: casadi.MX) -> casadi.MX:
         """Q (n_motors, m) for Z (latent_dim, m) under one condition c (condition_dim, 1), as an MX
@@ -138,7 +131,7 @@ class DecoderFunctions:
         z = np.asarray(latent, dtype=np.float64)
         m = z.shape[0]
         c = np.asarray(condition, dtype=np.float64)
-        call = self._call(m, plain_condition is not None)
+        call = self._calls.get((m, plain_condition is not None), self.mapped(m, plain_condition is not None))
         if plain_condition is None:
             (stacked,) = call(z.T, c)
         else:

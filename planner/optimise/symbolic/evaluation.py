@@ -15,7 +15,7 @@ import numpy as np
 
 from planner.cache import LruCache
 from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
-from planner.optimise.compiled import BufferedCall, Compiled, compiled_later
+from planner.optimise.compiled import Compiled, ThreadCalls, compiled_later
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
 from planner.optimise.symbolic.callbacks import object_query
@@ -48,14 +48,9 @@ def stage_parameters(layout: StageLayout, problem: PathProblem, terms: DistanceQ
     for k, tip in enumerate(problem.aperture_tips):
         targets[tip] = problem.aperture_targets_mm[:, k]
         mask[tip] = 1.0
-    n_ff = len(layout.finger_pairs)
     grip_limits, grip_mask = np.zeros((n_tips, m)), np.zeros(n_tips)
-    if layout.kind != SHAPE_NONE and problem.grip_masks is not None and problem.uses_grip:
-        for row, limits in zip(problem.grip_masks, problem.grip_limits_mm.T):
-            owners = {layout.object_fingers[p - n_ff] for p in np.flatnonzero(row)}
-            if len(owners) != 1:
-                raise ValueError("a grip row must name the finger-object pairs of one finger")
-            owner = owners.pop()
+    if layout.kind != SHAPE_NONE and problem.uses_grip:
+        for owner, limits in zip(_grip_owners(layout, problem), problem.grip_limits_mm.T):
             grip_limits[owner], grip_mask[owner] = limits, 1.0
     has_object = layout.kind != SHAPE_NONE
     poses = np.stack([pose_vector(pl) for pl in problem.object_placements], axis=1) if m else np.zeros((12, 0))
@@ -102,17 +97,19 @@ def clear_cache() -> None:
     _stages.clear()
 
 
-_calls = threading.local()  # per thread: a BufferedCall of each mapped stage
+_calls = ThreadCalls()  # per thread: a BufferedCall of each mapped stage
 
 
-def _thread_call(kinematics: HandKinematics, layout: StageLayout, m: int) -> BufferedCall:
-    calls = _calls.__dict__.setdefault("stages", {})
-    key = (id(kinematics), layout, m)
-    function = mapped_stage(kinematics, layout, m)
-    found = calls.get(key)
-    if found is None or found[0] is not function:  # first use, or its library has loaded since
-        found = calls[key] = (function, BufferedCall(function))
-    return found[1]
+def _grip_owners(layout: StageLayout, problem: PathProblem) -> list[int]:
+    """The fingertip of each of the problem's grip rows (its finger-object pairs are one finger's)."""
+    n_ff = len(layout.finger_pairs)
+    owners = []
+    for row in problem.grip_masks if problem.grip_masks is not None else ():
+        of_row = {layout.object_fingers[p - n_ff] for p in np.flatnonzero(row)}
+        if len(of_row) != 1:
+            raise ValueError("a grip row must name the finger-object pairs of one finger")
+        owners.append(of_row.pop())
+    return owners
 
 
 class _Request:
@@ -125,16 +122,10 @@ class _Request:
         parameters = stage_parameters(self.layout, problem, terms)
         self.inputs = [np.repeat(v[:, None], m, axis=1) if v.ndim == 1 else v for v in (parameters[name] for name in PARAMETERS)]
         blocks = self.layout.blocks()
-        n_ff = len(self.layout.finger_pairs)
-        grip_tips = []
-        if problem.grip_masks is not None:
-            for row in problem.grip_masks:
-                owner = {self.layout.object_fingers[p - n_ff] for p in np.flatnonzero(row) if p >= n_ff}
-                grip_tips.append(owner.pop() if len(owner) == 1 else -1)
         # the Residuals' kinematic rows: the aperture tips, every pair of the query, the grip fingers
         self.aperture_rows = blocks["aperture"][list(problem.aperture_tips)]
         self.collision_rows = blocks["collision"]
-        self.grip_rows = np.array([blocks["grip"][t] if t >= 0 else -1 for t in grip_tips], dtype=np.int64)
+        self.grip_rows = blocks["grip"][np.array(_grip_owners(self.layout, problem), dtype=np.int64)]
         self.n_query_pairs = terms.n_pairs
         self.objects = None
         if self.layout.numeric:
@@ -182,7 +173,7 @@ def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_de
         return np.zeros((0, n_kin)), np.zeros((0, n_kin, n)), np.zeros((0, terms.n_pairs))
     request = _request(problem, terms)
     layout = request.layout
-    call = _thread_call(terms.kinematics, layout, m)
+    call = _calls.get((id(terms.kinematics), layout, m), mapped_stage(terms.kinematics, layout, m))
     for index, value in enumerate(request.inputs, start=1):
         call.set_input(index, value)
     if request.objects is not None:
@@ -207,11 +198,6 @@ def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_de
     pair_rows[:, : layout.n_pairs] = rows[:, request.collision_rows]
     pair_jacobian = np.zeros((m, request.n_query_pairs, n))
     pair_jacobian[:, : layout.n_pairs] = jacobian[:, request.collision_rows]
-    grip = np.zeros((m, request.grip_rows.size))
-    grip_jacobian = np.zeros((m, request.grip_rows.size, n))
-    known = request.grip_rows >= 0
-    grip[:, known] = rows[:, request.grip_rows[known]]
-    grip_jacobian[:, known] = jacobian[:, request.grip_rows[known]]
-    residuals = np.concatenate([rows[:, request.aperture_rows], pair_rows, grip], axis=1)
-    jacobians = np.concatenate([jacobian[:, request.aperture_rows], pair_jacobian, grip_jacobian], axis=1)
+    residuals = np.concatenate([rows[:, request.aperture_rows], pair_rows, rows[:, request.grip_rows]], axis=1)
+    jacobians = np.concatenate([jacobian[:, request.aperture_rows], pair_jacobian, jacobian[:, request.grip_rows]], axis=1)
     return residuals, jacobians, all_distances

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.kinematics import HandKinematics
-from planner.optimise.compiled import BufferedCall, Compiled, compiled_later
+from planner.optimise.compiled import Compiled, ThreadCalls, compiled_later
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,7 +84,7 @@ def _build_kinematics(kinematics: HandKinematics) -> SymbolicKinematics:
 
 
 _TIPS: dict[int, Compiled] = {}
-_TIP_CALLS = threading.local()  # per thread: {(id(kinematics), n): (the function, its BufferedCall)}
+_TIP_CALLS = ThreadCalls()  # per thread: the tips of n postures' BufferedCall
 
 
 def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarray:
@@ -102,12 +102,8 @@ def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarr
         with _KINEMATICS_LOCK:
             handle = _TIPS.setdefault(id(kinematics), built)
             weakref.finalize(kinematics, _TIPS.pop, id(kinematics), None)
-    calls = _TIP_CALLS.__dict__
     single = handle.current
-    found = calls.get((id(kinematics), n))
-    if found is None or found[0] is not single:  # first use, or the library has loaded since
-        found = calls[(id(kinematics), n)] = (single, BufferedCall(single.map(n)))
-    (tips,) = found[1](motors.T)  # (3 n_tips, n): each column a posture's tips, tip-major
+    (tips,) = _TIP_CALLS.get((id(kinematics), n), single, lambda: single.map(n))(motors.T)  # (3 n_tips, n): a posture's tips per column
     return tips.T.reshape(n, -1, 3)
 
 
