@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR
-from planner.optimise.compiled import backend
+from planner.compiled import backend
 from planner.service.logs import configure_logging
 
 

@@ -20,15 +20,16 @@ import numpy as np
 import pytest
 
 from planner.hands import REPO_ROOT
-from planner.kinematics import FINGER_OBJECT
-from planner.optimise import OptimiserWeights, compiled, optimise_path
+from planner.kinematics import FINGER_OBJECT, compiled_placement
+from planner import compiled
+from planner.optimise import OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import build_problem, interior_postures, kinematic_residuals
 from planner.optimise.config import OptimiserSettings
 from planner.optimise.symbolic import evaluation
-from planner.optimise.symbolic.distances import object_kind
-from planner.optimise.symbolic.kinematics import symbolic_kinematics
+from planner.kinematics.distances import object_kind
+from planner.kinematics.symbolic import symbolic_kinematics
 from planner.optimise.symbolic.residuals import stage_evaluation
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
@@ -186,10 +187,12 @@ def empty_cache(monkeypatch, tmp_path):
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     compiled.reset()
     evaluation.clear_cache()
+    compiled_placement.clear_cache()
     yield tmp_path
     monkeypatch.undo()
     compiled.reset()
     evaluation.clear_cache()
+    compiled_placement.clear_cache()
 
 
 @pytest.fixture
@@ -236,7 +239,7 @@ def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, m
     problem, _, terms = _problem(ctx, *SHAPES["ball"])
     layout = evaluation.problem_stage_layout(problem, terms)
     machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
-    with caplog.at_level("WARNING", logger="planner.optimise.compiled"):
+    with caplog.at_level("WARNING", logger="planner.compiled"):
         fallback = compiled.compiled(machine)
     assert not fallback.is_a("External")  # the graph (the problem built above made the same one)
     assert "compiling failed" in caplog.text

@@ -281,14 +281,13 @@ def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training
 
 @pytest.mark.parametrize("configuration_id, grasp_type", [(16, "tripod"), (7, "lateral"), (2, "tripod")])
 def test_the_placement_refinements_pose_gradients_match_central_differences(ctx, configuration_id, grasp_type):
-    """The refinement's analytic d(distance)/d(object twist) (coal's normals and nearest points, in
-    the object's body frame) against central differences of coal's distances, on a box, a side-lying
-    cylinder and a ball, for every pair clear of the object (coal's GJK distances are smooth there)."""
+    """The refinement's analytic d(distance)/d(object twist) against central differences of the
+    same distances, on a box and a ball (the compiled formulas' derivatives) and a side-lying
+    cylinder (coal's normals and nearest points, in the object's body frame), for every pair
+    clear of the object (coal's GJK distances are smooth there)."""
     import pinocchio as pin
 
     from planner.kinematics import grasp_placement
-    from planner.kinematics.placement import object_shape, shape_key
-    from planner.kinematics.query import PALM_PART
 
     hand = ctx.hand
     kinematics, thumb = hand.kinematics, hand.fingers.thumb
@@ -296,17 +295,17 @@ def test_the_placement_refinements_pose_gradients_match_central_differences(ctx,
     held = np.asarray(ctx.library.lookup(configuration_id, grasp_type, "x").positions_deg)
     opened = hand.preshape_deg(held)
     placement = grasp_placement.place_object(kinematics, thumb, obj, held, opened)
-    shape, in_body = object_shape(obj)
-    query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
-    labels = [label[0] for label in query.pair_labels]
-    scratch = query.scratch()
-    for request in scratch[1].distanceRequests:  # run to convergence: at 1e-6 GJK's normals are off by up to 8% (cylinders)
-        request.gjk_tolerance = request.epa_tolerance = 1e-12
-    contact = grasp_placement._ContactResiduals(query, scratch, labels, thumb, placement.opposing, in_body, held, opened)
+    contacts = grasp_placement._contacts(kinematics, obj)
+    assert isinstance(contacts, grasp_placement._CoalContacts) == (obj.shape == "cylinder")
+    if isinstance(contacts, grasp_placement._CoalContacts):
+        for request in contacts._scratch[1].distanceRequests:  # run to convergence: at 1e-6 GJK's normals are off by up to 8% (cylinders)
+            request.gjk_tolerance = request.epa_tolerance = 1e-12
+    labels = [label[0] for label in contacts.pair_labels]
+    contact = grasp_placement._ContactResiduals(contacts, labels, thumb, placement.opposing, held, opened)
     # halfway along the closing path: most pairs clear of the object, some within millimetres of it
     pose, fraction = placement.pose, 0.5 * placement.span_fraction
     distances = contact.distances_mm(pose, fraction)
-    analytic = contact._pose_gradients(pose)  # reads the evaluation just made
+    analytic = contact._pose_gradients(pose, fraction)
     clear = distances > 0.5
     assert clear.sum() >= 10
     h = 1e-5  # 10 um and 1e-5 rad

@@ -34,7 +34,6 @@ import functools
 import itertools
 from dataclasses import dataclass
 
-import coal
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -44,6 +43,8 @@ from planner.cache import LruCache
 from planner.kinematics.model import HandKinematics
 from planner.kinematics.placement import frame_along, object_shape, shape_key
 from planner.kinematics.query import PALM_PART
+from planner.kinematics import compiled_placement
+from planner.kinematics.compiled_placement import PLACED_SHAPES, contact_pose_vector, facing, pad_radius_m, placement_contacts
 from planner.types import ObjectConfig
 
 OPPOSING_TOLERANCE_MM = 10.0
@@ -103,60 +104,17 @@ def symmetric_about_opposition(obj: ObjectConfig) -> bool:
     return obj.shape == "ball" or (obj.shape == "cylinder" and obj.opposition_along_axis)
 
 
-class _Capsules:
-    """The hand's capsules posed at a posture; one pin.Data / GeometryData reused over the many
-    postures of a placement."""
-
-    def __init__(self, kinematics: HandKinematics) -> None:
-        self._kinematics = kinematics
-        self._data = kinematics.model.createData()
-        self._geometry_data = pin.GeometryData(kinematics.collision_model)
-        self._by_part: dict[str, list[tuple[int, coal.Capsule]]] = {}  # base to tip
-        for g, (part, geom) in enumerate(zip(kinematics.geometry_parts, kinematics.collision_model.geometryObjects)):
-            if isinstance(geom.geometry, coal.Capsule):  # not the palm box
-                self._by_part.setdefault(part, []).append((g, geom.geometry))
-
-    def at(self, motors_deg: np.ndarray) -> None:
-        """Pose every capsule at the posture (motors, deg)."""
-        k = self._kinematics
-        pin.forwardKinematics(k.model, self._data, k.configuration(motors_deg))
-        pin.updateGeometryPlacements(k.model, self._data, k.collision_model, self._geometry_data)
-
-    def last_capsules(self, part: str, count: int) -> list[tuple[coal.Capsule, coal.Transform3s]]:
-        """The part's last ``count`` capsules (towards its tip) with their poses at the last ``at``."""
-        posed = []
-        for g, shape in self._by_part[part][-count:]:
-            pose = self._geometry_data.oMg[g]
-            posed.append((shape, coal.Transform3s(pose.rotation, pose.translation)))
-        return posed
-
-    @staticmethod
-    def nearest(a: tuple[coal.Capsule, coal.Transform3s], b: tuple[coal.Capsule, coal.Transform3s]) -> tuple[float, np.ndarray, np.ndarray]:
-        """(signed distance m, the point on a's axis, the point on b's axis) where they come nearest:
-        coal's nearest surface points, p_b - p_a = distance * normal (overlaps included), moved in by
-        the radii along the normal."""
-        result = coal.DistanceResult()
-        distance = coal.distance(a[0], a[1], b[0], b[1], coal.DistanceRequest(), result)
-        normal = np.asarray(result.normal)
-        on_a = np.asarray(result.getNearestPoint1()) - a[0].radius * normal
-        on_b = np.asarray(result.getNearestPoint2()) + b[0].radius * normal
-        return float(distance), on_a, on_b
-
-
-def _thumb_and_facing(capsules: _Capsules, thumb: str, others: tuple[str, ...], motors_deg: np.ndarray):
-    """Per other finger, where the thumb's last capsule and the finger's last two come nearest (the
-    two points on their axes, metres: coal's nearest surface points moved in by the radii), and the
-    thumb's pad radius. The thumb's pad, not its tip: in a lateral grasp the thumb presses the
-    object against the side of the index along its last phalanx, and from its tip the index's
-    nearest point lies past the object (the object was placed where the thumb closes onto the
-    index itself: static hold of lateral grasps 55% by the tip, 65% by the pad, report/measurements.md)."""
-    capsules.at(motors_deg)
-    pad = capsules.last_capsules(thumb, 1)[0]
-    facing = {}
-    for finger in others:
-        nearest = min((capsules.nearest(pad, c) for c in capsules.last_capsules(finger, 2)), key=lambda r: r[0])
-        facing[finger] = nearest[1:]
-    return facing, float(pad[0].radius)
+def _thumb_and_facing(kinematics: HandKinematics, thumb: str, motors_deg: np.ndarray) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """Per posture (N, n_motors) and per other finger (the names first): where the thumb's last
+    capsule and the finger's nearer last two come nearest, the points on their axes, the thumb's
+    and the finger's (N, F, 3) metres. The thumb's pad, not its tip: in a lateral grasp the thumb
+    presses the object against the side of the index along its last phalanx, and from its tip the
+    index's nearest point lies past the object (the object was placed where the thumb closes onto
+    the index itself: static hold of lateral grasps 55% by the tip, 65% by the pad,
+    report/measurements.md). Compiled (planner/kinematics/compiled_placement.py): the capsules'
+    formula, coal's to 1e-15 m, all postures in one call."""
+    names, _, on_thumb, on_finger = facing(kinematics, thumb, motors_deg)
+    return names, on_thumb, on_finger
 
 
 # Placements kept, least recently used dropped first. A placement costs 3-7 ms (a bisection along
@@ -184,23 +142,19 @@ def place_object(
     return _placements.get_or_build(key, lambda: _place_object(kinematics, thumb, obj, held, opened))
 
 
-def _opposing_of(facing: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[str, ...]:
-    """Step 1: the fingers whose last two capsules come nearest the thumb's last at the held posture."""
-    distance_mm = {f: float(np.linalg.norm(on_finger - on_thumb)) * 1e3 for f, (on_thumb, on_finger) in facing.items()}
-    nearest = min(distance_mm.values())
-    return tuple(f for f in facing if distance_mm[f] <= nearest + OPPOSING_TOLERANCE_MM)
+def _opposing_of(names: tuple[str, ...], on_thumb: np.ndarray, on_finger: np.ndarray) -> tuple[str, ...]:
+    """Step 1: the fingers whose last two capsules come nearest the thumb's last at the held
+    posture (the points of one posture, (F, 3))."""
+    distance_mm = np.linalg.norm(on_finger - on_thumb, axis=1) * 1e3
+    return tuple(f for f, d in zip(names, distance_mm) if d <= distance_mm.min() + OPPOSING_TOLERANCE_MM)
 
 
-def _between(facing: dict[str, tuple[np.ndarray, np.ndarray]], opposing: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The thumb's point and the opposing fingers' point (the means over the opposing fingers)."""
-    return np.mean([facing[f][0] for f in opposing], axis=0), np.mean([facing[f][1] for f in opposing], axis=0)
-
-
-def _pad_gap_m(facing: dict[str, tuple[np.ndarray, np.ndarray]], pad_m: float, opposing: tuple[str, ...]) -> tuple[float, np.ndarray, np.ndarray]:
-    """The gap between the thumb's pad and the opposing fingers (m: their axis points' distance
-    minus two capsule radii; negative where they overlap), and those two points."""
-    on_thumb, other = _between(facing, opposing)
-    return float(np.linalg.norm(other - on_thumb)) - 2.0 * pad_m, on_thumb, other
+def _pad_gaps_m(on_thumb: np.ndarray, on_finger: np.ndarray, columns: list[int], pad_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per posture: the gap between the thumb's pad and the opposing fingers (the fingers'
+    ``columns``; m: the distance between the thumb's point and the mean of the fingers' points,
+    minus two capsule radii; negative where they overlap), and those two points (N, 3)."""
+    thumb_point, other = on_thumb[:, columns].mean(axis=1), on_finger[:, columns].mean(axis=1)
+    return np.linalg.norm(other - thumb_point, axis=1) - 2.0 * pad_m, thumb_point, other
 
 
 def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike) -> float:
@@ -215,87 +169,181 @@ def held_gap_mm(kinematics: HandKinematics, thumb: str, held_deg: npt.ArrayLike)
 @functools.lru_cache(maxsize=MAX_PLACEMENTS)
 def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> float:
     held = np.frombuffer(held_bytes, dtype=np.float64)
-    others = tuple(f for f in kinematics.fingertip_names if f != thumb)
-    facing, pad_m = _thumb_and_facing(_Capsules(kinematics), thumb, others, held)
-    return _pad_gap_m(facing, pad_m, _opposing_of(facing))[0] * 1e3
+    names, on_thumb, on_finger = _thumb_and_facing(kinematics, thumb, held)
+    columns = [names.index(f) for f in _opposing_of(names, on_thumb[0], on_finger[0])]
+    return float(_pad_gaps_m(on_thumb, on_finger, columns, pad_radius_m(kinematics, thumb))[0][0]) * 1e3
 
 
-def _place_object(kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray) -> GraspPlacement:
-    others = tuple(f for f in kinematics.fingertip_names if f != thumb)
-    capsules = _Capsules(kinematics)
-    opposing = _opposing_of(_thumb_and_facing(capsules, thumb, others, held)[0])
+def _place_object(
+    kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray, contacts=None
+) -> GraspPlacement:
+    """``contacts``: the distances to use (default: compiled for a ball or a box, coal's otherwise)."""
+    names, on_thumb, on_finger = _thumb_and_facing(kinematics, thumb, held)
+    opposing = _opposing_of(names, on_thumb[0], on_finger[0])
+    columns = [names.index(f) for f in opposing]
+    pad_m = pad_radius_m(kinematics, thumb)
     width_m = opposition_width_mm(obj) * 1e-3
 
-    def gap(fraction: float):
-        posture = opened + fraction * (held - opened)
-        pad_gap_m, on_thumb, other = _pad_gap_m(*_thumb_and_facing(capsules, thumb, opposing, posture), opposing)
-        return pad_gap_m - width_m, on_thumb, other
+    def gaps(fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Step 2: the pad gap less the object's width at these places on the closing path."""
+        _, on_thumb, on_finger = _thumb_and_facing(kinematics, thumb, opened + fractions[:, None] * (held - opened))
+        pad_gaps_m, thumb_points, others = _pad_gaps_m(on_thumb, on_finger, columns, pad_m)
+        return pad_gaps_m - width_m, thumb_points, others
 
+    # the coarse scan in one call, then the bisection
+    fractions = np.linspace(0.0, 1.0, CLOSING_SAMPLES)
+    scanned = gaps(fractions)[0]
     spanning = 0.0
-    if gap(0.0)[0] >= 0.0:
-        for fraction in np.linspace(0.0, 1.0, CLOSING_SAMPLES)[1:]:
-            if gap(float(fraction))[0] < 0.0:
-                low, high = spanning, float(fraction)
-                while high - low > SPAN_TOLERANCE:
-                    middle = 0.5 * (low + high)
-                    low, high = (middle, high) if gap(middle)[0] >= 0.0 else (low, middle)
-                spanning = low
-                break
-            spanning = float(fraction)
-    _, on_thumb, other = gap(spanning)
+    if scanned[0] >= 0.0:
+        closed = np.flatnonzero(scanned[1:] < 0.0)
+        if closed.size:
+            low, high = float(fractions[closed[0]]), float(fractions[closed[0] + 1])
+            while high - low > SPAN_TOLERANCE:
+                middle = 0.5 * (low + high)
+                low, high = (middle, high) if gaps(np.array([middle]))[0][0] >= 0.0 else (low, middle)
+            spanning = low
+        else:
+            spanning = 1.0
+    _, thumb_points, others = gaps(np.array([spanning]))
+    on_thumb, other = thumb_points[0], others[0]
     span_posture = opened + spanning * (held - opened)
     x = (other - on_thumb) / max(float(np.linalg.norm(other - on_thumb)), 1e-9)
     frame = frame_along(x)
     centre = 0.5 * (on_thumb + other)
 
-    shape, in_body = object_shape(obj)
-    # cached per shape: building a query copies the collision model (about a millisecond)
-    query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
-    labels = [label[0] for label in query.pair_labels]
+    contacts = _contacts(kinematics, obj) if contacts is None else contacts
+    labels = [label[0] for label in contacts.pair_labels]
     bystander = np.array([part == PALM_PART or (part != thumb and part not in opposing) for part in labels])
     thumb_pairs = np.array([part == thumb for part in labels])
     opposer_pairs = [np.array([part == f for part in labels]) for f in opposing]
     postures = np.vstack([span_posture, held])
-    scratch = query.scratch()
 
-    def cost(rotation: np.ndarray, position: np.ndarray) -> float:
-        pose = pin.SE3(rotation, position) * in_body
-        d = query.evaluate(postures, [pose, pose], scratch=scratch, tips=(), tip_jacobians=False).distances_mm
+    def costs(poses: list[pin.SE3]) -> np.ndarray:
+        d = contacts.candidates_mm(postures, poses)  # (K, 2, P)
         # At the span posture the thumb and the opposers are meant to squeeze the object (the
         # held posture closes tighter than it), so only the bystanders' overlap counts there.
-        overlap = float(np.sum(np.maximum(0.0, -d[0, bystander])))
-        reach = max(0.0, float(d[1, thumb_pairs].min())) + max(0.0, min(float(d[1, m].min()) for m in opposer_pairs))
+        overlap = np.sum(np.maximum(0.0, -d[:, 0, bystander]), axis=1)
+        reach = np.maximum(0.0, d[:, 1, thumb_pairs].min(axis=1))
+        reach = reach + np.maximum(0.0, np.min([d[:, 1, m].min(axis=1) for m in opposer_pairs], axis=0))
         return overlap + REACH_PENALTY * reach
 
     turns = (0.0,) if symmetric_about_opposition(obj) else tuple(np.arange(N_TURNS) * np.pi / N_TURNS)
     rotations = [frame @ pin.utils.rotate("x", a) for a in turns]
-    scored = [(cost(r, centre), k) for k, r in enumerate(rotations)]
-    centre_cost, k = min(scored)
-    rotation = rotations[k]
+    scored = costs([pin.SE3(r, centre) for r in rotations])
+    k = int(np.argmin(scored))  # the first of the least
+    centre_cost, rotation = float(scored[k]), rotations[k]
     best = centre
     if centre_cost > 0.0:  # something in the way or out of reach: try shifts off the axis
-        best_cost = np.inf
         angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
-        for shift_mm in SHIFTS_MM:
-            for angle in angles if shift_mm else angles[:1]:
-                direction = rotation[:, 1] * np.cos(angle) + rotation[:, 2] * np.sin(angle)
-                candidate = centre + direction * shift_mm * 1e-3
-                candidate_cost = cost(rotation, candidate) + SHIFT_PENALTY_PER_MM * shift_mm
-                if candidate_cost < best_cost - 1e-9:
-                    best, best_cost = candidate, candidate_cost
+        shifts = [(shift_mm, angle) for shift_mm in SHIFTS_MM for angle in (angles if shift_mm else angles[:1])]
+        candidates = [centre + (rotation[:, 1] * np.cos(a) + rotation[:, 2] * np.sin(a)) * s * 1e-3 for s, a in shifts]
+        shifted = costs([pin.SE3(rotation, c) for c in candidates]) + SHIFT_PENALTY_PER_MM * np.array([s for s, _ in shifts])
+        best_cost = np.inf
+        for candidate, candidate_cost in zip(candidates, shifted):
+            if candidate_cost < best_cost - 1e-9:
+                best, best_cost = candidate, float(candidate_cost)
     guess = GraspPlacement(pin.SE3(rotation, best), opposing, spanning)
-    contact = _ContactResiduals(query, scratch, labels, thumb, opposing, in_body, held, opened)
+    contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     if contact.found(guess):
         return guess
     return contact.refine(guess)
 
 
-class _ContactResiduals:
-    """Signed distances (coal, mm) of the thumb, the nearest opposing finger and every part to
-    the object, for a placement and a place on the closing path."""
+def start_compiling(kinematics: HandKinematics, thumb: str, objects) -> None:
+    """Start building the placement's compiled functions for the hand and these objects' shapes
+    in the background (a server's workers at start-up; CasADi's virtual machine meanwhile)."""
+    compiled_placement.start_compiling(kinematics, thumb, CLOSING_SAMPLES)
+    shift_candidates = 1 + (len(SHIFTS_MM) - 1) * N_SHIFT_DIRECTIONS
+    for obj in objects:
+        if obj.shape in PLACED_SHAPES and obj.geometry_mm:
+            _CompiledContacts(kinematics, obj).start_compiling((N_TURNS, shift_candidates))
 
-    def __init__(self, query, scratch, labels, thumb: str, opposing: tuple[str, ...], in_body, held, opened) -> None:
-        self._query, self._scratch, self._in_body = query, scratch, in_body
+
+class _CoalContacts:
+    """The placement query's signed distances by coal (through Pinocchio): shapes without a
+    formula (cylinders). Evaluated in the order the search asks, one candidate at a time: coal's
+    GJK starts from each pair's previous result, so the order is part of the result."""
+
+    def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
+        shape, self._in_body = object_shape(obj)
+        # cached per shape: building a query copies the collision model (about a millisecond)
+        self._query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+        self._scratch = self._query.scratch()
+        self.pair_labels = self._query.pair_labels
+        self._last: tuple[bytes, bytes] | None = None
+
+    def candidates_mm(self, postures: np.ndarray, poses: list[pin.SE3]) -> np.ndarray:
+        """(K, n_postures, P): each pose at every posture."""
+        out = []
+        for pose in poses:
+            shape_pose = pose * self._in_body
+            out.append(self._query.evaluate(postures, [shape_pose] * len(postures), scratch=self._scratch, tips=(), tip_jacobians=False).distances_mm)
+        self._last = None
+        return np.array(out)
+
+    def distances_mm(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+        d = self._query.evaluate(motors_deg[None], [pose * self._in_body], scratch=self._scratch, tips=(), tip_jacobians=False).distances_mm[0]
+        self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes())
+        return d
+
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+        """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
+        from coal's results (normal from the hand's geometry to the object, the object's nearest
+        point): moving the object along the normal separates the pair."""
+        if self._last != (motors_deg.tobytes(), pose.homogeneous.tobytes()):
+            self.distances_mm(motors_deg, pose)
+        results = itertools.islice(self._scratch[1].distanceResults, self._query.n_pairs)
+        # read first, then one batched product: numpy per pair (np.cross above all) was most of a
+        # refinement's time
+        read = np.array([(r.normal, r.getNearestPoint2()) for r in results])  # (n_pairs, 2, 3)
+        rotation, translation = pose.rotation, pose.translation
+        normal_body = read[:, 0] @ rotation  # R^T n, row by row
+        point_body = (read[:, 1] - translation) @ rotation  # pose.actInv(p)
+        return 1000.0 * np.hstack([normal_body, np.cross(point_body, normal_body)])
+
+
+class _CompiledContacts:
+    """The same distances from their formulas (balls and boxes), compiled: a batch of candidate
+    poses in one call per posture, a pose's gradient with its distances."""
+
+    def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
+        shape, in_body = object_shape(obj)
+        query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+        self.pair_labels = query.pair_labels
+        self._contacts = placement_contacts(kinematics, obj.shape, query.pairs, in_body, shape)
+        self._last: tuple[bytes, bytes, np.ndarray] | None = None
+
+    def start_compiling(self, batch_sizes: tuple[int, ...]) -> None:
+        self._contacts.start_compiling(batch_sizes)
+
+    def candidates_mm(self, postures: np.ndarray, poses: list[pin.SE3]) -> np.ndarray:
+        vectors = np.array([contact_pose_vector(p) for p in poses])
+        if len(poses) == 1:
+            return np.stack([[self._contacts.with_gradient(m, vectors[0])[0] for m in postures]])
+        return np.stack([self._contacts.at(m, vectors) for m in postures], axis=1)
+
+    def distances_mm(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+        d, gradient = self._contacts.with_gradient(motors_deg, contact_pose_vector(pose))
+        self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes(), gradient)
+        return d
+
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+        last = self._last
+        if last is not None and last[:2] == (motors_deg.tobytes(), pose.homogeneous.tobytes()):
+            return last[2]
+        return self._contacts.with_gradient(motors_deg, contact_pose_vector(pose))[1]
+
+
+def _contacts(kinematics: HandKinematics, obj: ObjectConfig) -> _CoalContacts | _CompiledContacts:
+    return _CompiledContacts(kinematics, obj) if obj.shape in PLACED_SHAPES else _CoalContacts(kinematics, obj)
+
+
+class _ContactResiduals:
+    """Signed distances (mm) of the thumb, the nearest opposing finger and every part to the
+    object, for a placement and a place on the closing path."""
+
+    def __init__(self, contacts, labels, thumb: str, opposing: tuple[str, ...], held, opened) -> None:
+        self._contacts = contacts
         self._held, self._opened = held, opened
         labels = np.asarray(labels)
         self._thumb = labels == thumb
@@ -303,12 +351,11 @@ class _ContactResiduals:
         self._thumb_pairs = np.flatnonzero(self._thumb)
         self._opposer_pairs = np.flatnonzero(np.any(self._opposing, axis=0))
 
+    def _posture(self, fraction: float) -> np.ndarray:
+        return self._opened + fraction * (self._held - self._opened)
+
     def distances_mm(self, pose: pin.SE3, fraction: float) -> np.ndarray:
-        posture = self._opened + fraction * (self._held - self._opened)
-        shape_pose = pose * self._in_body
-        return self._query.evaluate(
-            posture[None], [shape_pose], scratch=self._scratch, tips=(), tip_jacobians=False
-        ).distances_mm[0]
+        return self._contacts.distances_mm(self._posture(fraction), pose)
 
     def _contact_mm(self, d: np.ndarray) -> tuple[float, float]:
         return float(d[self._thumb].min()), min(float(d[m].min()) for m in self._opposing)
@@ -318,18 +365,8 @@ class _ContactResiduals:
         thumb_mm, opposer_mm = self._contact_mm(d)
         return max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and float(d.min()) >= -CONTACT_TOLERANCE_MM
 
-    def _pose_gradients(self, pose: pin.SE3) -> np.ndarray:
-        """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
-        from the last evaluation's coal results (normal from the hand's geometry to the object,
-        the object's nearest point): moving the object along the normal separates the pair."""
-        results = itertools.islice(self._scratch[1].distanceResults, self._query.n_pairs)
-        # read first, then one batched product: numpy per pair (np.cross above all) was most of a
-        # refinement's time
-        read = np.array([(r.normal, r.getNearestPoint2()) for r in results])  # (n_pairs, 2, 3)
-        rotation, translation = pose.rotation, pose.translation
-        normal_body = read[:, 0] @ rotation  # R^T n, row by row
-        point_body = (read[:, 1] - translation) @ rotation  # pose.actInv(p)
-        return 1000.0 * np.hstack([normal_body, np.cross(point_body, normal_body)])
+    def _pose_gradients(self, pose: pin.SE3, fraction: float) -> np.ndarray:
+        return self._contacts.pose_gradients(self._posture(fraction), pose)
 
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
@@ -367,7 +404,7 @@ class _ContactResiduals:
             # coal results the scratch still holds: a third of the evaluations were that repeat
             d = last["d"] if last.get("x") == x.tobytes() else evaluated(x)
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
-            by_pose = self._pose_gradients(pose) @ pin.Jexp6(twist) @ np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
+            by_pose = self._pose_gradients(pose, fraction) @ pin.Jexp6(twist) @ np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
             by_fraction = (self.distances_mm(pose, fraction + step) - d) / step
             grads = np.column_stack([by_fraction, by_pose])  # (n_pairs, 7)
@@ -379,11 +416,9 @@ class _ContactResiduals:
 
         x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
-        solution = least_squares(
-            residuals, x0, jac=jacobian,
-            bounds=([0.0, -shift, -shift, -shift, -turn, -turn, -turn], [1.0, shift, shift, shift, turn, turn, turn]),
-            max_nfev=REFINE_MAX_EVALUATIONS,
-        )
+        lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])
+        upper = np.array([1.0, shift, shift, shift, turn, turn, turn])
+        solution = least_squares(residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS)
         if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
             return guess
         return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))

@@ -5,10 +5,10 @@ reference (solver "ipopt").
 
 Layout: config (settings; the weights and the report are in planner/types.py), decoder (cached
 CasADi Functions), path_problem (the problem and its iterates as data), problem (build, evaluate,
-linearise into QP matrices: no solver), sqp (the OSQP loop), compiled (CasADi's generated C built
-and cached, or its virtual machine), symbolic (the NLP as a CasADi graph: kinematics from the
-Pinocchio tree, analytic distances, the kinematic rows both solvers use, IPOPT / sqpmethod),
-path (optimise_path).
+linearise into QP matrices: no solver), sqp (the OSQP loop), symbolic (the NLP as a CasADi
+graph: the kinematic rows both solvers use, IPOPT / sqpmethod), path (optimise_path). The
+kinematics and distances as CasADi graphs are the hand's (planner/kinematics/symbolic.py,
+distances.py), their compiled C planner/compiled.py's.
 """
 
 from planner.optimise.config import OptimisedPath, OptimiserSettings

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.anchor import faded
-from planner.optimise.compiled import ThreadCalls
+from planner.compiled import ThreadCalls
 from planner.synergy.exported import Synergy as ExportedCVAE
 
 

@@ -14,12 +14,12 @@ from planner.hands import Hand
 from planner.kinematics import DistanceQuery
 from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import object_shape, shape_key
-from planner.optimise.compiled import Compiled
+from planner.compiled import Compiled
 from planner.optimise.config import OptimisedPath, OptimiserSettings
 from planner.optimise.decoder import DecoderFunctions, decoder_functions
 from planner.optimise.problem import Iterate, PathProblem, build_problem, min_distances_mm
 from planner.optimise.symbolic import SolverChoice, solve_symbolic
-from planner.optimise.symbolic.distances import object_kind
+from planner.kinematics.distances import object_kind
 from planner.optimise.symbolic.evaluation import stage_handle
 from planner.optimise.symbolic.residuals import stage_layout
 from planner.optimise.sqp import solve_sqp

@@ -8,7 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.hands import Hand
-from planner.optimise.symbolic.kinematics import fingertips_m
+from planner.kinematics.symbolic import fingertips_m
 from planner.anchor import interpolation_times
 from planner.types import PlanMetrics
 

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from planner.kinematics.grasp_placement import start_compiling as start_placement_builds
 from planner.optimise import OptimisedPath, OptimiserSettings, optimise_path
 from planner.optimise.path import start_compiling as start_optimiser_builds
 from planner.planning.context import HandContext
@@ -23,8 +24,11 @@ from planner.validate.gripped import object_as_gripped
 
 def start_compiling(ctx: HandContext) -> None:
     """Start building, in the background, the optimiser's compiled evaluations for every object
-    kind of the hand (planner/optimise/compiled.py): a server's workers call this at start-up."""
+    kind of the hand (planner/compiled.py), and the object placement's
+    (planner/kinematics/grasp_placement.py): a server's workers call this at start-up."""
     start_optimiser_builds(ctx.hand)
+    hand = ctx.hand
+    start_placement_builds(hand.kinematics, hand.fingers.thumb, hand.configurations.values())
 
 
 def plan_regrasp(

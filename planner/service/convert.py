@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from planner.optimise.compiled import backend
+from planner.compiled import backend
 from planner.planning.context import HandContext
 from planner.planning.spec import MAX_IPOPT_STEPS, MAX_STEPS
 from planner.search import config as search_config

@@ -64,7 +64,7 @@ distances and the object's parameters), callbacks (coal for cylinders), nlp (str
 costs, Hessian, the NLP cache), solve (the nlpsol choice and the solve).
 """
 
-from planner.optimise.symbolic.distances import (
+from planner.kinematics.distances import (
     ANALYTIC_SHAPES,
     NUMERICAL_SHAPES,
     SHAPE_BALL,
@@ -76,7 +76,7 @@ from planner.optimise.symbolic.distances import (
     object_kind,
     pose_vector,
 )
-from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+from planner.kinematics.symbolic import SymbolicKinematics, symbolic_kinematics
 from planner.optimise.symbolic.nlp import (
     SymbolicNlp,
     clear_cache,

@@ -11,7 +11,7 @@ import pinocchio as pin
 from planner.cache import LruCache
 from planner.kinematics import DistanceQuery, HandKinematics
 from planner.kinematics.query import forget_guesses
-from planner.optimise.symbolic.distances import N_DIMENSIONS, SHAPE_CYLINDER
+from planner.kinematics.distances import N_DIMENSIONS, SHAPE_CYLINDER
 
 MAX_CACHED_POSTURES = 256  # coal results kept by the fallback callback (a few iterates' waypoints)
 

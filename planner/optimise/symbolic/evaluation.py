@@ -1,6 +1,6 @@
 """The SQP's kinematic residuals at the interior postures, from residuals.py's graph: every
 waypoint's rows and their Jacobian in one call of compiled C (CasADi's virtual machine without
-a compiler, planner/optimise/compiled.py). coal computes only what has no formula here: the
+a compiler, planner/compiled.py). coal computes only what has no formula here: the
 finger-object distances of a cylinder (NUMERICAL_SHAPES) and their gradients, through a query of
 those pairs alone and a DistanceScreen that leaves unread the pairs it proves inactive (a
 cylinder's rows 2.4 -> 1.4-1.9 ms for 9 waypoints; a ball's or a box's, all compiled, 0.26-0.3 ms)."""
@@ -15,12 +15,12 @@ import numpy as np
 
 from planner.cache import LruCache
 from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
-from planner.optimise.compiled import Compiled, ThreadCalls, compiled_later
+from planner.compiled import Compiled, ThreadCalls, compiled_later
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
 from planner.optimise.symbolic.callbacks import object_query
-from planner.optimise.symbolic.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
-from planner.optimise.symbolic.kinematics import symbolic_kinematics
+from planner.kinematics.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
+from planner.kinematics.symbolic import symbolic_kinematics
 from planner.optimise.symbolic.residuals import PARAMETERS, StageLayout, stage_evaluation, stage_layout
 
 

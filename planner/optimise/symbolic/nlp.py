@@ -15,9 +15,9 @@ from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
 from planner.optimise.decoder import DecoderFunctions
 from planner.optimise.problem import TERMS, PathProblem
 from planner.optimise.symbolic.callbacks import _CoalDistances
-from planner.optimise.symbolic.distances import N_DIMENSIONS, SHAPE_NONE, object_kind
+from planner.kinematics.distances import N_DIMENSIONS, SHAPE_NONE, object_kind
 from planner.optimise.symbolic.evaluation import problem_stage_layout, stage_parameters, term_weights
-from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+from planner.kinematics.symbolic import SymbolicKinematics, symbolic_kinematics
 from planner.optimise.symbolic.residuals import (
     PARAMETERS,
     StageLayout,

@@ -23,7 +23,7 @@ import numpy as np
 
 from planner.kinematics import FINGER_FINGER, DistanceQuery
 from planner.optimise.config import TERMS
-from planner.optimise.symbolic.distances import (
+from planner.kinematics.distances import (
     N_DIMENSIONS,
     NUMERICAL_SHAPES,
     SHAPE_NONE,
@@ -32,7 +32,7 @@ from planner.optimise.symbolic.distances import (
     capsule_object_distance_m,
     segment_segment_distance_m,
 )
-from planner.optimise.symbolic.kinematics import SymbolicKinematics, symbolic_kinematics
+from planner.kinematics.symbolic import SymbolicKinematics, symbolic_kinematics
 
 
 @dataclass(frozen=True)

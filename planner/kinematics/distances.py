@@ -41,6 +41,13 @@ def point_segment_distance_m(c, p0, p1):
 
 def segment_segment_distance_m(p0, p1, q0, q1):
     """The distance between segments p0-p1 and q0-q1 (Ericson, Real-Time Collision Detection 5.1.9)."""
+    s, t = segment_segment_closest(p0, p1, q0, q1)
+    return _norm(p0 + s * (p1 - p0) - q0 - t * (q1 - q0))
+
+
+def segment_segment_closest(p0, p1, q0, q1):
+    """(s, t) in [0, 1]: the points p0 + s (p1 - p0) and q0 + t (q1 - q0) where the segments come
+    nearest (Ericson 5.1.9)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, f = casadi.dot(d1, d1), casadi.dot(d2, d2), casadi.dot(d2, r)
     c, b = casadi.dot(d1, r), casadi.dot(d1, d2)
@@ -49,8 +56,7 @@ def segment_segment_distance_m(p0, p1, q0, q1):
     s = casadi.if_else(denominator > 1e-12 * a * e, _clamp((b * f - c * e) / _safe(denominator), 0.0, 1.0), 0.0)
     t = (b * s + f) / _safe(e)
     s = casadi.if_else(t < 0, _clamp(-c / _safe(a), 0.0, 1.0), casadi.if_else(t > 1, _clamp((b - c) / _safe(a), 0.0, 1.0), s))
-    t = _clamp(t, 0.0, 1.0)
-    return _norm(p0 + s * d1 - q0 - t * d2)
+    return s, _clamp(t, 0.0, 1.0)
 
 
 def _sorted(values: list) -> list:
@@ -118,6 +124,31 @@ def segment_box_signed_distance_m(p0, p1, rotation, translation, half):
         separations.append(gap)
     separation = casadi.mmax(casadi.vertcat(*separations))
     return casadi.if_else(separation > 0, outside, separation)
+
+
+def box_box_separation_m(rotation_a, translation_a, half_a, rotation_b, translation_b, half_b):
+    """The largest gap between two boxes over the separating axes (the 3 face normals of each and
+    the 9 edge x edge axes: every facet normal of their Minkowski difference). Overlapping, it
+    is minus the penetration depth, exactly (what EPA converges to); apart, a lower bound of the
+    distance, positive exactly when they are apart."""
+    axes_a = [rotation_a[:, i] for i in range(3)]
+    axes_b = [rotation_b[:, i] for i in range(3)]
+    between = translation_b - translation_a
+    candidates = [(n, None) for n in axes_a + axes_b]
+    for u in axes_a:
+        for v in axes_b:
+            cross = casadi.cross(u, v)
+            length = casadi.norm_2(cross)
+            candidates.append((cross / _safe(length, 1e-12), length))
+    gaps = []
+    for n, length in candidates:
+        reach = sum(half_a[i] * casadi.fabs(casadi.dot(n, axes_a[i])) for i in range(3))
+        reach = reach + sum(half_b[i] * casadi.fabs(casadi.dot(n, axes_b[i])) for i in range(3))
+        gap = casadi.fabs(casadi.dot(n, between)) - reach
+        if length is not None:  # parallel edges give no axis
+            gap = casadi.if_else(length > 1e-9, gap, _NO_AXIS)
+        gaps.append(gap)
+    return casadi.mmax(casadi.vertcat(*gaps))
 
 
 # --- the object -------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Forward kinematics as a CasADi graph, generated from the hand's Pinocchio model tree (see the package's docstring)."""
+"""Forward kinematics as a CasADi graph, generated from the hand's Pinocchio model tree (see planner/optimise/symbolic/__init__.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.compiled import Compiled, ThreadCalls, compiled_later
 from planner.kinematics import HandKinematics
-from planner.optimise.compiled import Compiled, ThreadCalls, compiled_later
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +89,7 @@ _TIP_CALLS = ThreadCalls()  # per thread: the tips of n postures' BufferedCall
 
 def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarray:
     """The fingertips (n, n_tips, 3) at postures (n, n_motors), metres: the symbolic forward
-    kinematics as compiled C (planner/optimise/compiled.py), equal to Pinocchio's to 1e-16 m and
+    kinematics as compiled C (planner/compiled.py), equal to Pinocchio's to 1e-16 m and
     a tenth of its time for a plan's 11 postures (one Python call, not one per posture)."""
     motors = np.atleast_2d(np.asarray(motors_deg, dtype=np.float64))
     n = motors.shape[0]
