@@ -13,7 +13,7 @@ import numpy as np
 
 from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
 from planner.data import load_grasp_data, resolve_data_dir
-from planner.planning import load_context, plan_regrasp
+from planner.planning import load_context, plan_regrasp, start_compiling
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
 
 WARM_UP = 10  # requests of each kind before timing (the models' first calls, the decoder's graphs)
@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planners", nargs="+", default=["linear", "joint_linear", "optimised"], choices=[p.value for p in PlannerKind])
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
+    start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
     fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)), args.perturb_deg)
     library = [(c, a, b) for c in hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
