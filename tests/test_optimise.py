@@ -477,14 +477,19 @@ def test_finger_ball_distances_equal_the_capsule_sphere_formula(ctx, requests):
 def test_osqp_and_ipopt_reach_comparable_costs(requests):
     """The problem is not convex: either solver may stop in another local minimum (the SQP above
     IPOPT by more than 1% on about one pair in seven, python -m planner.bench.symbolic). On these
-    six pairs the SQP ends 0.78-1.08x IPOPT's cost; it must stay within 15% above it, and both
-    must improve on the straight line."""
+    six pairs the SQP ends 0.78-1.08x IPOPT's cost; it must stay within 15% above it, the SQP
+    must improve on the straight line, and IPOPT too or return it."""
     ratios = []
     for request in requests:
         sqp = optimise_path(**request)
         ipopt = optimise_path(**request, settings=OptimiserSettings(solver="ipopt"))
-        assert ipopt.report.converged and not ipopt.report.fell_back_to_linear, ipopt.report.message
-        assert ipopt.report.cost_after["total"] < ipopt.report.cost_before["total"]
+        assert ipopt.report.converged, ipopt.report.message
+        # IPOPT may converge to a point no better than the line (box 12's pair since the compiled
+        # placement moved its object by a refinement's other stop): the line is returned then
+        if ipopt.report.fell_back_to_linear:
+            assert ipopt.report.cost_after["total"] == ipopt.report.cost_before["total"]
+        else:
+            assert ipopt.report.cost_after["total"] < ipopt.report.cost_before["total"]
         assert sqp.report.cost_after["total"] < sqp.report.cost_before["total"]
         ratios.append(sqp.report.cost_after["total"] / ipopt.report.cost_after["total"])
     assert max(ratios) <= 1.15, ratios
