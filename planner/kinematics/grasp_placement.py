@@ -418,7 +418,21 @@ class _ContactResiduals:
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
         lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])
         upper = np.array([1.0, shift, shift, shift, turn, turn, turn])
-        solution = least_squares(residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS)
-        if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
+
+        def bounded_residuals(x: np.ndarray) -> np.ndarray:
+            return residuals(np.clip(x, lower, upper))
+
+        def bounded_jacobian(x: np.ndarray) -> np.ndarray:
+            j = jacobian(np.clip(x, lower, upper))
+            j[:, (x < lower) | (x > upper)] = 0.0  # flat past a bound, as the clipped residuals are
+            return j
+
+        # MINPACK's Levenberg-Marquardt, the bounds by clipping: SciPy's bounded trust-region
+        # method (trf) stalled far from any contact on 1 in 10 fresh postures (cost p90 787
+        # against 0.73) and spent 0.47 ms of its own Python per iteration; where both converge
+        # they agree (p50 0 mm apart)
+        solution = least_squares(bounded_residuals, x0, jac=bounded_jacobian, method="lm", max_nfev=REFINE_MAX_EVALUATIONS)
+        x = np.clip(solution.x, lower, upper)
+        if float(residuals(x) @ residuals(x)) >= float(residuals(x0) @ residuals(x0)):
             return guess
-        return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
+        return GraspPlacement(pose_of(x), guess.opposing, float(x[0]))
