@@ -235,10 +235,19 @@ class BufferedCall:
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self._outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
         self._shapes = [function.size_out(i) for i in range(function.n_out())]
+        self._owner: object = None  # who bound the constant inputs last (bind)
         for i, array in enumerate(self._inputs):
             self._buffer.set_arg(i, memoryview(array))
         for i, array in enumerate(self._outputs):
             self._buffer.set_res(i, memoryview(array))
+
+    def bind(self, owner: object, values: dict[int, np.ndarray]) -> None:
+        """Set these inputs for ``owner``'s calls, unless the last to bind them was ``owner``
+        (callers that share a buffer and keep their own constant inputs)."""
+        if self._owner is not owner:
+            for index, value in values.items():
+                self.set_input(index, value)
+            self._owner = owner
 
     def set_input(self, index: int, value) -> None:
         """Input ``index`` (its matrix, column-major as CasADi stores it) for the calls to come."""
@@ -247,7 +256,7 @@ class BufferedCall:
     def __call__(self, *leading) -> list[np.ndarray]:
         """Set the first len(leading) inputs, evaluate, and return copies of the outputs as matrices."""
         for index, value in enumerate(leading):
-            self.set_input(index, value)
+            self._inputs[index][:] = np.ravel(value, order="F")
         self._run()
         if self._buffer.ret() != 0:
             raise RuntimeError(f"{self._function.name()}: evaluation failed (return code {self._buffer.ret()})")

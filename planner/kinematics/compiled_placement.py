@@ -271,18 +271,24 @@ class PlacementContacts:
         self._key = (kind, tuple(map(tuple, pairs)))
         self._in_body = contact_pose_vector(in_body)
         self._dimensions = _shape_dimensions_m(shape)
+        self._handles: dict[tuple[int, bool], object] = {}
 
     def _handle(self, n_poses: int, gradient: bool):
-        layout, kinematics = self._layout, self._kinematics
-        name = f"placement_{layout.kind}_{n_poses}{'g' if gradient else ''}"
-        return _cached(kinematics, ("contacts", *self._key, n_poses, gradient),
-                       lambda: compiled_later(_contacts_graph(layout, kinematics, n_poses, gradient, name)))
+        found = self._handles.get((n_poses, gradient))
+        if found is None:
+            layout, kinematics = self._layout, self._kinematics
+            name = f"placement_{layout.kind}_{n_poses}{'g' if gradient else ''}"
+            found = self._handles[n_poses, gradient] = _cached(
+                kinematics, ("contacts", *self._key, n_poses, gradient),
+                lambda: compiled_later(_contacts_graph(layout, kinematics, n_poses, gradient, name)),
+            )
+        return found
 
     def _call(self, n_poses: int, gradient: bool):
         function = self._handle(n_poses, gradient).current
         call = _CALLS.get((id(self._kinematics), "contacts", *self._key, n_poses, gradient), function)
-        call.set_input(2, self._in_body)
-        call.set_input(3, self._dimensions)
+        # the buffer is the thread's, shared by the shapes of this kind: their sizes set once a turn
+        call.bind(self, {2: self._in_body, 3: self._dimensions})
         return call
 
     def start_compiling(self, sizes: tuple[int, ...]) -> None:

@@ -22,10 +22,14 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 5. Where that leaves the thumb or every opposing finger more than CONTACT_TOLERANCE_MM off the
    surface, or any part of the hand deeper than that inside it (the opposition axis through two
    points is only a first guess: other capsules of the thumb may reach the object first), the
-   pose and the place on the closing path are refined together by least squares on coal's
-   signed distances (scipy.optimize.least_squares, the pose's derivatives from coal's normals
-   and nearest points): the thumb's and the nearest opposing finger's distances to zero, every
+   pose and the place on the closing path are refined together by least squares on the signed
+   distances (scipy.optimize.least_squares, MINPACK's Levenberg-Marquardt; the pose's
+   derivatives analytic): the thumb's and the nearest opposing finger's distances to zero, every
    part's penetration to nothing.
+
+The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
+1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
+a cylinder's contacts are coal's (its normals and nearest points give the pose gradient).
 """
 
 from __future__ import annotations
@@ -62,8 +66,9 @@ CONTACT_TOLERANCE_MM = 2.0
 # the solution lands inside it), the penalty's weight against the contact residuals, how far the
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
-# evaluations allowed (~0.35 ms each; 40: 324 of the 330 iCub training grasps within the
-# tolerance, 318 with 20; a refined placement p50 23 ms, p95 59 ms on this machine).
+# evaluations allowed (Levenberg-Marquardt's, each with a Jacobian: 40 leaves 327 of the 330 iCub
+# training grasps within the tolerance for the named objects; 13-16 taken at the median on
+# fresh postures, a refined placement 4-8 ms on this machine).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
@@ -117,8 +122,9 @@ def _thumb_and_facing(kinematics: HandKinematics, thumb: str, motors_deg: np.nda
     return names, on_thumb, on_finger
 
 
-# Placements kept, least recently used dropped first. A placement costs 3-7 ms (a bisection along
-# the closing path and a search of turns and shifts, Pinocchio and coal at each candidate), and
+# Placements kept, least recently used dropped first. A placement of a posture never seen costs
+# 1-25 ms (p50 3-9 ms by shape: the scan and bisection along the closing path, a search of turns
+# and shifts, and in half of them the refinement), and
 # the same grasp is placed again and again: library grasps recur across requests, and a
 # validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
 MAX_PLACEMENTS = 256
@@ -175,9 +181,15 @@ def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> f
 
 
 def _place_object(
-    kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held: np.ndarray, opened: np.ndarray, contacts=None
+    kinematics: HandKinematics,
+    thumb: str,
+    obj: ObjectConfig,
+    held: np.ndarray,
+    opened: np.ndarray,
+    contacts: "_CoalContacts | _CompiledContacts | None" = None,
 ) -> GraspPlacement:
-    """``contacts``: the distances to use (default: compiled for a ball or a box, coal's otherwise)."""
+    """The search of the module's docstring, uncached. ``contacts``: the object's distances
+    (default: compiled for a ball or a box, coal's for a cylinder; tests compare the two)."""
     names, on_thumb, on_finger = _thumb_and_facing(kinematics, thumb, held)
     opposing = _opposing_of(names, on_thumb[0], on_finger[0])
     columns = [names.index(f) for f in opposing]
