@@ -23,7 +23,7 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    surface, or any part of the hand deeper than that inside it (the opposition axis through two
    points is only a first guess: other capsules of the thumb may reach the object first), the
    pose and the place on the closing path are refined together by least squares on the signed
-   distances (scipy.optimize.least_squares, MINPACK's Levenberg-Marquardt; the pose's
+   distances (scipy.optimize.least_squares, its bounded trust-region method; the pose's
    derivatives analytic): the thumb's and the nearest opposing finger's distances to zero, every
    part's penetration to nothing.
 
@@ -66,9 +66,9 @@ CONTACT_TOLERANCE_MM = 2.0
 # the solution lands inside it), the penalty's weight against the contact residuals, how far the
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
-# evaluations allowed (Levenberg-Marquardt's, each with a Jacobian: 40 leaves 327 of the 330 iCub
-# training grasps within the tolerance for the named objects; 13-16 taken at the median on
-# fresh postures, a refined placement 4-8 ms on this machine).
+# evaluations allowed (40: 314 of the 330 iCub training grasps within the tolerance for the named
+# objects, 328 resized; 27-37 taken at the median on fresh postures, a refined placement 14-18 ms
+# on this machine, most of it SciPy's own Python).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
@@ -123,7 +123,7 @@ def _thumb_and_facing(kinematics: HandKinematics, thumb: str, motors_deg: np.nda
 
 
 # Placements kept, least recently used dropped first. A placement of a posture never seen costs
-# 1-25 ms (p50 3-9 ms by shape: the scan and bisection along the closing path, a search of turns
+# 1-40 ms (p50 3-18 ms by shape: the scan and bisection along the closing path, a search of turns
 # and shifts, and in half of them the refinement), and
 # the same grasp is placed again and again: library grasps recur across requests, and a
 # validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
@@ -431,20 +431,11 @@ class _ContactResiduals:
         lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])
         upper = np.array([1.0, shift, shift, shift, turn, turn, turn])
 
-        def bounded_residuals(x: np.ndarray) -> np.ndarray:
-            return residuals(np.clip(x, lower, upper))
-
-        def bounded_jacobian(x: np.ndarray) -> np.ndarray:
-            j = jacobian(np.clip(x, lower, upper))
-            j[:, (x < lower) | (x > upper)] = 0.0  # flat past a bound, as the clipped residuals are
-            return j
-
-        # MINPACK's Levenberg-Marquardt, the bounds by clipping: SciPy's bounded trust-region
-        # method (trf) stalled far from any contact on 1 in 10 fresh postures (cost p90 787
-        # against 0.73) and spent 0.47 ms of its own Python per iteration; where both converge
-        # they agree (p50 0 mm apart)
-        solution = least_squares(bounded_residuals, x0, jac=bounded_jacobian, method="lm", max_nfev=REFINE_MAX_EVALUATIONS)
-        x = np.clip(solution.x, lower, upper)
-        if float(residuals(x) @ residuals(x)) >= float(residuals(x0) @ residuals(x0)):
+        # SciPy's bounded trust-region method. MINPACK's Levenberg-Marquardt (bounds by clipping)
+        # was tried: twice as fast, and in contact on 327 of the 330 iCub training grasps against
+        # 314, but where this stalls it moves the object up to 64 mm, and the regrasps held fewer
+        # runs (draw 2: 4-9 fewer of 180 per planner; report/measurements.md)
+        solution = least_squares(residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS)
+        if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
             return guess
-        return GraspPlacement(pose_of(x), guess.opposing, float(x[0]))
+        return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
