@@ -8,9 +8,11 @@ capsules' to 1e-14 mm, a box's to coal's tolerance): a placement evaluates these
 each coal evaluation through Pinocchio 0.1-0.2 ms of Python and C++ calls, one compiled call a
 few microseconds plus its Python.
 
-    facing(motors)                -> the thumb's last capsule against each other finger's last two
-    contacts(motors, poses, ...)  -> signed distances (P, K) of the placement query's pairs, K poses
-    contact_gradient(motors, ...) -> one pose's distances (P,) and d/d(body twist) (P, 6)
+    facing(kinematics, thumb, motors)      the thumb's last capsule against each other finger's
+                                           last two, at N postures in one call
+    PlacementContacts.at(motors, poses)    signed distances (K, P) of the placement query's pairs
+                                           at K object poses, the kinematics once
+    PlacementContacts.with_gradient(...)   one pose's distances (P,) and d/d(body twist) (P, 6)
 """
 
 from __future__ import annotations
