@@ -9,7 +9,7 @@ import pytest
 
 from planner import compiled
 from planner.kinematics import compiled_placement, grasp_placement
-from planner.kinematics.placement import object_shape, shape_key
+from planner.kinematics.placement import object_shape
 from planner.kinematics.query import PALM_PART
 
 # a ball and a box of each hand's configurations (planner/hands: ids 0-2 balls, 10-19 boxes)
@@ -31,9 +31,8 @@ def _recorded_postures(ctx, n: int, seed: int = 0) -> np.ndarray:
 
 
 def _coal_distances(ctx, obj, posture: np.ndarray, pose: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
-    kinematics = ctx.hand.kinematics
-    shape, in_body = object_shape(obj)
-    query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+    in_body = object_shape(obj)[1]
+    query = grasp_placement._placement_query(ctx.hand.kinematics, obj)
     scratch = query.scratch()
     for request in scratch[1].distanceRequests:  # coal run to convergence, against the exact formulas
         request.gjk_tolerance = request.epa_tolerance = 1e-12

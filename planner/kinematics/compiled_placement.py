@@ -31,10 +31,13 @@ from planner.kinematics import HandKinematics
 from planner.kinematics.distances import (
     SHAPE_BALL,
     SHAPE_BOX,
+    _pose_from_vector,
     box_box_separation_m,
     capsule_object_distance_m,
+    pose_vector,
     segment_box_signed_distance_m,
     segment_segment_closest,
+    shape_dimensions_m,
 )
 from planner.kinematics.symbolic import symbolic_kinematics
 
@@ -73,10 +76,10 @@ def _shape_pose(pose, in_body, twist):
     """The object shape's rotation and translation: the body frame ``pose`` (12: rotation
     column-major, translation) moved by the body twist (v, w) to first order (the functions
     differentiate at a twist of 0 only), then the shape's pose in the body ``in_body``."""
-    rotation, translation = casadi.reshape(pose[:9], 3, 3), pose[9:12]
+    rotation, translation = _pose_from_vector(pose)
     moved_rotation = casadi.mtimes(rotation, casadi.SX.eye(3) + casadi.skew(twist[3:6]))
     moved_translation = translation + casadi.mtimes(rotation, twist[:3])
-    r_in, t_in = casadi.reshape(in_body[:9], 3, 3), in_body[9:12]
+    r_in, t_in = _pose_from_vector(in_body)
     return casadi.mtimes(moved_rotation, r_in), casadi.mtimes(moved_rotation, t_in) + moved_translation
 
 
@@ -248,19 +251,6 @@ def pad_radius_m(kinematics: HandKinematics, thumb: str) -> float:
     return float(symbolic_kinematics(kinematics).capsule_radii_m[layout.thumb])
 
 
-def contact_pose_vector(pose: pin.SE3) -> np.ndarray:
-    """(12,): the rotation column-major, then the translation (as the functions read a pose)."""
-    return np.concatenate([pose.rotation.ravel(order="F"), pose.translation])
-
-
-def _shape_dimensions_m(shape: coal.CollisionGeometry) -> np.ndarray:
-    if isinstance(shape, coal.Sphere):
-        return np.array([shape.radius, 0.0, 0.0])
-    if isinstance(shape, coal.Box):
-        return np.asarray(shape.halfSide, dtype=np.float64).copy()
-    raise NotImplementedError(f"no compiled contacts for a {type(shape).__name__}")
-
-
 class PlacementContacts:
     """The placement query's distances for one hand, pair set and analytic shape, compiled (or in
     CasADi's virtual machine until the library is built: the same values): ``at`` many poses at
@@ -271,8 +261,8 @@ class PlacementContacts:
         self._kinematics = kinematics
         self._layout = contact_layout(kinematics, kind, pairs)
         self._key = (kind, tuple(map(tuple, pairs)))
-        self._in_body = contact_pose_vector(in_body)
-        self._dimensions = _shape_dimensions_m(shape)
+        self._in_body = pose_vector(in_body)
+        self._dimensions = shape_dimensions_m(shape)
         self._handles: dict[tuple[int, bool], object] = {}
 
     def _handle(self, n_poses: int, gradient: bool):
@@ -313,7 +303,7 @@ class PlacementContacts:
 
 def placement_contacts(kinematics: HandKinematics, kind: str, pairs, in_body: pin.SE3, shape: coal.CollisionGeometry) -> PlacementContacts:
     """The hand's PlacementContacts for these pairs and this shape, made once."""
-    key = ("placement contacts", kind, tuple(map(tuple, pairs)), in_body.homogeneous.tobytes(), _shape_dimensions_m(shape).tobytes())
+    key = ("placement contacts", kind, tuple(map(tuple, pairs)), in_body.homogeneous.tobytes(), shape_dimensions_m(shape).tobytes())
     return _cached(kinematics, key, lambda: PlacementContacts(kinematics, kind, pairs, in_body, shape))
 
 

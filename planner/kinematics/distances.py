@@ -169,16 +169,21 @@ def object_kind(terms: DistanceQuery) -> str:
 
 
 def object_dimensions_m(terms: DistanceQuery) -> np.ndarray:
-    """(3,): ball (radius, 0, 0), cylinder (radius, half length, 0), box (half sides); zeros without an object."""
-    kind = object_kind(terms)
-    if kind == SHAPE_NONE:
+    """(3,): the query's object as shape_dimensions_m gives it; zeros without an object."""
+    if object_kind(terms) == SHAPE_NONE:
         return np.zeros(N_DIMENSIONS)
-    shape = terms.geometry.geometryObjects[terms.object_index].geometry
-    if kind == SHAPE_BALL:
+    return shape_dimensions_m(terms.geometry.geometryObjects[terms.object_index].geometry)
+
+
+def shape_dimensions_m(shape: coal.CollisionGeometry) -> np.ndarray:
+    """(3,): ball (radius, 0, 0), cylinder (radius, half length, 0), box (half sides)."""
+    if isinstance(shape, coal.Sphere):
         return np.array([shape.radius, 0.0, 0.0])
-    if kind == SHAPE_CYLINDER:
+    if isinstance(shape, coal.Cylinder):
         return np.array([shape.radius, shape.halfLength, 0.0])
-    return np.asarray(shape.halfSide, dtype=np.float64).copy()
+    if isinstance(shape, coal.Box):
+        return np.asarray(shape.halfSide, dtype=np.float64).copy()
+    raise NotImplementedError(f"object shape {type(shape).__name__}")
 
 
 def capsule_object_distance_m(kind: str, start, end, radius: float, rotation, translation, dimensions):

@@ -48,7 +48,8 @@ from planner.kinematics.model import HandKinematics
 from planner.kinematics.placement import frame_along, object_shape, shape_key
 from planner.kinematics.query import PALM_PART
 from planner.kinematics import compiled_placement
-from planner.kinematics.compiled_placement import PLACED_SHAPES, contact_pose_vector, facing, pad_radius_m, placement_contacts
+from planner.kinematics.compiled_placement import PLACED_SHAPES, facing, pad_radius_m, placement_contacts
+from planner.kinematics.distances import pose_vector
 from planner.types import ObjectConfig
 
 OPPOSING_TOLERANCE_MM = 10.0
@@ -246,8 +247,7 @@ def _place_object(
     centre_cost, rotation = float(scored[k]), rotations[k]
     best = centre
     if centre_cost > 0.0:  # something in the way or out of reach: try shifts off the axis
-        angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
-        shifts = [(shift_mm, angle) for shift_mm in SHIFTS_MM for angle in (angles if shift_mm else angles[:1])]
+        shifts = _shifts()
         candidates = [centre + (rotation[:, 1] * np.cos(a) + rotation[:, 2] * np.sin(a)) * s * 1e-3 for s, a in shifts]
         shifted = costs([pin.SE3(rotation, c) for c in candidates]) + SHIFT_PENALTY_PER_MM * np.array([s for s, _ in shifts])
         best_cost = np.inf
@@ -261,14 +261,28 @@ def _place_object(
     return contact.refine(guess)
 
 
+@functools.cache
+def _shifts() -> tuple[tuple[float, float], ...]:
+    """Step 4's shifts off the axis tried: (mm, direction angle rad), no shift first."""
+    angles = np.arange(N_SHIFT_DIRECTIONS) * 2 * np.pi / N_SHIFT_DIRECTIONS
+    return tuple((shift_mm, float(angle)) for shift_mm in SHIFTS_MM for angle in (angles if shift_mm else angles[:1]))
+
+
+def _placement_query(kinematics: HandKinematics, obj: ObjectConfig):
+    """The hand's parts (palm and fingers) against the object's shape; cached per shape (building
+    a query copies the collision model, about a millisecond)."""
+    shape = object_shape(obj)[0]
+    return kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+
+
 def start_compiling(kinematics: HandKinematics, thumb: str, objects) -> None:
     """Start building the placement's compiled functions for the hand and these objects' shapes
     in the background (a server's workers at start-up; CasADi's virtual machine meanwhile)."""
     compiled_placement.start_compiling(kinematics, thumb, CLOSING_SAMPLES)
-    shift_candidates = 1 + (len(SHIFTS_MM) - 1) * N_SHIFT_DIRECTIONS
     for obj in objects:
         if obj.shape in PLACED_SHAPES and obj.geometry_mm:
-            _CompiledContacts(kinematics, obj).start_compiling((N_TURNS, shift_candidates))
+            turns = () if symmetric_about_opposition(obj) else (N_TURNS,)  # a ball's one turn: the gradient's function
+            _CompiledContacts(kinematics, obj).start_compiling((*turns, len(_shifts())))
 
 
 class _CoalContacts:
@@ -277,9 +291,8 @@ class _CoalContacts:
     GJK starts from each pair's previous result, so the order is part of the result."""
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
-        shape, self._in_body = object_shape(obj)
-        # cached per shape: building a query copies the collision model (about a millisecond)
-        self._query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+        self._in_body = object_shape(obj)[1]
+        self._query = _placement_query(kinematics, obj)
         self._scratch = self._query.scratch()
         self.pair_labels = self._query.pair_labels
         self._last: tuple[bytes, bytes] | None = None
@@ -320,7 +333,7 @@ class _CompiledContacts:
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         shape, in_body = object_shape(obj)
-        query = kinematics.distance_query((), shape_key(obj), lambda: shape, object_parts=(PALM_PART, *kinematics.fingertip_names))
+        query = _placement_query(kinematics, obj)
         self.pair_labels = query.pair_labels
         self._contacts = placement_contacts(kinematics, obj.shape, query.pairs, in_body, shape)
         self._last: tuple[bytes, bytes, np.ndarray] | None = None
@@ -329,13 +342,13 @@ class _CompiledContacts:
         self._contacts.start_compiling(batch_sizes)
 
     def candidates_mm(self, postures: np.ndarray, poses: list[pin.SE3]) -> np.ndarray:
-        vectors = np.array([contact_pose_vector(p) for p in poses])
+        vectors = np.array([pose_vector(p) for p in poses])
         if len(poses) == 1:
             return np.stack([[self._contacts.with_gradient(m, vectors[0])[0] for m in postures]])
         return np.stack([self._contacts.at(m, vectors) for m in postures], axis=1)
 
     def distances_mm(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
-        d, gradient = self._contacts.with_gradient(motors_deg, contact_pose_vector(pose))
+        d, gradient = self._contacts.with_gradient(motors_deg, pose_vector(pose))
         self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes(), gradient)
         return d
 
@@ -343,7 +356,7 @@ class _CompiledContacts:
         last = self._last
         if last is not None and last[:2] == (motors_deg.tobytes(), pose.homogeneous.tobytes()):
             return last[2]
-        return self._contacts.with_gradient(motors_deg, contact_pose_vector(pose))[1]
+        return self._contacts.with_gradient(motors_deg, pose_vector(pose))[1]
 
 
 def _contacts(kinematics: HandKinematics, obj: ObjectConfig) -> _CoalContacts | _CompiledContacts:
