@@ -352,6 +352,24 @@ def test_faded_decode_is_the_blend_of_the_two_conditions_and_of_their_jacobians(
     assert not np.allclose(firm.positions_deg, plain.positions_deg)  # the two labels decode apart
 
 
+@pytest.mark.parametrize("name", ["cvae", "vae", "ae", "pca"])
+def test_numpy_batch_of_an_mlp_synergy_equals_its_casadi_graph(ctx, name):
+    # the SQP decodes MLP synergies in numpy (forward mode); IPOPT's NLP and other synergies use
+    # the MX graph: both must give the same postures and latent Jacobians, faded or not
+    functions = decoder_functions(ctx.synergies[name])
+    rng = np.random.default_rng(11)
+    m = 9
+    z = rng.normal(scale=0.8, size=(m, functions.latent_dim))
+    firm_c, plain_c, fade = np.array([0.0, 0.0, 1.0, 0.0]), np.array([0.5, 0.0, 1.0, 0.0]), rng.uniform(size=m)
+    for args, graph_args in (((firm_c,), (z.T, firm_c)), ((firm_c, plain_c, fade), (z.T, firm_c, plain_c, fade.reshape(1, m)))):
+        batch = functions.batch(z, *args)
+        (stacked,) = functions.mapped(m, len(args) > 1).call(list(graph_args))
+        blocks = np.asarray(stacked).reshape(1 + functions.latent_dim, functions.n_motors, m)
+        np.testing.assert_allclose(batch.positions_deg, blocks[0].T, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(batch.jacobians_deg_per_latent, np.moveaxis(blocks[1:], 0, -1).transpose(1, 0, 2), rtol=0, atol=1e-10)
+    assert np.any(batch.jacobians_deg_per_latent != 0)
+
+
 def test_aperture_and_distance_gradients_match_central_differences(ctx, requests):
     problem, functions, terms = _problem(requests[0])
     kin = ctx.hand.kinematics

@@ -1,8 +1,10 @@
 """CasADi functions of the decoder, built once per synergy and cached.
 
-The decoder is small (2 -> 64 -> 64 -> 9 tanh MLP): one batched CasADi call gives all waypoints'
-postures and exact Jacobians in about 0.26 ms, while building the graph and the Function costs
-milliseconds, so they are built once per synergy (and per number of waypoints) and cached.
+The decoder is small (2 -> 64 -> 64 -> 9 tanh MLP). The SQP's batch of all waypoints' postures
+and exact Jacobians runs in numpy for an MLP synergy (forward mode, Mlp.with_tangents) and as a
+mapped CasADi graph for the others (the GPLVMs); IPOPT's NLP takes the same decoder as an MX
+graph (decode_graph, faded_graph). Building a graph and its Function costs milliseconds, so they
+are built once per synergy (and per number of waypoints) and cached.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ class DecoderFunctions:
         self.prior_centre = box.mean(axis=1)
         self.prior_scale = np.maximum(0.5 * (box[:, 1] - box[:, 0]), 1e-9)
         self._mapped: dict[tuple[int, bool], casadi.Function] = {}  # (m, fade_in)
-        # per thread: a BufferedCall of each mapped function. Not compiled C: CasADi's generated
+        # per thread: a BufferedCall of each mapped function (the batch of a synergy other than an
+        # MLP, whose batch is numpy's: _mlp_batch). Not compiled C: CasADi's generated
         # code for the dense layers (its sparse matrix product) ran slower than its virtual
         # machine, 0.49 against 0.40 ms for 9 waypoints faded (the layers are the cost, not the calls).
         self._calls = ThreadCalls()
@@ -131,6 +134,8 @@ class DecoderFunctions:
         z = np.asarray(latent, dtype=np.float64)
         m = z.shape[0]
         c = np.asarray(condition, dtype=np.float64)
+        if self._mlp is not None:
+            return self._mlp_batch(z, c, plain_condition, fade)
         call = self._calls.get((m, plain_condition is not None), self.mapped(m, plain_condition is not None))
         if plain_condition is None:
             (stacked,) = call(z.T, c)
@@ -140,6 +145,30 @@ class DecoderFunctions:
         positions = blocks[0].T
         jacobians = np.moveaxis(blocks[1:], 0, -1).transpose(1, 0, 2)  # (m, n_motors, d)
         return DecodedBatch(np.ascontiguousarray(positions), np.ascontiguousarray(jacobians))
+
+    def _mlp_batch(self, z: np.ndarray, c: np.ndarray, plain_condition: npt.ArrayLike | None, fade: npt.ArrayLike | None) -> DecodedBatch:
+        """batch() of an MLP synergy in numpy: both conditions' postures and latent Jacobians in
+        one forward-mode pass (Mlp.with_tangents), 0.19 ms for 9 waypoints faded against 0.49 ms for
+        the MX graph in CasADi's virtual machine (the same values to 3e-14 deg)."""
+        m, d = z.shape
+        conditions = [c] if plain_condition is None else [c, np.asarray(plain_condition, dtype=np.float64)]
+        inputs = np.empty((len(conditions) * m, self._mlp.n_in))
+        shifts = np.zeros((len(conditions) * m, self.n_motors))  # the linear-label decoder's size shift
+        for k, condition in enumerate(conditions):
+            rows = slice(k * m, (k + 1) * m)
+            inputs[rows, :d] = z
+            if self._conditional:
+                inputs[rows, d:] = condition if self._size_direction is None else condition[1:]
+            if self._size_direction is not None:
+                shifts[rows] = condition[0] * (condition[1:] @ self._size_direction)
+        stack = self._mlp.with_tangents(inputs, d)  # (1 + d, rows, n_motors), standardised
+        stack[0] += shifts
+        stack *= self._std_deg
+        stack[0] += self._mean_deg
+        if plain_condition is not None:
+            firm, plain = stack[:, :m], stack[:, m:]
+            stack = faded(plain, firm, np.asarray(fade, dtype=np.float64)[:, None])
+        return DecodedBatch(np.ascontiguousarray(stack[0]), np.ascontiguousarray(np.moveaxis(stack[1:], 0, -1)))
 
 
 class _Cache:

@@ -38,6 +38,28 @@ class Mlp:
                 h = np.tanh(h)
         return h
 
+    def with_tangents(self, x: npt.ArrayLike, n_seeds: int) -> np.ndarray:
+        """The map and its derivatives in the first ``n_seeds`` inputs at a batch x (batch, n_in):
+        (1 + n_seeds, batch, n_out), the values first, then d y / d x_j for each j < n_seeds.
+
+        Forward mode, the values and every tangent stacked into one matrix product per layer (the
+        optimiser's decoder: 18 postures and their latent Jacobians in one pass; at these sizes
+        each numpy call costs more than its arithmetic)."""
+        h = np.asarray(x, dtype=np.float64) @ self.weights[0].T + self.biases[0]
+        first = self.weights[0][:, :n_seeds].T[:, None, :]  # (n_seeds, 1, width): d (W x + b) / d x_j
+        last = len(self.weights) - 1
+        if last == 0:
+            return np.concatenate([h[None], np.broadcast_to(first, (n_seeds, *h.shape))])
+        h = np.tanh(h)
+        stack = np.concatenate([h[None], first * (1.0 - h * h)])
+        for k in range(1, last + 1):
+            stack = stack @ self.weights[k].T
+            stack[0] += self.biases[k]
+            if k < last:
+                stack[0] = np.tanh(stack[0])
+                stack[1:] *= 1.0 - stack[0] * stack[0]
+        return stack
+
     def symbolic(self, x: casadi.SX) -> casadi.SX:
         """The same map on a CasADi column vector of length n_in."""
         h = x
