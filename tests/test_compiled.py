@@ -105,8 +105,9 @@ def test_the_rows_are_what_pinocchio_and_coal_compute(case):
     residuals, _, distances = kinematic_residuals(problem, terms, q)
     coal = terms.evaluate(q, problem.object_placements, tips=None, tip_jacobians=False)
     object_pairs = terms.pair_kinds == FINGER_OBJECT
-    # boxes: an exact formula against coal's GJK/EPA at its default tolerance (up to 7e-4 mm)
-    tolerance_mm = 2e-3 if kind == "box" else 1e-6
+    # boxes and cylinders: exact formulas against coal's GJK/EPA at its default tolerance (up to
+    # 7e-4 mm for boxes, 1e-3 mm for cylinders)
+    tolerance_mm = 2e-3 if kind in ("box", "cylinder") else 1e-6
     if kind == "none":
         assert np.all(np.isinf(distances[:, object_pairs]))
         finite = ~object_pairs
@@ -131,11 +132,8 @@ def test_the_rows_are_what_pinocchio_and_coal_compute(case):
 
 
 def test_the_jacobian_is_the_rows_finite_differences(case):
-    """Analytic shapes (a cylinder's object rows chain coal's gradients, tested against coal's
-    finite differences in test_optimise.py; coal's distances are too coarse for these steps)."""
+    """Every shape (a cylinder's rows at its rim directions held fixed: distances.py)."""
     kind, problem, functions, terms = case
-    if kind == "cylinder":
-        pytest.skip("the object rows' slopes are coal's gradients")
     q = _postures(problem, functions, seed=1)
     residuals, jacobian, _ = kinematic_residuals(problem, terms, q)
     h = 1e-5
@@ -150,34 +148,6 @@ def test_the_jacobian_is_the_rows_finite_differences(case):
         np.testing.assert_allclose(jacobian[..., j][smooth], fd[smooth], rtol=1e-4, atol=1e-4)
         checked += int(smooth.sum())
     assert checked > 0.95 * jacobian.size
-
-
-def test_a_cylinder_s_rows_are_the_same_whichever_pairs_coal_s_screen_leaves_unread(ctx):
-    """A cylinder's finger-object distances come from coal through a DistanceScreen: along a walk
-    of SQP-sized and larger steps, every evaluation equals a first one (which reads every pair)
-    to coal's own precision (its GJK starts from the pair's previous result: 1e-3 mm; a Jacobian
-    entry may differ more near a tie), none is NaN, and the pairs it left unread are reported
-    unknown, not as distances."""
-    for weights in (OptimiserWeights(), WEIGHTS):  # the grip term off (the default) and on
-        problem, functions, terms = _problem(ctx, *SHAPES["cylinder"], weights=weights)
-        q = interior_postures(problem, functions, problem.z_line).positions_deg
-        rng = np.random.default_rng(5)
-        kinematic_residuals(problem, terms, q)
-        unread = 0
-        for scale_deg in rng.choice([0.05, 0.5, 3.0], size=30):
-            q = q + rng.normal(scale=scale_deg, size=q.shape)
-            walked = kinematic_residuals(problem, terms, q)
-            first = kinematic_residuals(dataclasses.replace(problem), terms, q)
-            assert np.all(np.isfinite(walked[0])) and np.all(np.isfinite(walked[1]))
-            root = math.sqrt(max(weights.collision, weights.grip, weights.aperture, 1.0))
-            np.testing.assert_allclose(walked[0], first[0], atol=2e-3 * root)
-            # coal's gradient comes from its witness points, which that history moves near a tie,
-            # and a grip row follows its finger's nearest pair, which a near-tie can switch
-            assert np.isclose(walked[1], first[1], atol=2e-3 * root, rtol=1e-3).mean() > 0.99
-            skipped = np.isnan(walked[2])
-            np.testing.assert_allclose(walked[2][~skipped], first[2][~skipped], atol=2e-3)
-            unread += int(skipped.sum())
-        assert unread > 0  # the screen left pairs unread, so the walk tested something
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ import pytest
 
 from planner.bench.pairs import paper_pairs
 from planner.data import load_grasp_data
-from planner.kinematics import FINGER_FINGER
+from planner.kinematics import FINGER_FINGER, distances
 from planner.kinematics.placement import grasp_frame, object_shape
 from planner.optimise import OptimiserSettings, OptimiserWeights
 from planner.optimise import symbolic as S
@@ -105,7 +105,7 @@ def test_forward_kinematics_equals_pinocchio_on_the_recorded_grasps(setup):
     assert len(symbolic.capsule_geometries) == sum(part != "palm" for part in kinematics.geometry_parts)
 
 
-@pytest.mark.parametrize("configuration_id", [1, 17])  # big ball, small box (short side)
+@pytest.mark.parametrize("configuration_id", [1, 17, 4])  # big ball, small box (short side), cylinder
 def test_analytic_distances_equal_coals_signed_distances_also_overlapping(setup, configuration_id):
     obj = setup["hand"].configurations[configuration_id]
     terms = kinematic_terms(setup["hand"], setup["settings"], obj)
@@ -113,27 +113,80 @@ def test_analytic_distances_equal_coals_signed_distances_also_overlapping(setup,
     poses = _object_poses(setup, terms, obj, postures)
     symbolic = _symbolic_distances(terms, postures, poses)
     scratch = terms.scratch()
+    tolerance = np.full(terms.n_pairs, ANALYTIC_TOLERANCE_MM)
     if obj.shape == "box":  # GJK/EPA to convergence, so that the comparison is of the formulas
         for request in scratch[1].distanceRequests:
             request.gjk_tolerance = request.epa_tolerance = 1e-12
             request.gjk_max_iterations = request.epa_max_iterations = 1000
         default = terms.evaluate(postures, poses, tips=()).distances_mm
         assert np.max(np.abs(symbolic - default)) < COAL_DEFAULT_TOLERANCE_MM
+    if obj.shape == "cylinder":  # coal's default (tightened, its EPA misses by up to 45 mm): the formula's own test is below
+        tolerance[terms.pair_kinds != FINGER_FINGER] = COAL_DEFAULT_TOLERANCE_MM
     coal_mm = terms.evaluate(postures, poses, scratch=scratch, tips=()).distances_mm
     finger = terms.pair_kinds == FINGER_FINGER
     for kind in (finger, ~finger):
         assert np.sum(coal_mm[:, kind] < 0) > 100 and np.sum(coal_mm[:, kind] > 0) > 100  # both signs tested
-        np.testing.assert_allclose(symbolic[:, kind], coal_mm[:, kind], rtol=0, atol=ANALYTIC_TOLERANCE_MM)
+        assert np.all(np.abs(symbolic[:, kind] - coal_mm[:, kind]) <= tolerance[kind])
 
 
-def test_only_cylinders_fall_back_to_coal(setup):
+def _best_gap_m(x0: np.ndarray, x1: np.ndarray, radius: float, half: float) -> float:
+    """max over unit n of the gap min_S n.x - h_C(n) between segment x0-x1 and the cylinder (its
+    frame), by brute force: 4000 directions, then Nelder-Mead from the best six."""
+    from scipy.optimize import minimize
+
+    def gap(n: np.ndarray) -> float:
+        n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        support = half * np.abs(n[..., 2]) + radius * np.hypot(n[..., 0], n[..., 1])
+        return np.minimum(n @ x0, n @ x1) - support
+
+    directions = np.random.default_rng(1).normal(size=(4000, 3))
+    starts = directions[np.argsort(-gap(directions))[:6]]
+    options = dict(xatol=1e-13, fatol=1e-16, maxiter=5000)
+    return max(-minimize(lambda n: -gap(n), start, method="Nelder-Mead", options=options).fun for start in starts)
+
+
+def test_cylinder_distance_is_the_best_gap_over_every_direction_and_its_gradient_the_differences():
+    """The segment-cylinder formula (the candidate directions, the rim's search) against a search
+    over the whole sphere, apart and overlapping, a third of the segments aimed at the rim, where
+    the search is needed; its gradient (the found rim directions held fixed) against central
+    differences."""
+    p0, p1 = casadi.SX.sym("p0", 3), casadi.SX.sym("p1", 3)
+    radius, half = casadi.SX.sym("radius"), casadi.SX.sym("half")
+    rim = casadi.SX.sym("rim", distances.RIM_DIRECTIONS)
+    eye, zero = casadi.DM.eye(3), casadi.DM.zeros(3)
+    held = distances.segment_cylinder_signed_distance_m(p0, p1, eye, zero, radius, half, rim)
+    gradient = casadi.substitute(casadi.gradient(held, casadi.vertcat(p0, p1)), rim, distances.cylinder_rim_directions(p0, p1, eye, zero, radius, half))
+    searched = distances.segment_cylinder_signed_distance_m(p0, p1, eye, zero, radius, half)
+    function = casadi.Function("f", [p0, p1, radius, half], [searched, gradient])
+    rng = np.random.default_rng(0)
+    signs, misses, slopes = [], [], []
+    for k in range(150):
+        r, h = rng.uniform(0.01, 0.04), rng.uniform(0.01, 0.06)
+        x0 = rng.normal(size=3) * 0.04
+        if k % 3 == 0:
+            angle = rng.uniform(0, 2 * np.pi)
+            x0 = np.array([r * np.cos(angle), r * np.sin(angle), h * rng.choice([-1.0, 1.0])]) + rng.normal(size=3) * 0.005
+        x1 = x0 + rng.normal(size=3) * 0.02
+        value, slope = (np.asarray(v).ravel() for v in function(x0, x1, r, h))
+        signs.append(value[0] > 0)
+        misses.append(abs(value[0] - _best_gap_m(x0, x1, r, h)))
+        step, x = 1e-7, np.concatenate([x0, x1])
+        central = [(float(function(*np.split(x + e, 2), r, h)[0]) - float(function(*np.split(x - e, 2), r, h)[0])) / (2 * step)
+                   for e in np.eye(6) * step]
+        slopes.append(np.max(np.abs(np.array(central) - slope)))
+    assert 30 < sum(signs) < 120  # both apart and overlapping
+    assert max(misses) < 1e-12  # m
+    assert np.percentile(slopes, 99) < 1e-6 and max(slopes) < 1e-5  # a kink between two candidates within a step
+
+
+def test_every_object_shape_has_a_formula(setup):
     kinds = {obj.shape: S.object_kind(kinematic_terms(setup["hand"], setup["settings"], obj))
              for obj in setup["hand"].configurations.values()}
     assert set(kinds.values()) == {S.SHAPE_BALL, S.SHAPE_CYLINDER, S.SHAPE_BOX}
-    assert S.NUMERICAL_SHAPES == (S.SHAPE_CYLINDER,)
+    assert set(kinds.values()) <= set(S.ANALYTIC_SHAPES) and S.NUMERICAL_SHAPES == ()
     with pytest.raises(NotImplementedError):
         zero = casadi.DM.zeros(3)
-        S.capsule_object_distance_m(S.SHAPE_CYLINDER, zero, zero, 0.01, casadi.DM.eye(3), zero, casadi.DM.ones(3))
+        S.capsule_object_distance_m("cone", zero, zero, 0.01, casadi.DM.eye(3), zero, casadi.DM.ones(3))
 
 
 @pytest.mark.parametrize(

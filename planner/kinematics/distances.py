@@ -1,5 +1,5 @@
-"""Signed distances as CasADi expressions (SX or MX): capsules against capsules, balls and boxes, and the
-object's kind, dimensions and pose as the symbolic functions take them."""
+"""Signed distances as CasADi expressions (SX or MX): capsules against capsules, balls, boxes and
+cylinders, and the object's kind, dimensions and pose as the symbolic functions take them."""
 
 from __future__ import annotations
 
@@ -11,11 +11,17 @@ import pinocchio as pin
 from planner.kinematics import DistanceQuery
 
 SHAPE_NONE, SHAPE_BALL, SHAPE_BOX, SHAPE_CYLINDER = "none", "ball", "box", "cylinder"
-ANALYTIC_SHAPES = (SHAPE_NONE, SHAPE_BALL, SHAPE_BOX)
-NUMERICAL_SHAPES = (SHAPE_CYLINDER,)
+ANALYTIC_SHAPES = (SHAPE_NONE, SHAPE_BALL, SHAPE_BOX, SHAPE_CYLINDER)
+NUMERICAL_SHAPES: tuple[str, ...] = ()  # shapes whose distances only coal computes: none left
 DISTANCE_EPS_M2 = 1e-20  # added under sqrt: at most 1e-10 m of bias, finite curvature at 0
 _NO_AXIS = -1.0  # a separating-axis gap (m) that never wins the max: far below any depth
 N_DIMENSIONS = 3  # object dimensions carried in p: ball (radius), cylinder (radius, half length), box (half sides)
+# A cylinder's rim against the inside of a segment (segment_cylinder_signed_distance_m): the best
+# of RIM_GRID + 1 directions on each half circle, then RIM_NEWTON safeguarded Newton steps. Against
+# a brute-force maximisation over the sphere (400 random segments, a quarter aimed at the rim):
+# 6e-14 mm; 8 and 4 steps without the half step left one case 0.09 mm short.
+RIM_GRID, RIM_NEWTON = 8, 5
+RIM_DIRECTIONS = 4  # (cos, sin) on each of the two half circles
 
 
 def _norm(v) -> casadi.SX:
@@ -151,6 +157,128 @@ def box_box_separation_m(rotation_a, translation_a, half_a, rotation_b, translat
     return casadi.mmax(casadi.vertcat(*gaps))
 
 
+# --- capsule against cylinder -------------------------------------------------------------------
+#
+# The signed distance of two convex sets is the largest gap along any unit direction n,
+# max_n [min_{x in S} n.x - h_C(n)] (h_C the support function; positive apart, minus the
+# penetration depth overlapping), so any direction's gap is a lower bound and the best of a set of
+# candidates is exact when the maximiser is among them. For a segment S against the cylinder C
+# (axis z, radius R, half length H, in its own frame: h_C(n) = H |n_z| + R |n_xy|) it is always
+# one of: the cap normals +-z; the best direction normal to the axis (the projected segment's
+# distance from the axis); the outward normal at an end of S that lies beyond the rim (where the
+# support of S is that end); or a direction normal to S (where its support is the whole segment)
+# whose support on C is the rim, the one case with no closed form (the line-circle quartic): a
+# search on the half circle of directions normal to S on each side of the axis plane.
+
+
+def _cylinder_support(n, radius, half):
+    return half * casadi.fabs(n[2]) + radius * casadi.sqrt(n[0] ** 2 + n[1] ** 2 + DISTANCE_EPS_M2)
+
+
+def _rim_gap(c, s, k, w, a, radius):
+    """The gap along n = c e1 + s e2 (the half circle c >= 0 normal to the segment): k c + w s - R |n_xy|."""
+    return k * c + w * s - radius * casadi.sqrt(casadi.fmax(1.0 - a * a * c * c, 0.0) + DISTANCE_EPS_M2)
+
+
+def _turned(c, s, step):
+    """(c, s) turned by atan(step), kept on the half circle c >= 0 (no trigonometry in the loop)."""
+    scale = 1.0 / casadi.sqrt(1.0 + step * step)
+    turned_c, turned_s = (c - step * s) * scale, (s + step * c) * scale
+    inside = turned_c >= 0
+    return casadi.if_else(inside, turned_c, 0.0), casadi.if_else(inside, turned_s, casadi.sign(turned_s))
+
+
+def _rim_direction(k, w, a, radius):
+    """The best (c, s) of _rim_gap: a grid, then Newton steps in the angle, each taken (or its half)
+    only where it gains."""
+    best = None
+    for i in range(RIM_GRID + 1):
+        angle = -np.pi / 2 + np.pi * i / RIM_GRID
+        c, s = (0.0 if i in (0, RIM_GRID) else float(np.cos(angle))), float(np.sin(angle))
+        value = _rim_gap(c, s, k, w, a, radius)
+        if best is None:
+            best = (c, s, value)
+        else:
+            better = value > best[2]
+            best = tuple(casadi.if_else(better, new, old) for new, old in zip((c, s, value), best))
+    c, s, value = best
+    limit = 0.5 * np.tan(np.pi / RIM_GRID)  # half the grid's spacing
+    for _ in range(RIM_NEWTON):
+        q = casadi.fmax(1.0 - a * a * c * c, 0.0) + DISTANCE_EPS_M2
+        root = casadi.sqrt(q)
+        slope = -k * s + w * c - radius * a * a * c * s / root
+        curvature = -k * c - w * s - radius * (a * a * (c * c - s * s) / root - (a * a * c * s) ** 2 / (q * root))
+        step = casadi.if_else(curvature < 0, -slope / _safe(curvature), 0.25 * limit * casadi.sign(slope))
+        step = _clamp(step, -limit, limit)
+        for tried in (step, 0.5 * step):
+            tried_c, tried_s = _turned(c, s, tried)
+            tried_value = _rim_gap(tried_c, tried_s, k, w, a, radius)
+            better = tried_value > value
+            c, s, value = (casadi.if_else(better, new, old) for new, old in ((tried_c, c), (tried_s, s), (tried_value, value)))
+    return c, s
+
+
+def _in_cylinder_frame(p0, p1, rotation, translation):
+    return casadi.mtimes(rotation.T, p0 - translation), casadi.mtimes(rotation.T, p1 - translation)
+
+
+def _normal_plane(x0, x1):
+    """The segment, its length, and the plane normal to it: e1 along the axis' part in it (of
+    length a), e2 = segment x e1."""
+    segment = x1 - x0
+    length = _norm(segment)
+    along = segment / length
+    axis_part = casadi.vertcat(0.0, 0.0, 1.0) - along[2] * along
+    a = _norm(axis_part)
+    e1 = axis_part / a
+    return segment, length, a, e1, casadi.cross(along, e1)
+
+
+def cylinder_rim_directions(p0, p1, rotation, translation, radius, half):
+    """(RIM_DIRECTIONS,): the rim search's best directions normal to segment p0-p1, (c, s) on each side."""
+    x0, x1 = _in_cylinder_frame(p0, p1, rotation, translation)
+    _, _, a, e1, e2 = _normal_plane(x0, x1)
+    found = []
+    for side in (1.0, -1.0):
+        found += _rim_direction(side * casadi.dot(x0, e1) - half * a, side * casadi.dot(x0, e2), a, radius)
+    return casadi.vertcat(*found)
+
+
+def segment_cylinder_signed_distance_m(p0, p1, rotation, translation, radius, half, rim=None):
+    """Signed distance from segment p0-p1 (palm frame) to the solid cylinder at (rotation,
+    translation) along its z, of ``radius`` and half length ``half``: the best gap of the candidate
+    directions above (exact to 6e-14 mm against a brute-force maximisation; coal's GJK and EPA
+    are within 1e-3 mm of it). rim: the rim directions to take (cylinder_rim_directions; None:
+    searched here). The distance is stationary in them, so its gradient with them held fixed is
+    its gradient (the envelope theorem): callers differentiate that, not through the search."""
+    if rim is None:
+        rim = cylinder_rim_directions(p0, p1, rotation, translation, radius, half)
+    x0, x1 = _in_cylinder_frame(p0, p1, rotation, translation)
+    segment, length, a, e1, e2 = _normal_plane(x0, x1)
+    gaps = [casadi.fmin(x0[2], x1[2]) - half, -casadi.fmax(x0[2], x1[2]) - half]  # the caps
+    across = segment[:2]
+    t = _clamp(-casadi.dot(x0[:2], across) / _safe(casadi.dot(across, across)), 0.0, 1.0)
+    gaps.append(_norm(x0[:2] + t * across) - radius)  # the side
+    for end in (x0, x1):  # the rim, supported at an end beyond it
+        rho = casadi.sqrt(end[0] ** 2 + end[1] ** 2 + DISTANCE_EPS_M2)
+        radial, axial = rho - radius, casadi.fabs(end[2]) - half
+        n = casadi.vertcat(end[0] / rho * radial, end[1] / rho * radial, casadi.sign(end[2]) * axial)
+        n = n / _norm(n)
+        gap = casadi.fmin(casadi.dot(n, x0), casadi.dot(n, x1)) - _cylinder_support(n, radius, half)
+        gaps.append(casadi.if_else(casadi.logic_and(radial > 0, axial > 0), gap, _NO_AXIS))
+    has_plane = casadi.logic_and(length > 1e-12, a > 1e-9)  # a segment along the axis: only the side and caps
+    for k, side in enumerate((1.0, -1.0)):  # the rim, supported along the segment
+        n = side * (rim[2 * k] * e1 + rim[2 * k + 1] * e2)
+        n_xy = casadi.sqrt(n[0] ** 2 + n[1] ** 2 + DISTANCE_EPS_M2)
+        touch = casadi.vertcat(radius * n[0] / n_xy, radius * n[1] / n_xy, half * casadi.sign(n[2]))
+        # n is normal to the segment, so any of its points gives the gap; the one facing the rim
+        # point gives the gradient its split between the two ends
+        t = _clamp(casadi.dot(touch - x0, segment) / _safe(casadi.dot(segment, segment)), 0.0, 1.0)
+        gap = casadi.dot(n, x0 + t * segment) - _cylinder_support(n, radius, half)
+        gaps.append(casadi.if_else(has_plane, gap, _NO_AXIS))
+    return casadi.mmax(casadi.vertcat(*gaps))
+
+
 # --- the object -------------------------------------------------------------------------------------
 
 
@@ -186,13 +314,16 @@ def shape_dimensions_m(shape: coal.CollisionGeometry) -> np.ndarray:
     raise NotImplementedError(f"object shape {type(shape).__name__}")
 
 
-def capsule_object_distance_m(kind: str, start, end, radius: float, rotation, translation, dimensions):
-    """Signed distance of a capsule (segment start-end, radius) to the analytic object ``kind``."""
+def capsule_object_distance_m(kind: str, start, end, radius: float, rotation, translation, dimensions, rim=None):
+    """Signed distance of a capsule (segment start-end, radius) to the object ``kind``; rim: a
+    cylinder's rim directions (segment_cylinder_signed_distance_m)."""
     if kind == SHAPE_BALL:
         return point_segment_distance_m(translation, start, end) - radius - dimensions[0]
     if kind == SHAPE_BOX:
         return segment_box_signed_distance_m(start, end, rotation, translation, dimensions) - radius
-    raise NotImplementedError(f"no analytic distance to a {kind}: it is evaluated by coal (_CoalDistances)")
+    if kind == SHAPE_CYLINDER:
+        return segment_cylinder_signed_distance_m(start, end, rotation, translation, dimensions[0], dimensions[1], rim) - radius
+    raise NotImplementedError(f"no distance to a {kind}")
 
 
 def pose_vector(placement: pin.SE3 | None) -> np.ndarray:
