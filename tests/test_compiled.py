@@ -6,7 +6,6 @@ server starts and says which backend it uses."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import shutil
 import signal
@@ -88,11 +87,9 @@ def test_compiled_c_and_the_virtual_machine_give_the_same_rows(case):
     built = evaluation.stage_function(terms.kinematics, layout, wait=True)
     assert built is not machine and built.is_a("External")  # a loaded library, not the graph
     parameters = evaluation.stage_parameters(layout, problem, terms)
-    n_numeric = len(layout.object_capsules) if layout.numeric else 0
-    rng = np.random.default_rng(3)
     for k, q in enumerate(_postures(problem, functions)):
         at_waypoint = [value[:, k] if value.ndim == 2 else value for value in parameters.values()]
-        args = [q, *at_waypoint, rng.normal(size=n_numeric), rng.normal(size=(n_numeric, q.size))]
+        args = [q, *at_waypoint]
         for ours, theirs in zip(built(*args), machine(*args)):
             np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=1e-12, atol=1e-9)
 

@@ -409,57 +409,6 @@ def test_aperture_and_distance_gradients_match_central_differences(ctx, requests
     assert checked >= 0.9 * terms.n_pairs
 
 
-def test_the_motion_bound_of_every_geometry_covers_how_far_its_capsule_moves(ctx, requests):
-    _, _, terms = _problem(requests[0])
-    kin = ctx.hand.kinematics
-    rng = np.random.default_rng(11)
-    lower, upper = ctx.hand.lower_deg, ctx.hand.upper_deg
-    data, geometry_data = terms.scratch()
-
-    def segment_ends(q_config):
-        pin.forwardKinematics(terms.model, data, q_config)
-        pin.updateGeometryPlacements(terms.model, data, terms.geometry, geometry_data)
-        ends = []
-        for g, geom in enumerate(terms.geometry.geometryObjects):
-            half = getattr(geom.geometry, "halfLength", 0.0)
-            pose = geometry_data.oMg[g]
-            ends.append([pose.act(np.array([0.0, 0.0, s * half])) for s in (-1.0, 1.0)])
-        return np.array(ends)  # (n_geometries, 2, 3)
-
-    worst = 0.0
-    for _ in range(20):
-        a, b = (lower + rng.uniform(0, 1, size=lower.size) * (upper - lower) for _ in range(2))
-        qa, qb = kin.configuration(np.stack([a, b]))
-        moved = np.linalg.norm(segment_ends(qb) - segment_ends(qa), axis=-1).max(axis=1)
-        bound = np.abs(qb - qa) @ terms.reach_m
-        assert np.all(moved <= bound + 1e-12)
-        worst = max(worst, float(np.max(moved / np.maximum(bound, 1e-12))))
-    assert worst > 0.2  # a bound, but not a vacuous one
-
-
-@pytest.mark.parametrize("spread_deg", [0.5, 3.0, 15.0])
-def test_the_distance_screen_reads_every_pair_that_can_be_active_and_changes_no_residual(requests, spread_deg):
-    problem, functions, terms = _problem(requests[0])
-    line = problem.line
-    interior = line.positions_deg[1:-1]
-    rng = np.random.default_rng(int(spread_deg * 10))
-    screen = terms.screen(problem.n_interior)
-    screen.remember_postures(interior, line.distances_mm)
-    for _ in range(3):
-        postures = interior + rng.normal(scale=spread_deg, size=interior.shape)
-        screened = terms.evaluate(postures, problem.object_placements, gradient_below_mm=problem.thresholds_mm, screen=screen)
-        full = terms.evaluate(postures, problem.object_placements, gradient_below_mm=problem.thresholds_mm)
-        unread = np.isnan(screened.distances_mm)
-        # what is read is coal's distance; what is not is above its threshold
-        np.testing.assert_array_equal(screened.distances_mm[~unread], full.distances_mm[~unread])
-        assert np.all(full.distances_mm[unread] > problem.thresholds_mm[unread])
-        np.testing.assert_array_equal(screened.distance_gradients_mm_per_deg, full.distance_gradients_mm_per_deg)
-    if spread_deg <= 3.0:
-        assert screen.read_some > 0  # small steps leave most pairs unread
-    else:
-        assert screen.read_all > 0  # a large one reads everything again and re-references
-
-
 def test_finger_ball_distances_equal_the_capsule_sphere_formula(ctx, requests):
     """Independent of coal: a capsule (segment p0-p1, radius r) is |c - closest(c)| - r - R from a ball."""
     import coal

@@ -183,7 +183,7 @@ def test_every_object_shape_has_a_formula(setup):
     kinds = {obj.shape: S.object_kind(kinematic_terms(setup["hand"], setup["settings"], obj))
              for obj in setup["hand"].configurations.values()}
     assert set(kinds.values()) == {S.SHAPE_BALL, S.SHAPE_CYLINDER, S.SHAPE_BOX}
-    assert set(kinds.values()) <= set(S.ANALYTIC_SHAPES) and S.NUMERICAL_SHAPES == ()
+    assert set(kinds.values()) <= set(S.ANALYTIC_SHAPES)
     with pytest.raises(NotImplementedError):
         zero = casadi.DM.zeros(3)
         S.capsule_object_distance_m("cone", zero, zero, 0.01, casadi.DM.eye(3), zero, casadi.DM.ones(3))
@@ -197,7 +197,7 @@ def test_every_object_shape_has_a_formula(setup):
         (3, True, 1.0, True, 1e-9),  # ball with the grip term on (active at the line: not on balls 0-2)
         (17, True, 0.0, False, 1e-9),  # no object: finger-finger pairs only
         (16, True, 1.0, True, 1e-6),  # box (grip on): coal's default GJK/EPA tolerance
-        (4, True, 0.0, True, 1e-4),  # cylinder: coal itself through the callback, another GJK warm start
+        (4, True, 0.0, True, 1e-9),  # cylinder: the same formula, compiled and inlined
     ],
 )
 def test_the_objective_at_the_straight_line_equals_problem_pys(setup, configuration_id, anchored, grip, with_object, tolerance):

@@ -12,7 +12,6 @@ from planner.kinematics import DistanceQuery
 
 SHAPE_NONE, SHAPE_BALL, SHAPE_BOX, SHAPE_CYLINDER = "none", "ball", "box", "cylinder"
 ANALYTIC_SHAPES = (SHAPE_NONE, SHAPE_BALL, SHAPE_BOX, SHAPE_CYLINDER)
-NUMERICAL_SHAPES: tuple[str, ...] = ()  # shapes whose distances only coal computes: none left
 DISTANCE_EPS_M2 = 1e-20  # added under sqrt: at most 1e-10 m of bias, finite curvature at 0
 _NO_AXIS = -1.0  # a separating-axis gap (m) that never wins the max: far below any depth
 N_DIMENSIONS = 3  # object dimensions carried in p: ball (radius), cylinder (radius, half length), box (half sides)

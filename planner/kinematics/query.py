@@ -1,13 +1,10 @@
 """Batched kinematic queries: fingertips, their Jacobians and signed distances at many postures.
 
-The one implementation of the hand's numerical kinematics beyond forward kinematics of a single
-posture: the optimiser's terms, the plan metrics (through HandKinematics) and the validator's
-pre-check all evaluate through ``DistanceQuery.evaluate``, one Pinocchio pass per posture.
-
-Why numerically: the PyPI ``pin`` wheel is built without ``pinocchio.casadi``, so the hand's
-kinematics cannot be part of a CasADi graph. The optimiser evaluates Pinocchio (and coal through
-Pinocchio's GeometryModel) at the decoded postures and composes the derivatives d(term)/d(motor)
-given here with CasADi's exact decoder Jacobians d(motor)/d(z).
+Pinocchio and coal, posture by posture: the hand's fingertips for the metrics and its contacts
+(through HandKinematics), the validator's pre-check, the distances at a plan's two ends, and a
+cylinder's contacts in the object placement. The optimiser's rows at its waypoints are the same
+distances as formulas in one compiled CasADi graph (planner/kinematics/distances.py), which the
+tests hold to these.
 
 Collision geometry: a private copy of the hand's capsules plus, optionally, the object as one
 more geometry on the palm (universe) whose pose is written into GeometryData per posture. The
@@ -147,7 +144,6 @@ class DistanceQuery:
         self._tip_supports = _supports(model, [int(model.frames[f].parentJoint) for f in self._tip_ids])
         self._signed_supports = np.stack([supports[self._pair_array[:, 1]], -supports[self._pair_array[:, 0]]], axis=0)
         self._n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
-        self.reach_m = _reach_m(model, geometry)
 
     def scratch(self) -> tuple[pin.Data, pin.GeometryData]:
         data = self.model.createData()
@@ -155,10 +151,6 @@ class DistanceQuery:
         for request in geometry_data.distanceRequests:
             request.enable_signed_distance = True  # penetration depth instead of 0 on overlap
         return data, geometry_data
-
-    def screen(self, n_postures: int) -> "DistanceScreen":
-        """A per-request DistanceScreen for evaluations at n_postures posture slots."""
-        return DistanceScreen(self, n_postures)
 
     def _pair_gradients_mm_per_deg(
         self, world_jacobians: np.ndarray, postures: np.ndarray, pairs: np.ndarray, geometry: np.ndarray
@@ -189,7 +181,6 @@ class DistanceQuery:
         distances: bool = True,
         tips: Sequence[int] | None = None,
         tip_jacobians: bool = True,
-        screen: "DistanceScreen | None" = None,
     ) -> KinematicValues:
         """At postures (m, n_motors): tips, tip Jacobians, pair distances (and gradients).
 
@@ -198,9 +189,6 @@ class DistanceQuery:
         below this (the active penetrations); None computes none.
         tips: indices of the fingertips wanted (the others are left NaN); None: all.
         tip_jacobians: False skips the Jacobians (positions by forward kinematics alone).
-        screen: with gradient_below_mm, the pairs DistanceScreen proves to be above it are left
-        unread (distance NaN, gradient 0); the object placement of each posture slot must stay
-        the same across the screen's evaluations.
 
         Per posture only the C++ passes run and their results are read; the derivatives are
         formed afterwards for all postures at once from the world Jacobians (data.J), since at
@@ -224,9 +212,6 @@ class DistanceQuery:
         gradient_postures: list[int] = []
         gradient_pairs: list[int] = []
         gradient_geometry: list[np.ndarray] = []
-        reads = None
-        if screen is not None and gradient_below_mm is not None and distances:
-            reads = screen.pairs_to_read(q, gradient_below_mm)
         for k in range(m):
             if derivatives:
                 pin.computeJointJacobians(model, data, q[k])  # runs forward kinematics too
@@ -246,26 +231,14 @@ class DistanceQuery:
                     geometry_data.oMg[self.object_index] = placement
                 else:
                     active_pairs = n_finger_pairs
-            read = None if reads is None else reads[k]
             results = geometry_data.distanceResults
-            if read is None:
-                pin.computeDistances(self.geometry, geometry_data)
-                # iterating the result vector is a quarter cheaper than indexing it (Python proxies
-                # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
-                dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
-                if screen is not None and gradient_below_mm is not None:
-                    screen.remember(k, q[k], dist[k] * 1000.0)
-                if gradient_below_mm is None:
-                    continue
-                below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()
-            else:
-                for p in read:  # only these pairs: the others' results stay stale and are not looked at
-                    pin.computeDistance(self.geometry, geometry_data, p)
-                values = [results[p].min_distance for p in read]
-                dist[k, :active_pairs] = np.nan
-                dist[k, read] = values
-                limits = gradient_below_mm[k, read].tolist()
-                below = [p for p, value, limit in zip(read, values, limits) if value * 1000.0 < limit]
+            pin.computeDistances(self.geometry, geometry_data)
+            # iterating the result vector is a quarter cheaper than indexing it (Python proxies
+            # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
+            dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
+            if gradient_below_mm is None:
+                continue
+            below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()
             for p in below:
                 result = results[p]
                 # copied now: coal's result arrays are views that the next posture overwrites
@@ -314,91 +287,6 @@ def _supports(model: pin.Model, joints: Sequence[int]) -> np.ndarray:
         for support in model.supports[joint][1:]:  # [0] is the universe
             out[row, model.joints[support].idx_v] = 1.0
     return out
-
-
-def _reach_m(model: pin.Model, geometry: pin.GeometryModel) -> np.ndarray:
-    """(nq, n_geometries): for each joint and geometry, a bound on how far any point of the
-    geometry can be from the joint's origin at any posture, metres (0 where the joint does not
-    move the geometry): the lengths of the joint placements down the chain, plus the geometry's
-    placement and bounding sphere (coal's local AABB). Rotating joint j by dq_j moves such a
-    point at most reach[j] |dq_j|, so a geometry moves at most |dq| @ reach between two postures."""
-    reach = np.zeros((model.nq, len(geometry.geometryObjects)))
-    for g, geom in enumerate(geometry.geometryObjects):
-        shape = geom.geometry
-        shape.computeLocalAABB()
-        extent = np.linalg.norm(geom.placement.translation + geom.placement.rotation @ np.asarray(shape.aabb_center)) + shape.aabb_radius
-        joint = int(geom.parentJoint)
-        while joint > 0:
-            reach[model.joints[joint].idx_q, g] = extent
-            extent += np.linalg.norm(model.jointPlacements[joint].translation)
-            joint = int(model.parents[joint])
-    return reach
-
-
-_DEFAULT_GJK_GUESS = np.array([1.0, 0.0, 0.0])
-_DEFAULT_SUPPORT_GUESS = np.zeros(2, dtype=np.int32)
-
-
-def forget_guesses(geometry_data: pin.GeometryData) -> None:
-    """Start every pair's GJK from coal's default guess.
-
-    coal seeds each GJK with the previous call's result (the requests' cached guesses, used
-    although gjk_initial_guess reads DefaultGuess): on cylinders the same posture then gave
-    distances differing by up to 0.018 mm depending on the postures queried before. Reset, a
-    posture's distances are a function of the posture.
-    """
-    for request in geometry_data.distanceRequests:
-        request.cached_gjk_guess = _DEFAULT_GJK_GUESS
-        request.cached_support_func_guess = _DEFAULT_SUPPORT_GUESS
-
-
-# Above this fraction of the pairs left to read, a screened posture reads them all and becomes
-# the slot's new reference (its bounds are then tight again).
-SCREEN_READ_ALL_FRACTION = 0.5
-
-
-class DistanceScreen:
-    """Which pairs' distances need reading at a posture, from the last posture of the same slot
-    where all were read: the distance of two rigid bodies changes by at most how far each moves
-    (signed distance is 1-Lipschitz in each body's motion), and a body moves at most
-    |dq| @ reach (``_reach_m``); the object does not move within a slot. A pair whose lower bound
-    is above its threshold has no residual and no gradient there, so leaving it unread changes
-    nothing the optimiser uses. One per request (mutable, not shared between threads)."""
-
-    def __init__(self, query: DistanceQuery, n_postures: int) -> None:
-        self._kinematics = query.kinematics
-        self._reach_mm = 1000.0 * query.reach_m
-        self._pairs = query._pair_array
-        self._reference_q = np.full((n_postures, query.model.nq), np.nan)  # NaN: no reference yet
-        self._reference_mm = np.full((n_postures, query.n_pairs), np.nan)
-        self.read_all = 0
-        self.read_some = 0
-
-    def pairs_to_read(self, q: np.ndarray, below_mm: np.ndarray) -> list[list[int] | None]:
-        """Per posture slot (q: (m, nq) configurations), the pair indices whose distance may be
-        below ``below_mm`` (m, n_pairs); None: read them all (and make it the new reference)."""
-        moved = np.abs(q - self._reference_q) @ self._reach_mm  # (m, n_geometries); NaN without a reference
-        lower = self._reference_mm - moved[:, self._pairs[:, 0]] - moved[:, self._pairs[:, 1]]
-        # NaN and inf thresholds: read; a pair never computed in the slot (no object there): not
-        maybe = ~(lower > below_mm) & np.isfinite(self._reference_mm)
-        counts = maybe.sum(axis=1)
-        screened = ~np.isnan(self._reference_q[:, 0]) & (counts <= SCREEN_READ_ALL_FRACTION * self._pairs.shape[0])
-        columns = np.nonzero(maybe)[1].tolist()  # row-major: each row's pairs in turn
-        ends = np.cumsum(counts).tolist()
-        out = [columns[end - count : end] if keep else None for end, count, keep in zip(ends, counts.tolist(), screened.tolist())]
-        kept = int(screened.sum())
-        self.read_some += kept
-        self.read_all += len(out) - kept
-        return out
-
-    def remember_postures(self, motors_deg: np.ndarray, distances_mm: np.ndarray) -> None:
-        """Every slot's reference from postures (n_postures, n_motors) whose distances were all read."""
-        self._reference_q[:] = self._kinematics.configuration(np.atleast_2d(motors_deg))
-        self._reference_mm[:] = distances_mm
-
-    def remember(self, slot: int, q: np.ndarray, distances_mm: np.ndarray) -> None:
-        self._reference_q[slot] = q
-        self._reference_mm[slot] = distances_mm
 
 
 # Queries kept, least recently used dropped first: the data set's 20 objects and the optimiser's

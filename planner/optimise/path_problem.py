@@ -111,7 +111,7 @@ class Residuals(NamedTuple):
     prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
     segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none, NaN where coal's screen left a pair unread
+    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none
 
 
 class Iterate(NamedTuple):

@@ -24,11 +24,12 @@ built once and reused across requests:
                                        overlapping, the depth by separating axes (the 3 face
                                        normals and the 3 edge x segment axes: every facet of
                                        the Minkowski difference), which is what EPA converges to
-  capsule - cylinder      NUMERICAL    coal through a casadi.Callback (DistanceQuery), with
-                                       coal's gradient as the Jacobian and a zero second
-                                       derivative (Gauss-Newton in that term only): the
-                                       segment-to-disc-rim distance is a quartic's root, with
-                                       no closed form worth differentiating twice
+  capsule - cylinder      analytic     segment-cylinder signed distance minus the radius:
+                                       the best gap over candidate directions (the caps, the
+                                       side, the rim at an end of the segment, the rim along
+                                       it), the last a grid and Newton search on two half
+                                       circles (the line-circle quartic has no closed form);
+                                       exact to 6e-14 mm against a search over the sphere
   ======================  ===========  ===================================================
 
   sqrt is regularised by DISTANCE_EPS_M2 (a change below 1e-10 m) so that touching or crossing
@@ -36,9 +37,9 @@ built once and reused across requests:
   postures, objects jittered about the grasp frame; 2% of the finger pairs and 20-55% of the
   finger-object pairs overlapping): FK 4e-17 m
   from Pinocchio; capsule-capsule and capsule-ball 1e-11 mm from coal; capsule-box 1e-11 mm from
-  coal run to convergence (gjk/epa_tolerance 1e-12), up to 7e-4 mm from coal at its default 1e-6.
-  The cylinder callback resets coal's cached GJK guesses before each posture (query.forget_guesses):
-  without that coal's result depends on the postures queried before, by up to 0.018 mm.
+  coal run to convergence (gjk/epa_tolerance 1e-12), up to 7e-4 mm from coal at its default 1e-6;
+  capsule-cylinder within 1e-3 mm of coal at its default (coal's own error: tightened, its EPA
+  missed by up to 45 mm).
 * The NLP (``symbolic_nlp``): x = (Z, sigma), Z the interior latents waypoint-major as the SQP
   flattens them, sigma = s / slack_scale_deg2 the max-jump slack; f = problem.py's total cost
   divided by cost_scale; g = the interior postures (bounded by lower/upper_deg) and
@@ -48,25 +49,25 @@ built once and reused across requests:
   dimensions, grip limits and masks, weights, prior centre and scale, the two scales. One
   nlpsol per (hand, decoder, steps, pair set, object kind, fade or not, solver), cached. At the
   straight line the symbolic total equals problem.line.costs["total"] to 1e-15 (balls, no
-  object), 3e-11 (boxes: coal's tolerance) and 1e-5 (cylinders: coal's history, above).
-* Derivatives: the decoder is the SQP's own batched MX graph (DecoderFunctions.decode_graph), the per-waypoint
+  object), 3e-11 (boxes: coal's tolerance) and within 1e-9 (cylinders: the same formula).
+* Derivatives: the decoder is a batched MX graph (DecoderFunctions.decode_graph: the values of the
+  SQP's numpy batch), the per-waypoint
   kinematics and distances an SX function mapped over the waypoints, so memory grows with the
   steps only through the map (about 30-60 MB above the loaded process at 10 to 50 steps, 95 MB
   at 1000, against the callback reference's 1.5 GB at 10). IPOPT gets the exact Hessian assembled from the problem's
   block-tridiagonal structure (_hessian_function, equal to CasADi's own to 1e-12 and about half
   the time per iteration). sqpmethod: see SolverChoice.
 
-Not here: an analytic capsule-cylinder distance (above); sqpmethod with the structured Hessian
-(it takes CasADi's).
+Not here: sqpmethod with the structured Hessian (it takes CasADi's).
 
-Modules, in the order they build on each other: kinematics (the FK graph), distances (the signed
-distances and the object's parameters), callbacks (coal for cylinders), nlp (structure, layout,
-costs, Hessian, the NLP cache), solve (the nlpsol choice and the solve).
+Modules, in the order they build on each other: planner/kinematics/symbolic.py (the FK graph),
+planner/kinematics/distances.py (the signed distances and the object's parameters), residuals
+(the rows), evaluation (the SQP's compiled rows), nlp (structure, layout, costs, Hessian, the NLP
+cache), solve (the nlpsol choice and the solve).
 """
 
 from planner.kinematics.distances import (
     ANALYTIC_SHAPES,
-    NUMERICAL_SHAPES,
     SHAPE_BALL,
     SHAPE_BOX,
     SHAPE_CYLINDER,
@@ -91,7 +92,6 @@ from planner.optimise.symbolic.solve import NLPSOL_PLUGINS, SolverChoice, Symbol
 __all__ = [
     "ANALYTIC_SHAPES",
     "NLPSOL_PLUGINS",
-    "NUMERICAL_SHAPES",
     "SHAPE_BALL",
     "SHAPE_BOX",
     "SHAPE_CYLINDER",

@@ -1,9 +1,6 @@
 """The SQP's kinematic residuals at the interior postures, from residuals.py's graph: every
 waypoint's rows and their Jacobian in one call of compiled C (CasADi's virtual machine without
-a compiler, planner/compiled.py). coal computes only what has no formula here: the
-finger-object distances of a cylinder (NUMERICAL_SHAPES) and their gradients, through a query of
-those pairs alone and a DistanceScreen that leaves unread the pairs it proves inactive (a
-cylinder's rows 2.4 -> 1.4-1.9 ms for 9 waypoints; a ball's or a box's, all compiled, 0.26-0.3 ms)."""
+a compiler, planner/compiled.py), every object shape's distances among them."""
 
 from __future__ import annotations
 
@@ -14,11 +11,10 @@ import casadi
 import numpy as np
 
 from planner.cache import LruCache
-from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
+from planner.kinematics import DistanceQuery, HandKinematics
 from planner.compiled import Compiled, ThreadCalls, compiled_later
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
-from planner.optimise.symbolic.callbacks import object_query
 from planner.kinematics.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
 from planner.kinematics.symbolic import symbolic_kinematics
 from planner.optimise.symbolic.residuals import PARAMETERS, StageLayout, stage_evaluation, stage_layout
@@ -66,7 +62,6 @@ def stage_parameters(layout: StageLayout, problem: PathProblem, terms: DistanceQ
     }
 
 
-UNREAD_MM = 1e9  # what the rows get for a pair the screen left unread (above any threshold or grip limit)
 MAX_STAGES = 64  # hands x object kinds x a few pair sets, and their maps over a few step counts
 _stages: LruCache[casadi.Function] = LruCache(MAX_STAGES)
 
@@ -113,8 +108,7 @@ def _grip_owners(layout: StageLayout, problem: PathProblem) -> list[int]:
 
 
 class _Request:
-    """What one problem's evaluations share: its layout, the stage's inputs, the row indices, and
-    (a cylinder) the object query with its screen."""
+    """What one problem's evaluations share: its layout, the stage's inputs and the row indices."""
 
     def __init__(self, problem: PathProblem, terms: DistanceQuery) -> None:
         self.layout = problem_stage_layout(problem, terms)
@@ -127,22 +121,6 @@ class _Request:
         self.collision_rows = blocks["collision"]
         self.grip_rows = blocks["grip"][np.array(_grip_owners(self.layout, problem), dtype=np.int64)]
         self.n_query_pairs = terms.n_pairs
-        self.objects = None
-        if self.layout.numeric:
-            object_pairs = terms.pair_kinds == FINGER_OBJECT
-            parts = tuple(dict.fromkeys(label[0] for label, is_object in zip(terms.pair_labels, object_pairs) if is_object))
-            query = object_query(terms.kinematics, self.layout.kind, object_dimensions_m(terms), parts)
-            # coal's gradients where a row can use them: a pair deeper than its collision
-            # threshold, and every pair of a holding finger (its nearest can change); the screen
-            # (query.DistanceScreen) leaves unread the pairs it proves above those bounds
-            below = problem.thresholds_mm[:, object_pairs] if problem.uses_collision else np.full((m, query.n_pairs), -np.inf)
-            if problem.uses_grip:
-                below = np.where(problem.grip_masks.any(axis=0)[object_pairs][None, :], np.inf, below)
-            # its own scratch: coal seeds each GJK with the pair's previous result, so a distance
-            # depends (by up to 0.018 mm on cylinders) on what was computed before; per problem,
-            # the same request gives the same distances (resetting the guesses at every posture
-            # instead cost 0.4 ms an evaluation)
-            self.objects = (query, below, query.screen(m), query.scratch())
 
 
 _requests: "weakref.WeakKeyDictionary[PathProblem, _Request]" = weakref.WeakKeyDictionary()
@@ -176,24 +154,11 @@ def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_de
     call = _calls.get((id(terms.kinematics), layout, m), mapped_stage(terms.kinematics, layout, m))
     for index, value in enumerate(request.inputs, start=1):
         call.set_input(index, value)
-    if request.objects is not None:
-        query, below, screen, scratch = request.objects
-        values = query.evaluate(
-            q, problem.object_placements, gradient_below_mm=below, scratch=scratch, tips=(), tip_jacobians=False, screen=screen
-        )
-        # a pair the screen left unread is proven above its threshold, so no row of it is active:
-        # a finite stand-in (inf would make a row of weight 0 NaN), reported unknown (NaN) below
-        unread = np.isnan(values.distances_mm)
-        call.set_input(len(PARAMETERS) + 1, np.where(unread, UNREAD_MM, values.distances_mm).T)
-        slopes = np.transpose(values.distance_gradients_mm_per_deg, (1, 0, 2)).reshape(len(layout.object_capsules), m * n)
-        call.set_input(len(PARAMETERS) + 2, slopes)
     rows, jacobian, distances = call(q.T)
     rows = rows.T  # (m, n_rows)
     jacobian = jacobian.reshape(layout.n_rows, m, n).transpose(1, 0, 2)  # (m, n_rows, n)
     all_distances = np.full((m, request.n_query_pairs), np.inf)  # no object: its pairs never come near
     all_distances[:, : layout.n_pairs] = distances.T
-    if request.objects is not None:
-        all_distances[:, len(layout.finger_pairs) : layout.n_pairs][unread] = np.nan
     pair_rows = np.zeros((m, request.n_query_pairs))
     pair_rows[:, : layout.n_pairs] = rows[:, request.collision_rows]
     pair_jacobian = np.zeros((m, request.n_query_pairs, n))

@@ -11,10 +11,9 @@ import casadi
 import numpy as np
 
 from planner.cache import LruCache
-from planner.kinematics import FINGER_OBJECT, DistanceQuery, HandKinematics
+from planner.kinematics import DistanceQuery, HandKinematics
 from planner.optimise.decoder import DecoderFunctions
 from planner.optimise.problem import TERMS, PathProblem
-from planner.optimise.symbolic.callbacks import _CoalDistances
 from planner.kinematics.distances import N_DIMENSIONS, SHAPE_NONE, object_kind
 from planner.optimise.symbolic.evaluation import problem_stage_layout, stage_parameters, term_weights
 from planner.kinematics.symbolic import SymbolicKinematics, symbolic_kinematics
@@ -136,47 +135,35 @@ def _stage_function(s: NlpStructure, kin: SymbolicKinematics) -> casadi.Function
     posture: the squares of residuals.py's rows, the distances inlined as SX expressions (so that
     IPOPT's derivatives are exact and sparse).
 
-    Inputs: q, residuals.PARAMETERS, and (numerical shapes only) the object distances.
+    Inputs: q, residuals.PARAMETERS.
     """
     layout = s.stage
     q = casadi.SX.sym("q_deg", s.n_motors)
     parameters = parameter_symbols(layout, casadi.SX.sym)
     pose, dimensions = parameters[PARAMETERS.index("pose")], parameters[PARAMETERS.index("dimensions_m")]
-    numeric = casadi.SX.sym("object_mm", len(layout.object_capsules) if layout.numeric else 0)
     tips, starts, ends = kin.function(q)
     distances = finger_distances_mm(layout, kin, starts, ends)
-    if layout.numeric:
-        distances += casadi.vertsplit(numeric)
-    elif layout.kind != SHAPE_NONE:
+    if layout.kind != SHAPE_NONE:
         distances += object_distances_mm(layout, kin, starts, ends, pose, dimensions)
     distances = casadi.vertcat(*distances)
     rows = residual_rows(layout, tips, distances, *parameters)
     blocks = layout.blocks()
     costs = casadi.vertcat(*[casadi.sumsqr(rows[blocks[t].tolist()]) for t in ("aperture", "collision", "grip")])
-    return casadi.Function("stage", [q, *parameters, numeric], [costs, distances])
+    return casadi.Function("stage", [q, *parameters], [costs, distances])
 
 
 def _stage_curvature_function(s: NlpStructure, stage: casadi.Function) -> casadi.Function:
-    """(q, q_ref, stage parameters, D, dD, V) -> (grad_q c, (hess_q c) V), c the stage's summed costs.
+    """(q, stage parameters, V) -> (grad_q c, (hess_q c) V), c the stage's summed costs.
 
     V (n_motors, latent_dim) is the waypoint's dq/dz: IPOPT's Hessian needs the stage's
     curvature only along the latent directions, latent_dim forward sweeps instead of the
-    n_motors a 9 x 9 Hessian would take. Numerical shapes: the object distances enter as their
-    linearisation D + dD (q - q_ref) at q_ref = q (coal's value and gradient, zero curvature,
-    as CasADi differentiates the callback).
+    n_motors a 9 x 9 Hessian would take.
     """
-    q, q_ref = casadi.SX.sym("q_deg", s.n_motors), casadi.SX.sym("q_ref_deg", s.n_motors)
-    parameters = [casadi.SX.sym(stage.name_in(i), stage.sparsity_in(i)) for i in range(1, stage.n_in() - 1)]
-    n_numeric = stage.sparsity_in(stage.n_in() - 1).nnz()
-    distances, slopes = casadi.SX.sym("D_mm", n_numeric), casadi.SX.sym("dD", n_numeric, s.n_motors)
+    q = casadi.SX.sym("q_deg", s.n_motors)
+    parameters = [casadi.SX.sym(stage.name_in(i), stage.sparsity_in(i)) for i in range(1, stage.n_in())]
     directions = casadi.SX.sym("V", s.n_motors, s.latent_dim)
-    numeric = distances + casadi.mtimes(slopes, q - q_ref) if n_numeric else casadi.SX(0, 1)
-    cost = casadi.sum1(stage(q, *parameters, numeric)[0])
-    gradient = casadi.gradient(cost, q)
-    return casadi.Function(
-        "stage_curvature", [q, q_ref, *parameters, distances, slopes, directions],
-        [gradient, casadi.jtimes(gradient, q, directions)],
-    )
+    gradient = casadi.gradient(casadi.sum1(stage(q, *parameters)[0]), q)
+    return casadi.Function("stage_curvature", [q, *parameters, directions], [gradient, casadi.jtimes(gradient, q, directions)])
 
 
 def _upper_triangle(n: int, entries: list[tuple[int, int, casadi.MX]]) -> casadi.MX:
@@ -199,7 +186,6 @@ class SymbolicNlp:
     costs: casadi.Function  # (x, p) -> (TERMS costs (6,), distances_mm (n_pairs, m))
     hessian: casadi.Function  # (x, p, lam_f, lam_g) -> the Lagrangian's Hessian, upper triangle (IPOPT's hess_lag)
     build_ms: float  # building the graph (not the solvers)
-    callback: _CoalDistances | None  # numerical shapes only; kept alive for CasADi
     solvers: dict  # SolverChoice -> (nlpsol, build ms)
     lock: threading.Lock
 
@@ -215,7 +201,6 @@ class SymbolicNlp:
 def _hessian_function(
     s: NlpStructure, functions: DecoderFunctions, layout: _Layout, x: casadi.MX, p: casadi.MX, v: dict,
     postures: casadi.MX, jumps: casadi.MX, stage: casadi.Function, stage_inputs: list,
-    numeric: casadi.MX, slopes: casadi.MX,
 ) -> casadi.Function:
     """The exact Hessian of L = lam_f f + lam_g' g in x, assembled from its structure.
 
@@ -245,7 +230,7 @@ def _hessian_function(
     J = [casadi.jtimes(postures, Z, seed) for seed in seeds]  # J[a][:, i] = dq_i / dz_i[a]
     directions = casadi.horzcat(*J)[:, [a * m + i for i in range(m) for a in range(d)]]  # per waypoint (n_motors, d)
     curvature = _stage_curvature_function(s, stage).map(m)
-    stage_gradient, stage_hv = curvature(postures, postures, *stage_inputs, numeric, slopes, directions)
+    stage_gradient, stage_hv = curvature(postures, *stage_inputs, directions)
     mu = scale_f * w["joint_jump"] + lam_g[m * n_motors :].T / v["slack_scale_deg2"]  # (1, steps)
     jump_gradient = 2 * (casadi.repmat(mu[:, :m], n_motors, 1) * jumps[:, :m] - casadi.repmat(mu[:, 1:], n_motors, 1) * jumps[:, 1:])
     W = scale_f * stage_gradient + casadi.reshape(lam_g[: m * n_motors], n_motors, m) + jump_gradient
@@ -275,11 +260,11 @@ def _hessian_function(
     return casadi.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hessian], ["x", "p", "lam_f", "lam_g"], ["hess"])
 
 
-def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKinematics, object_parts: tuple[str, ...]) -> SymbolicNlp:
+def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKinematics) -> SymbolicNlp:
     started = time.perf_counter()
     kin = symbolic_kinematics(kinematics)
     layout = _layout(s)
-    m, d, n_motors = s.n_interior, s.latent_dim, s.n_motors
+    m, d = s.n_interior, s.latent_dim
     Z = casadi.MX.sym("Z", m * d)
     sigma = casadi.MX.sym("sigma")
     p = casadi.MX.sym("p", layout.size)
@@ -291,20 +276,12 @@ def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKin
         return casadi.repmat(x, 1, m)
 
     postures = _postures(s, functions, latents, v)  # (n_motors, m)
-    callback = None
-    n_fo = len(s.stage.object_capsules)
-    numeric = casadi.MX(0, m)
-    if s.stage.numeric:
-        callback = _CoalDistances("coal_distances", kinematics, s.kind, object_parts, n_fo)
-        numeric = casadi.horzcat(*[
-            callback(postures[:, k], v["object_poses"][:, k], v["object_dimensions_m"]) for k in range(m)
-        ])
     stage = _stage_function(s, kin)
     stage_inputs = [  # residuals.PARAMETERS
         v["aperture_targets_mm"], each(v["aperture_mask"]), v["thresholds_mm"], v["object_poses"],
         each(v["object_dimensions_m"]), v["grip_limits_mm"], each(v["grip_mask"]), each(v["root_weights"]),
     ]
-    stage_costs, distances = stage.map(m)(postures, *stage_inputs, numeric)
+    stage_costs, distances = stage.map(m)(postures, *stage_inputs)
     path = casadi.horzcat(v["q_first_deg"], postures, v["q_last_deg"])
     jumps = path[:, 1:] - path[:, :-1]  # (n_motors, steps)
     squared_jumps = casadi.sum1(jumps**2).T  # (steps,)
@@ -326,16 +303,10 @@ def _build_nlp(s: NlpStructure, functions: DecoderFunctions, kinematics: HandKin
     costs = casadi.Function(
         "symbolic_costs", [x, p], [casadi.vertcat(*[term_costs[t] for t in TERMS]), distances], ["x", "p"], ["costs", "distances_mm"]
     )
-    slopes = casadi.MX(0, s.n_motors * m)
-    if callback is not None:
-        q_s, pose_s, dims_s = casadi.MX.sym("q", n_motors), casadi.MX.sym("pose", 12), casadi.MX.sym("dims", N_DIMENSIONS)
-        value = callback(q_s, pose_s, dims_s)
-        with_slope = casadi.Function("coal_slopes", [q_s, pose_s, dims_s], [casadi.jacobian(value, q_s)])
-        slopes = casadi.horzcat(*[with_slope(postures[:, k], v["object_poses"][:, k], v["object_dimensions_m"]) for k in range(m)])
-    hessian = _hessian_function(s, functions, layout, x, p, v, postures, jumps, stage, stage_inputs, numeric, slopes)
+    hessian = _hessian_function(s, functions, layout, x, p, v, postures, jumps, stage, stage_inputs)
     return SymbolicNlp(
         structure=s, layout=layout, nlp={"x": x, "p": p, "f": f, "g": g}, costs=costs, hessian=hessian,
-        build_ms=(time.perf_counter() - started) * 1e3, callback=callback, solvers={}, lock=threading.Lock(),
+        build_ms=(time.perf_counter() - started) * 1e3, solvers={}, lock=threading.Lock(),
     )
 
 
@@ -348,9 +319,7 @@ def symbolic_nlp(problem: PathProblem, functions: DecoderFunctions, terms: Dista
     if problem.n_interior == 0:
         raise ValueError("one step: no interior waypoint to optimise")
     s = nlp_structure(problem, functions, terms)
-    parts = tuple(dict.fromkeys(label[0] for label, kind in zip(terms.pair_labels, terms.pair_kinds) if kind == FINGER_OBJECT))
-    key = (id(terms.kinematics), id(functions), s, parts)
-    return _NLPS.get_or_build(key, lambda: _build_nlp(s, functions, terms.kinematics, parts))
+    return _NLPS.get_or_build((id(terms.kinematics), id(functions), s), lambda: _build_nlp(s, functions, terms.kinematics))
 
 
 def clear_cache() -> None:

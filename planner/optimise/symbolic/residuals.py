@@ -25,7 +25,6 @@ from planner.kinematics import FINGER_FINGER, DistanceQuery
 from planner.optimise.config import TERMS
 from planner.kinematics.distances import (
     N_DIMENSIONS,
-    NUMERICAL_SHAPES,
     RIM_DIRECTIONS,
     SHAPE_CYLINDER,
     SHAPE_NONE,
@@ -56,11 +55,6 @@ class StageLayout:
     @property
     def n_rows(self) -> int:
         return 2 * self.n_tips + self.n_pairs
-
-    @property
-    def numeric(self) -> bool:
-        """The object distances come from coal (a shape without a formula)."""
-        return self.kind in NUMERICAL_SHAPES and bool(self.object_capsules)
 
     def blocks(self) -> dict[str, np.ndarray]:
         """The row indices of each term."""
@@ -198,19 +192,13 @@ def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
 
 
 def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics) -> casadi.Function:
-    """(q, PARAMETERS..., object_mm, object_slopes) -> (rows (n_rows,), d rows / dq (n_rows, n),
-    distances_mm (P,)) at one waypoint, an MX Function of the SX pieces above.
-
-    object_mm, object_slopes: a numerical shape's finger-object distances and their gradients
-    (n_fo, n) from coal; empty otherwise.
-    """
+    """(q, PARAMETERS...) -> (rows (n_rows,), d rows / dq (n_rows, n), distances_mm (P,)) at one
+    waypoint, an MX Function of the SX pieces above."""
     n = int(kin.function.size1_in(0))
     n_ff, n_fo = len(layout.finger_pairs), len(layout.object_capsules)
-    n_numeric = n_fo if layout.numeric else 0
     q = casadi.MX.sym("q_deg", n)
     parameters = parameter_symbols(layout, casadi.MX.sym)
     pose, dimensions = parameters[3], parameters[4]
-    numeric, slopes = casadi.MX.sym("object_mm", n_numeric), casadi.MX.sym("object_slopes", n_numeric, n)
     tips, tip_j, starts, start_j, ends, end_j = _kinematics_with_jacobian(kin)(q)
     radii = casadi.DM(kin.capsule_radii_m).T
     distances, gradients = [], []
@@ -222,10 +210,7 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics) -> casadi.Fun
         )
         distances.append(d.T)
         gradients.append(casadi.reshape(g, n, n_ff).T)
-    if n_numeric:
-        distances.append(numeric)
-        gradients.append(slopes)
-    elif n_fo and layout.kind != SHAPE_NONE:
+    if n_fo and layout.kind != SHAPE_NONE:
         c = list(layout.object_capsules)
         d, g = _object_pair_function(layout.kind, n).map(n_fo)(
             starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
@@ -236,6 +221,5 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics) -> casadi.Fun
     gradients = casadi.vertcat(*gradients) if gradients else casadi.MX(0, n)
     rows, jacobian = _rows_with_jacobian(layout, n)(tips, tip_j, distances, gradients, *parameters)
     return casadi.Function(
-        "stage_evaluation", [q, *parameters, numeric, slopes], [rows, jacobian, distances],
-        ["q_deg", *PARAMETERS, "object_mm", "object_slopes"], ["rows", "rows_jacobian", "distances_mm"],
+        "stage_evaluation", [q, *parameters], [rows, jacobian, distances], ["q_deg", *PARAMETERS], ["rows", "rows_jacobian", "distances_mm"],
     )
