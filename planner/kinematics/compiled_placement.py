@@ -1,7 +1,7 @@
 """The object placement's geometry (planner/kinematics/grasp_placement.py) as compiled CasADi
 functions: the thumb's pad against the other fingers along the closing path, and, for shapes with
 a formula (balls, boxes), every part of the hand against the object with the gradient in the
-object's pose. Cylinders have none (distances.py) and stay coal's.
+object's pose. Cylinders stay coal's: the palm's box against a cylinder has no formula yet.
 
 The same numbers as coal's, from the formulas of distances.py (tests/test_placement.py: the
 capsules' to 1e-14 mm, a box's to coal's tolerance): a placement evaluates these 60-150 times,

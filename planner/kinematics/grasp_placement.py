@@ -29,7 +29,8 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 
 The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
 1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
-a cylinder's contacts are coal's (its normals and nearest points give the pose gradient).
+a cylinder's contacts are coal's (its normals and nearest points give the pose gradient): the
+fingers' have a formula (distances.py), the palm's box against a cylinder not yet.
 """
 
 from __future__ import annotations
@@ -286,8 +287,8 @@ def start_compiling(kinematics: HandKinematics, thumb: str, objects) -> None:
 
 
 class _CoalContacts:
-    """The placement query's signed distances by coal (through Pinocchio): shapes without a
-    formula (cylinders). Evaluated in the order the search asks, one candidate at a time: coal's
+    """The placement query's signed distances by coal (through Pinocchio): cylinders, whose palm
+    contact (a box against a cylinder) has no formula here. Evaluated in the order the search asks, one candidate at a time: coal's
     GJK starts from each pair's previous result, so the order is part of the result."""
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
