@@ -233,14 +233,19 @@ def _normal_plane(x0, x1):
     return segment, length, a, e1, casadi.cross(along, e1)
 
 
-def cylinder_rim_directions(p0, p1, rotation, translation, radius, half):
-    """(RIM_DIRECTIONS,): the rim search's best directions normal to segment p0-p1, (c, s) on each side."""
-    x0, x1 = _in_cylinder_frame(p0, p1, rotation, translation)
-    _, _, a, e1, e2 = _normal_plane(x0, x1)
+def _rim_search(x0, a, e1, e2, radius, half):
+    """cylinder_rim_directions from the segment's start and normal plane (cylinder frame)."""
     found = []
     for side in (1.0, -1.0):
         found += _rim_direction(side * casadi.dot(x0, e1) - half * a, side * casadi.dot(x0, e2), a, radius)
     return casadi.vertcat(*found)
+
+
+def cylinder_rim_directions(p0, p1, rotation, translation, radius, half):
+    """(RIM_DIRECTIONS,): the rim search's best directions normal to segment p0-p1, (c, s) on each side."""
+    x0, x1 = _in_cylinder_frame(p0, p1, rotation, translation)
+    _, _, a, e1, e2 = _normal_plane(x0, x1)
+    return _rim_search(x0, a, e1, e2, radius, half)
 
 
 def segment_cylinder_signed_distance_m(p0, p1, rotation, translation, radius, half, rim=None):
@@ -250,10 +255,10 @@ def segment_cylinder_signed_distance_m(p0, p1, rotation, translation, radius, ha
     are within 1e-3 mm of it). rim: the rim directions to take (cylinder_rim_directions; None:
     searched here). The distance is stationary in them, so its gradient with them held fixed is
     its gradient (the envelope theorem): callers differentiate that, not through the search."""
-    if rim is None:
-        rim = cylinder_rim_directions(p0, p1, rotation, translation, radius, half)
     x0, x1 = _in_cylinder_frame(p0, p1, rotation, translation)
     segment, length, a, e1, e2 = _normal_plane(x0, x1)
+    if rim is None:
+        rim = _rim_search(x0, a, e1, e2, radius, half)
     gaps = [casadi.fmin(x0[2], x1[2]) - half, -casadi.fmax(x0[2], x1[2]) - half]  # the caps
     across = segment[:2]
     t = _clamp(-casadi.dot(x0[:2], across) / _safe(casadi.dot(across, across)), 0.0, 1.0)

@@ -1,7 +1,7 @@
 """CasADi functions of the decoder, built once per synergy and cached.
 
 The decoder is small (2 -> 64 -> 64 -> 9 tanh MLP). The SQP's batch of all waypoints' postures
-and exact Jacobians runs in numpy for an MLP synergy (forward mode, Mlp.with_tangents) and as a
+and exact Jacobians runs in numpy for an MLP synergy (forward mode, decode_with_tangents) and as a
 mapped CasADi graph for the others (the GPLVMs); IPOPT's NLP takes the same decoder as an MX
 graph (decode_graph, faded_graph). Building a graph and its Function costs milliseconds, so they
 are built once per synergy (and per number of waypoints) and cached.
@@ -48,6 +48,7 @@ class DecoderFunctions:
         self._size_direction = getattr(synergy, "size_direction", None)
         self._std_deg = np.asarray(getattr(synergy, "std_deg", np.ones(self.n_motors)), dtype=np.float64)
         self._mean_deg = np.asarray(getattr(synergy, "mean_deg", np.zeros(self.n_motors)), dtype=np.float64)
+        self._tangents = getattr(synergy, "decode_with_tangents", None)  # MLP synergies: the SQP's batch in numpy
         # The prior term measures z in units of the training encodings' spread around their
         # centre: N(0, I) for the (C)VAE, and the same idea for models whose latent is in other
         # units (PCA's is in degrees, where a raw ||z||^2 would swamp every other term).
@@ -134,7 +135,7 @@ class DecoderFunctions:
         z = np.asarray(latent, dtype=np.float64)
         m = z.shape[0]
         c = np.asarray(condition, dtype=np.float64)
-        if self._mlp is not None:
+        if self._tangents is not None:
             return self._mlp_batch(z, c, plain_condition, fade)
         call = self._calls.get((m, plain_condition is not None), self.mapped(m, plain_condition is not None))
         if plain_condition is None:
@@ -148,26 +149,15 @@ class DecoderFunctions:
 
     def _mlp_batch(self, z: np.ndarray, c: np.ndarray, plain_condition: npt.ArrayLike | None, fade: npt.ArrayLike | None) -> DecodedBatch:
         """batch() of an MLP synergy in numpy: both conditions' postures and latent Jacobians in
-        one forward-mode pass (Mlp.with_tangents), 0.19 ms for 9 waypoints faded against 0.49 ms for
-        the MX graph in CasADi's virtual machine (the same values to 3e-14 deg)."""
-        m, d = z.shape
-        conditions = [c] if plain_condition is None else [c, np.asarray(plain_condition, dtype=np.float64)]
-        inputs = np.empty((len(conditions) * m, self._mlp.n_in))
-        shifts = np.zeros((len(conditions) * m, self.n_motors))  # the linear-label decoder's size shift
-        for k, condition in enumerate(conditions):
-            rows = slice(k * m, (k + 1) * m)
-            inputs[rows, :d] = z
-            if self._conditional:
-                inputs[rows, d:] = condition if self._size_direction is None else condition[1:]
-            if self._size_direction is not None:
-                shifts[rows] = condition[0] * (condition[1:] @ self._size_direction)
-        stack = self._mlp.with_tangents(inputs, d)  # (1 + d, rows, n_motors), standardised
-        stack[0] += shifts
-        stack *= self._std_deg
-        stack[0] += self._mean_deg
-        if plain_condition is not None:
-            firm, plain = stack[:, :m], stack[:, m:]
-            stack = faded(plain, firm, np.asarray(fade, dtype=np.float64)[:, None])
+        one forward-mode pass (decode_with_tangents), 0.19 ms for 9 waypoints faded against 0.49 ms
+        for the MX graph in CasADi's virtual machine (the same values to 3e-14 deg)."""
+        m = z.shape[0]
+        if plain_condition is None:
+            stack = self._tangents(z, c)
+        else:
+            conditions = np.repeat(np.vstack([c, np.asarray(plain_condition, dtype=np.float64)]), m, axis=0)
+            both = self._tangents(np.vstack([z, z]), conditions)
+            stack = faded(both[:, m:], both[:, :m], np.asarray(fade, dtype=np.float64)[:, None])
         return DecodedBatch(np.ascontiguousarray(stack[0]), np.ascontiguousarray(np.moveaxis(stack[1:], 0, -1)))
 
 

@@ -69,12 +69,28 @@ class MlpSynergy:
         c = np.broadcast_to(np.asarray(condition, dtype=np.float64), values.shape[:-1] + (self.condition_dim,))
         return np.concatenate([values, c], axis=-1)
 
-    def _decoded_std(self, z: np.ndarray, condition: npt.ArrayLike) -> np.ndarray:
+    def _decoder_input(self, z: np.ndarray, condition: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray | float]:
+        """The decoder network's input for z and condition(s), and the shift (standardised) added
+        to its output: the linear-label decoder's size * shape @ size_direction, else 0."""
         if self.size_direction is None:
-            return self.decoder(self._with_condition(z, condition))
+            return self._with_condition(z, condition), 0.0
         c = np.broadcast_to(np.asarray(condition, dtype=np.float64), z.shape[:-1] + (self.condition_dim,))
         shape = c[..., 1:]
-        return self.decoder(np.concatenate([z, shape], axis=-1)) + c[..., :1] * (shape @ self.size_direction)
+        return np.concatenate([z, shape], axis=-1), c[..., :1] * (shape @ self.size_direction)
+
+    def _decoded_std(self, z: np.ndarray, condition: npt.ArrayLike) -> np.ndarray:
+        inputs, shift = self._decoder_input(z, condition)
+        return self.decoder(inputs) + shift
+
+    def decode_with_tangents(self, latent: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
+        """Postures in degrees and their derivatives in z for latent (batch, latent_dim) under
+        condition(s): (1 + latent_dim, batch, n_motors), the postures first (Mlp.with_tangents)."""
+        inputs, shift = self._decoder_input(np.asarray(latent, dtype=np.float64), condition)
+        stack = self.decoder.with_tangents(inputs, self.latent_dim)
+        stack[0] += shift
+        stack *= self.std_deg
+        stack[0] += self.mean_deg
+        return stack
 
     def encode(self, positions_deg: npt.ArrayLike, condition: npt.ArrayLike) -> np.ndarray:
         """Posterior mean z for postures (n_motors,) or (batch, n_motors) and condition(s)."""

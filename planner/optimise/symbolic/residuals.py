@@ -164,17 +164,15 @@ def _object_pair_function(kind: str, n: int) -> casadi.Function:
     jacobians = [casadi.SX.sym("Jp0", 3 * n), casadi.SX.sym("Jp1", 3 * n)]
     radius, pose, dimensions = casadi.SX.sym("radius"), casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
     rotation, translation = _pose_from_vector(pose)
-    if kind != SHAPE_CYLINDER:
-        distance = 1000.0 * capsule_object_distance_m(kind, *points, radius, rotation, translation, dimensions)
-        return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, _chained(distance, points, jacobians, n)])
     # A cylinder's distance is the best gap over directions, some searched (its rim): the gradient
     # at the found directions held fixed is the distance's gradient (distances.py), and costs a
     # third of the derivative through the search
-    rim = casadi.SX.sym("rim", RIM_DIRECTIONS)
+    rim = casadi.SX.sym("rim", RIM_DIRECTIONS) if kind == SHAPE_CYLINDER else None
     distance = 1000.0 * capsule_object_distance_m(kind, *points, radius, rotation, translation, dimensions, rim)
     gradient = _chained(distance, points, jacobians, n)
-    found = cylinder_rim_directions(*points, rotation, translation, dimensions[0], dimensions[1])
-    distance, gradient = casadi.substitute([distance, gradient], [rim], [found])
+    if rim is not None:
+        found = cylinder_rim_directions(*points, rotation, translation, dimensions[0], dimensions[1])
+        distance, gradient = casadi.substitute([distance, gradient], [rim], [found])
     return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, gradient])
 
 
