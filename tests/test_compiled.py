@@ -38,6 +38,7 @@ from planner.types import Condition
 HAS_COMPILER = compiled.backend().name == "compiled"
 # (configuration id, initial and target library grasp index): a ball, a box and a cylinder
 SHAPES = {"ball": (1, 0, 1), "box": (16, 1, 0), "cylinder": (5, 0, 2)}
+LATENT_DIM = 2  # the shipped synergies': the stage is built for their dq/dz
 # the grip term on, so that its rows are exercised too
 WEIGHTS = OptimiserWeights(grip=1.0)
 
@@ -63,6 +64,12 @@ def _problem(ctx, configuration_id: int, a: int, b: int, weights: OptimiserWeigh
     return problem, functions, terms
 
 
+def _directions(problem, seed: int = 0) -> np.ndarray:
+    """Random directions in the motors at each interior waypoint (m, n_motors, LATENT_DIM), of
+    the size of the decoder's dq/dz (tens of degrees per latent unit)."""
+    return np.random.default_rng(100 + seed).normal(0.0, 20.0, (problem.n_interior, problem.n_motors, LATENT_DIM))
+
+
 def _postures(problem, functions, seed: int = 0) -> np.ndarray:
     """The line's interior postures moved by up to 5 deg: away from where the line was evaluated."""
     line = interior_postures(problem, functions, problem.z_line).positions_deg
@@ -83,13 +90,13 @@ def case(request, ctx):
 def test_compiled_c_and_the_virtual_machine_give_the_same_rows(case):
     _, problem, functions, terms = case
     layout = evaluation.problem_stage_layout(problem, terms)
-    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
-    built = evaluation.stage_function(terms.kinematics, layout, wait=True)
+    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics), LATENT_DIM)
+    built = evaluation.stage_function(terms.kinematics, layout, LATENT_DIM, wait=True)
     assert built is not machine and built.is_a("External")  # a loaded library, not the graph
     parameters = evaluation.stage_parameters(layout, problem, terms)
-    for k, q in enumerate(_postures(problem, functions)):
+    for k, (q, seeds) in enumerate(zip(_postures(problem, functions), _directions(problem))):
         at_waypoint = [value[:, k] if value.ndim == 2 else value for value in parameters.values()]
-        args = [q, *at_waypoint]
+        args = [q, seeds.T, *at_waypoint]
         for ours, theirs in zip(built(*args), machine(*args)):
             np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=1e-12, atol=1e-9)
 
@@ -99,7 +106,7 @@ def test_the_rows_are_what_pinocchio_and_coal_compute(case):
     distances: the compiled graph is the objective the SQP solved with coal before."""
     kind, problem, functions, terms = case
     q = _postures(problem, functions)
-    residuals, _, distances = kinematic_residuals(problem, terms, q)
+    residuals, _, distances = kinematic_residuals(problem, terms, q, _directions(problem))
     coal = terms.evaluate(q, problem.object_placements, tips=None, tip_jacobians=False)
     object_pairs = terms.pair_kinds == FINGER_OBJECT
     # boxes and cylinders: exact formulas against coal's GJK/EPA at its default tolerance (up to
@@ -129,16 +136,19 @@ def test_the_rows_are_what_pinocchio_and_coal_compute(case):
 
 
 def test_the_jacobian_is_the_rows_finite_differences(case):
-    """Every shape (a cylinder's rows at its rim directions held fixed: distances.py)."""
+    """Every shape (a cylinder's rows at its rim directions held fixed: distances.py): the rows'
+    derivatives along the given directions in the motors (the SQP's are dq/dz) against central
+    differences along them."""
     kind, problem, functions, terms = case
     q = _postures(problem, functions, seed=1)
-    residuals, jacobian, _ = kinematic_residuals(problem, terms, q)
+    directions = _directions(problem, seed=1)
+    residuals, jacobian, _ = kinematic_residuals(problem, terms, q, directions)
+    assert jacobian.shape == (*residuals.shape, LATENT_DIM)
     h = 1e-5
     checked = 0
-    for j in range(q.shape[1]):
-        step = np.zeros_like(q)
-        step[:, j] = h
-        up, down = kinematic_residuals(problem, terms, q + step)[0], kinematic_residuals(problem, terms, q - step)[0]
+    for j in range(LATENT_DIM):
+        step = h * directions[:, :, j]
+        up, down = kinematic_residuals(problem, terms, q + step, directions)[0], kinematic_residuals(problem, terms, q - step, directions)[0]
         fd = (up - down) / (2 * h)
         # a row whose hinge or nearest pair switches within the step has no derivative there
         smooth = np.abs((up - residuals) - (residuals - down)) < 1e-6 * (1.0 + np.abs(up - down))
@@ -186,13 +196,13 @@ def test_without_a_compiler_the_optimiser_runs_in_the_virtual_machine_and_plans_
     assert compiled.backend().name == "vm" and "CasADi virtual machine" in compiled.backend().describe()
     in_machine = _optimised(ctx, *SHAPES["box"])
     layout = evaluation.problem_stage_layout(*_problem(ctx, *SHAPES["box"])[::2])
-    assert not evaluation.stage_function(ctx.hand.kinematics, layout, wait=True).is_a("External")
+    assert not evaluation.stage_function(ctx.hand.kinematics, layout, LATENT_DIM, wait=True).is_a("External")
     compiled.reset()
     evaluation.clear_cache()
     os.environ.pop(compiled.COMPILER_ENV)
     if compiled.backend().name != "compiled":
         pytest.skip(f"no C compiler to compare with: {compiled.backend().reason}")
-    assert evaluation.stage_function(ctx.hand.kinematics, layout, wait=True).is_a("External")
+    assert evaluation.stage_function(ctx.hand.kinematics, layout, LATENT_DIM, wait=True).is_a("External")
     as_c = _optimised(ctx, *SHAPES["box"])
     np.testing.assert_allclose(as_c.positions_deg, in_machine.positions_deg, atol=1e-9)
     assert as_c.report.cost_after["total"] == pytest.approx(in_machine.report.cost_after["total"], rel=1e-12)
@@ -205,7 +215,7 @@ def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, m
     compiled.reset()
     problem, _, terms = _problem(ctx, *SHAPES["ball"])
     layout = evaluation.problem_stage_layout(problem, terms)
-    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics))
+    machine = stage_evaluation(layout, symbolic_kinematics(terms.kinematics), LATENT_DIM)
     with caplog.at_level("WARNING", logger="planner.compiled"):
         fallback = compiled.compiled(machine)
     assert not fallback.is_a("External")  # the graph (the problem built above made the same one)
@@ -218,16 +228,16 @@ def test_a_failing_compiler_falls_back_to_the_virtual_machine_and_says_so(ctx, m
 def test_a_library_is_built_once_and_found_again_by_its_source(ctx, empty_cache):
     problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
     layout = evaluation.problem_stage_layout(problem, terms)
-    compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
+    compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics), LATENT_DIM))
     (library,) = empty_cache.glob("stage_evaluation-*.so")
     built_at = library.stat().st_mtime_ns
     compiled.reset()  # as a new process: the same source finds the same file
-    again = compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics)))
+    again = compiled.compiled(stage_evaluation(layout, symbolic_kinematics(terms.kinematics), LATENT_DIM))
     assert again.is_a("External") and library.stat().st_mtime_ns == built_at
     assert list(empty_cache.glob("*.so")) == [library]
     # another graph (other pairs) gets a library of its own
     other = dataclasses.replace(layout, finger_pairs=layout.finger_pairs[:-1])
-    compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics)))
+    compiled.compiled(stage_evaluation(other, symbolic_kinematics(terms.kinematics), LATENT_DIM))
     assert len(list(empty_cache.glob("stage_evaluation-*.so"))) == 2
 
 
@@ -247,7 +257,7 @@ def test_a_build_removes_the_folders_of_builds_abandoned_long_ago_and_leaves_rec
 @pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
 def test_a_library_to_build_is_built_in_the_background_and_the_graph_runs_meanwhile(ctx, empty_cache):
     problem, _, terms = _problem(ctx, *SHAPES["ball"], with_object=False)
-    graph = stage_evaluation(evaluation.problem_stage_layout(problem, terms), symbolic_kinematics(terms.kinematics))
+    graph = stage_evaluation(evaluation.problem_stage_layout(problem, terms), symbolic_kinematics(terms.kinematics), LATENT_DIM)
     handle = compiled.compiled_later(graph)
     # at once, the graph: nothing waits for the compiler
     assert not handle.is_compiled and not handle.current.is_a("External")

@@ -75,10 +75,10 @@ def phase_times_ms(problem, functions, terms) -> dict[str, float]:
     assembly of the residuals, J and the QP's values (the QP's own solve time comes from the
     solver's runs)."""
     z = problem.z_line
-    interior = interior_postures(problem, functions, z).positions_deg
+    decoded = interior_postures(problem, functions, z)
     decode = _best_ms(lambda: interior_postures(problem, functions, z))
-    rows = _best_ms(lambda: kinematic_residuals(problem, terms, interior))
-    residuals = _best_ms(lambda: residuals_at(problem, terms, interior, z))
+    rows = _best_ms(lambda: kinematic_residuals(problem, terms, decoded.positions_deg, decoded.jacobians_deg_per_latent))
+    residuals = _best_ms(lambda: residuals_at(problem, terms, decoded, z))
     pattern = QpPattern(problem)
     it = problem.line
 

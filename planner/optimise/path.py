@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -44,18 +44,20 @@ def object_placer(hand: Hand, obj: ObjectConfig):
     ).shape_pose(obj)
 
 
-def start_compiling(hand: Hand, settings: OptimiserSettings = OptimiserSettings()) -> list[Compiled]:
+def start_compiling(hand: Hand, latent_dims: Iterable[int], settings: OptimiserSettings = OptimiserSettings()) -> list[Compiled]:
     """Start building the compiled stage of every object kind the hand's configurations have (and
-    of no object), in the background: a server calls this at start-up, so that its first request
-    of each kind finds the library (on a fresh machine; later starts load them from the cache)."""
+    of no object), for the served synergies' latent dimensions (the stage's derivatives are along
+    dq/dz), in the background: a server calls this at start-up, so that its first request of
+    each kind finds the library (on a fresh machine; later starts load them from the cache)."""
     settings = settings.for_hand(hand)
     thumb = hand.kinematics.fingertip_names.index(settings.thumb)
-    handles: dict[str, Compiled] = {}
+    handles: dict[tuple[str, int], Compiled] = {}
     for obj in (None, *hand.configurations.values()):
         terms = kinematic_terms(hand, settings, obj)
         kind = object_kind(terms)
-        if kind not in handles:
-            handles[kind] = stage_handle(hand.kinematics, stage_layout(terms, kind, thumb))
+        for n_seeds in sorted(set(latent_dims)):
+            if (kind, n_seeds) not in handles:
+                handles[kind, n_seeds] = stage_handle(hand.kinematics, stage_layout(terms, kind, thumb), n_seeds)
     return list(handles.values())
 
 

@@ -106,7 +106,7 @@ class Residuals(NamedTuple):
     """
 
     values: np.ndarray  # (n_res,) weighted residuals; cost of term t = sum(values[segments[t]]²)
-    kinematic_by_posture: np.ndarray  # (m, n_kin, n_motors): d kinematic rows of waypoint i / d q_i
+    kinematic_by_latent: np.ndarray  # (m, n_kin, latent_dim): d kinematic rows of waypoint i / d z_i (through dq/dz)
     root_jump: float  # sqrt(w_jump): d jump row / d posture is +-root_jump
     prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
     segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)

@@ -24,7 +24,7 @@ Every derivative is kept as the blocks of the problem's own structure, so memory
 iteration grow linearly with N: a jump row touches two consecutive interior postures, a
 kinematic row one posture, a prior row one latent block, and dq/dz is block-diagonal. Hence
 J'J (and the squared jumps' curvature) is block-tridiagonal in the latent blocks, the pattern
-QpPattern fixes for OSQP; build_qp writes its values from the blocks (einsums), without
+QpPattern fixes for OSQP; build_qp writes its values from the blocks (batched products), without
 building a sparse matrix per iteration (at 10 steps scipy's constructors cost more than the
 arithmetic: 12 of 49 ms a request).
 """
@@ -56,7 +56,7 @@ LIMIT_RECOVERY = 0.5
 class LeastSquares(NamedTuple):
     """r and J = dr/dZ in block form (Residuals' rows): jump row k is sqrt(w_jump) (dq_k - dq_{k-1})
     on latent blocks k and k-1, waypoint i's kinematic rows are kinematic[i] on block i, its prior
-    rows prior_diagonal on block i. Every product the SQP needs is a few einsums over the blocks,
+    rows prior_diagonal on block i. Every product the SQP needs is a few batched products of the blocks,
     O(N), with no sparse matrix built per iteration; ``jacobian`` assembles J for inspection."""
 
     residuals: np.ndarray  # (n_res,) weighted
@@ -85,10 +85,10 @@ class LeastSquares(NamedTuple):
         """(J step (n_res,), the change of every jump (N, n_motors)) for a step in Z (flat)."""
         m, _, d = self.dq_dz.shape
         s = np.reshape(step, (m, d))
-        dq = np.einsum("mnd,md->mn", self.dq_dz, s)
+        dq = (self.dq_dz @ s[:, :, None])[:, :, 0]
         zero = np.zeros((1, dq.shape[1]))
         djumps = np.diff(np.vstack([zero, dq, zero]), axis=0)
-        kinematic = np.einsum("mkd,md->mk", self.kinematic, s)
+        kinematic = (self.kinematic @ s[:, :, None])[:, :, 0]
         return np.concatenate([self.root_jump * djumps.ravel(), kinematic.ravel(), (self.prior_diagonal * s).ravel()]), djumps
 
     def gradient(self) -> np.ndarray:
@@ -99,8 +99,8 @@ class LeastSquares(NamedTuple):
         jumps = r[: steps * n_motors].reshape(steps, n_motors)
         kinematic = r[steps * n_motors : steps * n_motors + m * n_kin].reshape(m, n_kin)
         prior = r[steps * n_motors + m * n_kin :].reshape(m, d)
-        g = self.root_jump * np.einsum("mnd,mn->md", self.dq_dz, jumps[:-1] - jumps[1:])
-        g += np.einsum("mkd,mk->md", self.kinematic, kinematic) + self.prior_diagonal * prior
+        g = self.root_jump * (((jumps[:-1] - jumps[1:])[:, None, :]) @ self.dq_dz)[:, 0]
+        g += (kinematic[:, None, :] @ self.kinematic)[:, 0] + self.prior_diagonal * prior
         return g.ravel()
 
 
@@ -380,31 +380,34 @@ def build_problem(
     )
 
 
-def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The weighted kinematic residuals at interior postures (m, n_motors), their Jacobians in
-    the postures and the pair distances: symbolic/residuals.py's rows (aperture sqrt(w_ap) (D - D*)
-    per opposing finger, penetration sqrt(w_coll) max(0, d* - d) per pair, grip sqrt(w_grip)
-    max(0, d - limit) per holding finger), the one definition IPOPT's NLP also squares, evaluated
-    by compiled C (symbolic/evaluation.py)."""
+def kinematic_residuals(
+    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted kinematic residuals at interior postures (m, n_motors), their derivatives
+    along ``directions`` (m, n_motors, k) in the postures (the SQP's: dq/dz) and the pair
+    distances: symbolic/residuals.py's rows (aperture sqrt(w_ap) (D - D*) per opposing finger,
+    penetration sqrt(w_coll) max(0, d* - d) per pair, grip sqrt(w_grip) max(0, d - limit) per
+    holding finger), the one definition IPOPT's NLP also squares, evaluated by compiled C
+    (symbolic/evaluation.py)."""
     # imported at the call: the symbolic package's __init__ loads its solvers, which import this
     # module (evaluation.py itself needs only path_problem.py: no cycle, test_layering.py)
     from planner.optimise.symbolic.evaluation import kinematic_residuals as evaluated
 
-    return evaluated(problem, terms, positions_deg)
+    return evaluated(problem, terms, positions_deg, directions)
 
 
-def residuals_at(problem: PathProblem, terms: DistanceQuery, interior_deg: np.ndarray, latent: np.ndarray) -> Residuals:
-    """All least-squares terms at interior postures Q (m, n_motors) and latents Z (m, latent_dim).
+def residuals_at(problem: PathProblem, terms: DistanceQuery, decoded: DecodedBatch, latent: np.ndarray) -> Residuals:
+    """All least-squares terms at the decoded interior postures Q (m, n_motors, with dq/dz) and latents Z (m, latent_dim).
 
     Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint the kinematic residuals
     (sqrt(w_ap) (D - D*) per opposing finger, sqrt(w_coll) max(0, d* - d) per pair; see
     kinematic_residuals), then sqrt(w_prior) (z - centre) / scale (m x latent_dim).
     """
     m, d, n_motors, w = problem.n_interior, problem.latent_dim, problem.n_motors, problem.weights
-    interior = np.reshape(np.asarray(interior_deg, dtype=np.float64), (m, n_motors))
+    interior = np.reshape(np.asarray(decoded.positions_deg, dtype=np.float64), (m, n_motors))
     latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
     jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
-    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior)
+    kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, decoded.jacobians_deg_per_latent)
     n_kin = kin_res.shape[1]
     root_j, root_p = float(np.sqrt(w.joint_jump)), np.sqrt(w.prior)
     scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
@@ -429,7 +432,7 @@ def evaluate(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQ
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
     decoded = interior_postures(problem, functions, latent)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
-    residuals = residuals_at(problem, terms, decoded.positions_deg, latent)
+    residuals = residuals_at(problem, terms, decoded, latent)
     costs = objective_costs(problem, residuals)
     return Iterate(latent, positions, decoded.jacobians_deg_per_latent, residuals.jumps_deg, residuals, residuals.distances_mm, costs)
 
@@ -444,23 +447,25 @@ def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, flo
 
 
 def least_squares(problem: PathProblem, it: Iterate) -> LeastSquares:
-    """The weighted residuals r and their Jacobian J = dr/dZ: residuals_at chained through dq/dz."""
+    """The weighted residuals r and their Jacobian J = dr/dZ in blocks (residuals_at's rows,
+    already chained through dq/dz)."""
     res = it.residuals
-    kinematic = np.einsum("mkn,mnd->mkd", res.kinematic_by_posture, it.dq_dz)
-    return LeastSquares(res.values, it.dq_dz, kinematic, res.root_jump, res.prior_diagonal)
+    return LeastSquares(res.values, it.dq_dz, res.kinematic_by_latent, res.root_jump, res.prior_diagonal)
 
 
 def _normal_blocks(ls: LeastSquares, multipliers: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """J'J + sum_i y_i A_i'A_i (A_i = d jump_i / dZ) as its diagonal blocks (m, d, d) and the
     blocks right of them (m - 1, d, d). Interior waypoint i ends jump i and starts jump i + 1."""
+    # batched matmuls, not einsum: at these sizes einsum's dispatch costs 2-6 times the product
     dq = ls.dq_dz
-    own = np.einsum("mnd,mne->mde", dq, dq)
-    neighbours = np.einsum("mnd,mne->mde", dq[:-1], dq[1:])
+    dq_t = dq.transpose(0, 2, 1)
+    own = dq_t @ dq
+    neighbours = dq_t[:-1] @ dq[1:]
     jump_weight = np.full(dq.shape[0] + 1, ls.root_jump**2)
     if multipliers is not None:
         jump_weight = jump_weight + np.maximum(np.asarray(multipliers, dtype=np.float64), 0.0)
     diagonal = (jump_weight[:-1] + jump_weight[1:])[:, None, None] * own
-    diagonal += np.einsum("mkd,mke->mde", ls.kinematic, ls.kinematic) + np.diag(ls.prior_diagonal**2)
+    diagonal += ls.kinematic.transpose(0, 2, 1) @ ls.kinematic + np.diag(ls.prior_diagonal**2)
     return diagonal, -jump_weight[1:-1, None, None] * neighbours
 
 
@@ -518,8 +523,8 @@ def build_qp(
     if slack:
         lo_box[n], hi_box[n] = 0.0, np.inf
         jumps = it.jumps_deg
-        ends = 2.0 * np.einsum("mn,mnd->md", jumps[:-1], it.dq_dz).reshape(n, 1)  # jump i ends at waypoint i
-        starts = -2.0 * np.einsum("mn,mnd->md", jumps[1:], it.dq_dz).reshape(n, 1)  # jump i + 1 starts there
+        ends = 2.0 * (jumps[:-1, None, :] @ it.dq_dz).reshape(n, 1)  # jump i ends at waypoint i
+        starts = -2.0 * (jumps[1:, None, :] @ it.dq_dz).reshape(n, 1)  # jump i + 1 starts there
         columns += [ends, starts]
         lower.append(np.full(steps, -np.inf))
         upper.append(-np.sum(jumps**2, axis=1))

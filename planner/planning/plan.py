@@ -26,7 +26,7 @@ def start_compiling(ctx: HandContext) -> None:
     """Start building, in the background, the optimiser's compiled evaluations for every object
     kind of the hand (planner/compiled.py), and the object placement's
     (planner/kinematics/grasp_placement.py): a server's workers call this at start-up."""
-    start_optimiser_builds(ctx.hand)
+    start_optimiser_builds(ctx.hand, {synergy.latent_dim for synergy in ctx.synergies.values()})
     hand = ctx.hand
     start_placement_builds(hand.kinematics, hand.fingers.thumb, hand.configurations.values())
 

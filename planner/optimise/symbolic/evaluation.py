@@ -66,25 +66,28 @@ MAX_STAGES = 64  # hands x object kinds x a few pair sets, and their maps over a
 _stages: LruCache[casadi.Function] = LruCache(MAX_STAGES)
 
 
-def stage_handle(kinematics: HandKinematics, layout: StageLayout) -> Compiled:
-    """One waypoint's stage_evaluation and its compiled library, built once per hand and layout
-    (in the background; cached on disk)."""
-    return _stages.get_or_build((kinematics, layout), lambda: compiled_later(stage_evaluation(layout, symbolic_kinematics(kinematics))))
+def stage_handle(kinematics: HandKinematics, layout: StageLayout, n_seeds: int) -> Compiled:
+    """One waypoint's stage_evaluation along ``n_seeds`` directions (the synergy's latent
+    dimension) and its compiled library, built once per hand, layout and seed count (in the
+    background; cached on disk)."""
+    return _stages.get_or_build(
+        (kinematics, layout, n_seeds), lambda: compiled_later(stage_evaluation(layout, symbolic_kinematics(kinematics), n_seeds))
+    )
 
 
-def stage_function(kinematics: HandKinematics, layout: StageLayout, wait: bool = False) -> casadi.Function:
+def stage_function(kinematics: HandKinematics, layout: StageLayout, n_seeds: int, wait: bool = False) -> casadi.Function:
     """The compiled library where it is loaded, else the graph in CasADi's virtual machine (the
     same values); ``wait``: for its build first."""
-    handle = stage_handle(kinematics, layout)
+    handle = stage_handle(kinematics, layout, n_seeds)
     if wait:
         handle.wait()
     return handle.current
 
 
-def mapped_stage(kinematics: HandKinematics, layout: StageLayout, m: int) -> casadi.Function:
+def mapped_stage(kinematics: HandKinematics, layout: StageLayout, n_seeds: int, m: int) -> casadi.Function:
     """stage_function over m waypoints (a loop in CasADi around the one compiled waypoint)."""
-    current = stage_function(kinematics, layout)
-    return _stages.get_or_build((kinematics, layout, m, id(current)), lambda: current.map(m))
+    current = stage_function(kinematics, layout, n_seeds)
+    return _stages.get_or_build((kinematics, layout, n_seeds, m, id(current)), lambda: current.map(m))
 
 
 def clear_cache() -> None:
@@ -108,7 +111,8 @@ def _grip_owners(layout: StageLayout, problem: PathProblem) -> list[int]:
 
 
 class _Request:
-    """What one problem's evaluations share: its layout, the stage's inputs and the row indices."""
+    """What one problem's evaluations share: its layout, the stage's inputs and where the
+    stage's rows go in the Residuals' layout."""
 
     def __init__(self, problem: PathProblem, terms: DistanceQuery) -> None:
         self.layout = problem_stage_layout(problem, terms)
@@ -116,11 +120,33 @@ class _Request:
         parameters = stage_parameters(self.layout, problem, terms)
         self.inputs = [np.repeat(v[:, None], m, axis=1) if v.ndim == 1 else v for v in (parameters[name] for name in PARAMETERS)]
         blocks = self.layout.blocks()
-        # the Residuals' kinematic rows: the aperture tips, every pair of the query, the grip fingers
-        self.aperture_rows = blocks["aperture"][list(problem.aperture_tips)]
-        self.collision_rows = blocks["collision"]
-        self.grip_rows = blocks["grip"][np.array(_grip_owners(self.layout, problem), dtype=np.int64)]
-        self.n_query_pairs = terms.n_pairs
+        # The Residuals' kinematic rows per waypoint: the aperture tips, every pair of the query
+        # (those of an object the layout leaves out stay 0), the grip fingers
+        n_ap, n_pairs = len(problem.aperture_tips), terms.n_pairs
+        self.n_kin = n_ap + n_pairs + problem.n_grip
+        self.stage_rows = np.concatenate([
+            blocks["aperture"][list(problem.aperture_tips)], blocks["collision"],
+            blocks["grip"][np.array(_grip_owners(self.layout, problem), dtype=np.int64)],
+        ])
+        self.kinematic_rows = np.concatenate([
+            np.arange(n_ap), n_ap + np.arange(self.layout.n_pairs), n_ap + n_pairs + np.arange(problem.n_grip)
+        ])
+        self.n_query_pairs = n_pairs
+        self.complete = self.layout.n_pairs == n_pairs  # every pair of the query has its rows (an object's)
+        self._handles: dict[int, Compiled] = {}
+        self._mapped: dict[tuple[int, int, int], casadi.Function] = {}
+
+    def mapped(self, kinematics: HandKinematics, n_seeds: int, m: int) -> casadi.Function:
+        """mapped_stage, remembered for the problem's evaluations (a dozen a request): the
+        lookups by layout cost a tenth of the compiled call. Made again once the library loads."""
+        handle = self._handles.get(n_seeds)
+        if handle is None:
+            handle = self._handles[n_seeds] = stage_handle(kinematics, self.layout, n_seeds)
+        key = (n_seeds, m, id(handle.current))
+        found = self._mapped.get(key)
+        if found is None:
+            found = self._mapped[key] = mapped_stage(kinematics, self.layout, n_seeds, m)
+        return found
 
 
 _requests: "weakref.WeakKeyDictionary[PathProblem, _Request]" = weakref.WeakKeyDictionary()
@@ -137,32 +163,38 @@ def _request(problem: PathProblem, terms: DistanceQuery) -> _Request:
     return found
 
 
-def kinematic_residuals(problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def kinematic_residuals(
+    problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The weighted kinematic residuals at interior postures (m, n_motors), as problem.Residuals
     lays them out per waypoint: sqrt(w_ap) (D - D*) per opposing finger, sqrt(w_coll) max(0, d* - d)
-    per pair of the query, sqrt(w_grip) max(0, d - limit) per holding finger.
+    per pair of the query, sqrt(w_grip) max(0, d - limit) per holding finger; their derivatives
+    along ``directions`` (m, n_motors, k) in the motors (the SQP's: dq/dz).
 
-    Returns (residuals (m, n_kin), d residuals / d q_i (m, n_kin, n_motors), distances_mm (m, n_pairs)).
+    Returns (residuals (m, n_kin), d residuals / dq directions (m, n_kin, k), distances_mm (m, n_pairs)).
     """
     q = np.asarray(positions_deg, dtype=np.float64)
+    seeds = np.ascontiguousarray(directions, dtype=np.float64)
     m, n = q.shape
+    k = seeds.shape[2]
+    if seeds.shape[:2] != (m, n):
+        raise ValueError(f"directions of shape {seeds.shape} for {m} postures of {n} motors")
     if m == 0:  # one step: no interior waypoint
         n_kin = len(problem.aperture_tips) + terms.n_pairs + problem.n_grip
-        return np.zeros((0, n_kin)), np.zeros((0, n_kin, n)), np.zeros((0, terms.n_pairs))
+        return np.zeros((0, n_kin)), np.zeros((0, n_kin, k)), np.zeros((0, terms.n_pairs))
     request = _request(problem, terms)
     layout = request.layout
-    call = _calls.get((id(terms.kinematics), layout, m), mapped_stage(terms.kinematics, layout, m))
-    for index, value in enumerate(request.inputs, start=1):
-        call.set_input(index, value)
-    rows, jacobian, distances = call(q.T)
-    rows = rows.T  # (m, n_rows)
-    jacobian = jacobian.reshape(layout.n_rows, m, n).transpose(1, 0, 2)  # (m, n_rows, n)
+    call = _calls.get((id(terms.kinematics), layout, k, m), request.mapped(terms.kinematics, k, m))
+    call.bind(request, dict(enumerate(request.inputs, start=2)))  # the problem's inputs, set once per thread's buffer
+    # seeds (k, n) per waypoint, mapped side by side: dq/dz's own memory (m, n, k), column-major
+    rows, jacobian, distances = call(q.T, seeds.reshape(m * n, k).T)
+    jacobian = jacobian.T.reshape(m, layout.n_rows, k)
+    if request.complete:
+        return rows.T[:, request.stage_rows], jacobian[:, request.stage_rows], distances.T
+    residuals = np.zeros((m, request.n_kin))
+    residuals[:, request.kinematic_rows] = rows.T[:, request.stage_rows]
+    jacobians = np.zeros((m, request.n_kin, k))
+    jacobians[:, request.kinematic_rows] = jacobian[:, request.stage_rows]
     all_distances = np.full((m, request.n_query_pairs), np.inf)  # no object: its pairs never come near
     all_distances[:, : layout.n_pairs] = distances.T
-    pair_rows = np.zeros((m, request.n_query_pairs))
-    pair_rows[:, : layout.n_pairs] = rows[:, request.collision_rows]
-    pair_jacobian = np.zeros((m, request.n_query_pairs, n))
-    pair_jacobian[:, : layout.n_pairs] = jacobian[:, request.collision_rows]
-    residuals = np.concatenate([rows[:, request.aperture_rows], pair_rows, rows[:, request.grip_rows]], axis=1)
-    jacobians = np.concatenate([jacobian[:, request.aperture_rows], pair_jacobian, jacobian[:, request.grip_rows]], axis=1)
     return residuals, jacobians, all_distances

@@ -1,6 +1,7 @@
 """One waypoint's kinematic residual rows: the one definition of the aperture, collision and grip
 terms. IPOPT's NLP squares them into its costs (nlp.py); the SQP evaluates them with their
-Jacobian in the motors through ``stage_evaluation`` (compiled C, or CasADi's virtual machine).
+Jacobian through ``stage_evaluation`` (compiled C, or CasADi's virtual machine), along the
+directions it is given in the motors: the decoder's dq/dz, so the SQP gets d rows / dz at once.
 
 Rows, for a hand with T fingertips and P distance pairs (finger-finger first, then finger-object):
 
@@ -130,21 +131,24 @@ def object_distances_mm(layout: StageLayout, kin: SymbolicKinematics, starts, en
             for i in layout.object_capsules]
 
 
-def _kinematics_with_jacobian(kin: SymbolicKinematics) -> casadi.Function:
-    """q -> tips (3, T), their Jacobians (3 n, T: column f is d tip_f / dq, column-major), and the
-    same for the capsules' start and end points."""
+def _kinematics_with_jacobian(kin: SymbolicKinematics, n_seeds: int) -> casadi.Function:
+    """(q, seeds (n_seeds, n): directions in the motors, a row each) -> tips (3, T), their
+    derivatives along the seeds (3 n_seeds, T: column f is d tip_f / dq seeds', column-major), and
+    the same for the capsules' start and end points. Along the decoder's two latent directions,
+    not the nine motors: every gradient downstream is then two columns wide (a third less C time
+    for the iCub's stage, and the SQP's chain through dq/dz done here)."""
     q = casadi.SX.sym("q_deg", kin.function.size1_in(0))
-    n = q.shape[0]
+    seeds = casadi.SX.sym("seeds", n_seeds, q.shape[0])
     outputs = []
     for points in kin.function(q):
         columns = points.shape[1]
-        jacobians = [casadi.reshape(casadi.jacobian(points[:, k], q), 3 * n, 1) for k in range(columns)]
-        outputs += [points, casadi.horzcat(*jacobians) if jacobians else casadi.SX(3 * n, 0)]
-    return casadi.Function("kinematics_jacobian", [q], outputs)
+        jacobians = [casadi.reshape(casadi.mtimes(casadi.jacobian(points[:, k], q), seeds.T), 3 * n_seeds, 1) for k in range(columns)]
+        outputs += [points, casadi.horzcat(*jacobians) if jacobians else casadi.SX(3 * n_seeds, 0)]
+    return casadi.Function("kinematics_jacobian", [q, seeds], outputs)
 
 
 def _chained(distance, points: list, jacobians: list, n: int):
-    """d distance / dq (1, n) through the points (3-vectors) and their Jacobians (3 n, column-major)."""
+    """d distance along the n seeds (1, n) through the points (3-vectors) and their derivatives (3 n, column-major)."""
     gradient = 0
     for point, jacobian in zip(points, jacobians):
         gradient = gradient + casadi.mtimes(casadi.gradient(distance, point).T, casadi.reshape(jacobian, 3, n))
@@ -177,7 +181,7 @@ def _object_pair_function(kind: str, n: int) -> casadi.Function:
 
 
 def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
-    """(tips, their Jacobians, distances, their gradients (P, n), parameters) -> (rows, d rows / dq)."""
+    """(tips, their derivatives, distances, their gradients (P, n), parameters) -> (rows, d rows along the n seeds)."""
     t, p = layout.n_tips, layout.n_pairs
     tips, tip_jacobians = casadi.SX.sym("tips_m", 3, t), casadi.SX.sym("tip_jacobians", 3 * n, t)
     distances, gradients = casadi.SX.sym("distances_mm", p), casadi.SX.sym("gradients", p, n)
@@ -189,35 +193,39 @@ def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
     return casadi.Function("rows_jacobian", [tips, tip_jacobians, distances, gradients, *parameters], [rows, casadi.densify(jacobian)])
 
 
-def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics) -> casadi.Function:
-    """(q, PARAMETERS...) -> (rows (n_rows,), d rows / dq (n_rows, n), distances_mm (P,)) at one
-    waypoint, an MX Function of the SX pieces above."""
+def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int) -> casadi.Function:
+    """(q, seeds (n_seeds, n), PARAMETERS...) -> (rows (n_rows,), d rows / dq seeds' transposed
+    (n_seeds, n_rows), distances_mm (P,)) at one waypoint, an MX Function of the SX pieces above.
+    Seeds and derivatives transposed: mapped over the waypoints, a (m, n, n_seeds) array of
+    dq/dz goes in and a (m, n_rows, n_seeds) one comes out as they lie in memory."""
     n = int(kin.function.size1_in(0))
     n_ff, n_fo = len(layout.finger_pairs), len(layout.object_capsules)
     q = casadi.MX.sym("q_deg", n)
+    seeds = casadi.MX.sym("seeds", n_seeds, n)
     parameters = parameter_symbols(layout, casadi.MX.sym)
     pose, dimensions = parameters[3], parameters[4]
-    tips, tip_j, starts, start_j, ends, end_j = _kinematics_with_jacobian(kin)(q)
+    tips, tip_j, starts, start_j, ends, end_j = _kinematics_with_jacobian(kin, n_seeds)(q, seeds)
     radii = casadi.DM(kin.capsule_radii_m).T
     distances, gradients = [], []
     if n_ff:
         i, j = [a for a, _ in layout.finger_pairs], [b for _, b in layout.finger_pairs]
-        d, g = _finger_pair_function(n).map(n_ff)(
+        d, g = _finger_pair_function(n_seeds).map(n_ff)(
             starts[:, i], ends[:, i], starts[:, j], ends[:, j], start_j[:, i], end_j[:, i], start_j[:, j], end_j[:, j],
             casadi.vertcat(radii[:, i], radii[:, j]),
         )
         distances.append(d.T)
-        gradients.append(casadi.reshape(g, n, n_ff).T)
+        gradients.append(casadi.reshape(g, n_seeds, n_ff).T)
     if n_fo and layout.kind != SHAPE_NONE:
         c = list(layout.object_capsules)
-        d, g = _object_pair_function(layout.kind, n).map(n_fo)(
+        d, g = _object_pair_function(layout.kind, n_seeds).map(n_fo)(
             starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
         )
         distances.append(d.T)
-        gradients.append(casadi.reshape(g, n, n_fo).T)
+        gradients.append(casadi.reshape(g, n_seeds, n_fo).T)
     distances = casadi.vertcat(*distances) if distances else casadi.MX(0, 1)
-    gradients = casadi.vertcat(*gradients) if gradients else casadi.MX(0, n)
-    rows, jacobian = _rows_with_jacobian(layout, n)(tips, tip_j, distances, gradients, *parameters)
+    gradients = casadi.vertcat(*gradients) if gradients else casadi.MX(0, n_seeds)
+    rows, jacobian = _rows_with_jacobian(layout, n_seeds)(tips, tip_j, distances, gradients, *parameters)
     return casadi.Function(
-        "stage_evaluation", [q, *parameters], [rows, jacobian, distances], ["q_deg", *PARAMETERS], ["rows", "rows_jacobian", "distances_mm"],
+        "stage_evaluation", [q, seeds, *parameters], [rows, jacobian.T, distances],
+        ["q_deg", "seeds", *PARAMETERS], ["rows", "rows_jacobian", "distances_mm"],
     )
