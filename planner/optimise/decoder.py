@@ -155,10 +155,11 @@ class DecoderFunctions:
         if plain_condition is None:
             stack = self._tangents(z, c)
         else:
-            conditions = np.repeat(np.vstack([c, np.asarray(plain_condition, dtype=np.float64)]), m, axis=0)
-            both = self._tangents(np.vstack([z, z]), conditions)
+            conditions = np.empty((2 * m, c.size))
+            conditions[:m], conditions[m:] = c, plain_condition
+            both = self._tangents(np.concatenate([z, z]), conditions)
             stack = faded(both[:, m:], both[:, :m], np.asarray(fade, dtype=np.float64)[:, None])
-        return DecodedBatch(np.ascontiguousarray(stack[0]), np.ascontiguousarray(np.moveaxis(stack[1:], 0, -1)))
+        return DecodedBatch(stack[0], stack[1:].transpose(1, 2, 0).copy())
 
 
 class _Cache:

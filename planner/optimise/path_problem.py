@@ -5,6 +5,7 @@ module that calls it."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -109,7 +110,7 @@ class Residuals(NamedTuple):
     kinematic_by_latent: np.ndarray  # (m, n_kin, latent_dim): d kinematic rows of waypoint i / d z_i (through dq/dz)
     root_jump: float  # sqrt(w_jump): d jump row / d posture is +-root_jump
     prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
-    segments: dict[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior)
+    segments: Mapping[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior), read-only
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
     distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none
 

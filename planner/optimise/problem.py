@@ -32,7 +32,9 @@ arithmetic: 12 of 49 ms a request).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import functools
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
@@ -412,11 +414,19 @@ def residuals_at(problem: PathProblem, terms: DistanceQuery, decoded: DecodedBat
     root_j, root_p = float(np.sqrt(w.joint_jump)), np.sqrt(w.prior)
     scale = np.ones(d) if problem.prior_scale is None else problem.prior_scale
     n_ap = len(problem.aperture_tips)
-    rows_jump, rows_kin, rows_prior = problem.steps * n_motors, m * n_kin, m * d
+    rows_jump, rows_prior = problem.steps * n_motors, m * d
     values = np.concatenate([root_j * jumps.ravel(), kin_res.ravel(), root_p * problem.prior_residual(latent).ravel()])
+    segments = _segments(rows_jump, m, n_kin, n_ap, problem.thresholds_mm.shape[1], rows_prior)
+    return Residuals(values, kin_jac, root_j, root_p / scale, segments, jumps, distances)
+
+
+@functools.lru_cache(maxsize=64)
+def _segments(rows_jump: int, m: int, n_kin: int, n_ap: int, n_pairs: int, rows_prior: int) -> Mapping[str, np.ndarray]:
+    """Residuals.segments for a problem's sizes (made once: every evaluation of a request has
+    them, and building them cost a tenth of an evaluation's Python). Read-only arrays."""
+    rows_kin = m * n_kin
     # The kinematic rows interleave per waypoint: aperture (n_ap), penetration (n_pairs), grip (n_grip).
     kin_rows = np.arange(rows_kin).reshape(m, n_kin) + rows_jump
-    n_pairs = problem.thresholds_mm.shape[1]
     segments = {
         "joint_jump": np.arange(rows_jump),
         "aperture": kin_rows[:, :n_ap].ravel(),
@@ -424,7 +434,9 @@ def residuals_at(problem: PathProblem, terms: DistanceQuery, decoded: DecodedBat
         "grip": kin_rows[:, n_ap + n_pairs :].ravel(),
         "prior": np.arange(rows_prior) + rows_jump + rows_kin,
     }
-    return Residuals(values, kin_jac, root_j, root_p / scale, segments, jumps, distances)
+    for rows in segments.values():
+        rows.setflags(write=False)
+    return MappingProxyType(segments)
 
 
 def evaluate(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQuery, interior: np.ndarray) -> Iterate:
@@ -439,7 +451,8 @@ def evaluate(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQ
 
 def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, float]:
     """Each term's cost (TERMS) and the total: the sums of squares, and w_max times the largest squared jump."""
-    costs = {name: float(np.sum(residuals.values[rows] ** 2)) for name, rows in residuals.segments.items()}
+    squares = residuals.values * residuals.values
+    costs = {name: float(squares[rows].sum()) for name, rows in residuals.segments.items()}
     costs["max_jump"] = float(problem.weights.max_jump * np.max(np.sum(residuals.jumps_deg**2, axis=1)))
     costs = {t: costs[t] for t in TERMS}
     costs["total"] = float(sum(costs.values()))

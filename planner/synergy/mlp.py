@@ -6,6 +6,7 @@ planner's numeric one cannot disagree (tests/test_synergy.py checks them against
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi
@@ -44,21 +45,34 @@ class Mlp:
 
         Forward mode, the values and every tangent stacked into one matrix product per layer (the
         optimiser's decoder: 18 postures and their latent Jacobians in one pass; at these sizes
-        each numpy call costs more than its arithmetic)."""
-        h = np.asarray(x, dtype=np.float64) @ self.weights[0].T + self.biases[0]
-        first = self.weights[0][:, :n_seeds].T[:, None, :]  # (n_seeds, 1, width): d (W x + b) / d x_j
+        each numpy call costs more than its arithmetic, so the weights are transposed once and
+        each layer is one 2-D product written in place)."""
+        x = np.asarray(x, dtype=np.float64)
+        transposed = self._transposed
+        h = x @ transposed[0]
+        h += self.biases[0]
+        first = transposed[0][:n_seeds]  # (n_seeds, width): d (W x + b) / d x_j
         last = len(self.weights) - 1
         if last == 0:
-            return np.concatenate([h[None], np.broadcast_to(first, (n_seeds, *h.shape))])
-        h = np.tanh(h)
-        stack = np.concatenate([h[None], first * (1.0 - h * h)])
+            return np.concatenate([h[None], np.broadcast_to(first[:, None, :], (n_seeds, *h.shape))])
+        stack = np.empty((1 + n_seeds, *h.shape))
+        values = stack[0]
+        np.tanh(h, out=values)
+        slope = 1.0 - values * values
+        np.multiply(first[:, None, :], slope, out=stack[1:])
         for k in range(1, last + 1):
-            stack = stack @ self.weights[k].T
-            stack[0] += self.biases[k]
+            stack = (stack.reshape(-1, stack.shape[-1]) @ transposed[k]).reshape(1 + n_seeds, h.shape[0], -1)
+            values = stack[0]
+            values += self.biases[k]
             if k < last:
-                stack[0] = np.tanh(stack[0])
-                stack[1:] *= 1.0 - stack[0] * stack[0]
+                np.tanh(values, out=values)
+                stack[1:] *= 1.0 - values * values
         return stack
+
+    @functools.cached_property
+    def _transposed(self) -> tuple[np.ndarray, ...]:
+        """The weights transposed, contiguous (with_tangents' right-hand factors)."""
+        return tuple(np.ascontiguousarray(w.T) for w in self.weights)
 
     def symbolic(self, x: casadi.SX) -> casadi.SX:
         """The same map on a CasADi column vector of length n_in."""
