@@ -397,48 +397,57 @@ class _ContactResiduals:
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
         better of the two by the same residuals (the refinement may find nothing better)."""
+        base = guess.pose
+        thumb_pairs, opposer_pairs, opposing = self._thumb_pairs, self._opposer_pairs, self._opposing
+        n_pairs = self._thumb.size
+        mm_then_rad = np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
 
         def pose_of(x: np.ndarray) -> pin.SE3:
-            return guess.pose * pin.exp6(pin.Motion(x[1:4] * 1e-3, x[4:7]))
+            return base * pin.exp6(pin.Motion(x[1:4] * 1e-3, x[4:7]))
 
-        last = {}  # the latest evaluation: x's bytes and its distances
+        last = {}  # the latest evaluation: x's bytes, its pose and its distances
 
         def evaluated(x: np.ndarray) -> np.ndarray:
-            d = self.distances_mm(pose_of(x), float(x[0]))
-            last["x"], last["d"] = x.tobytes(), d
+            pose = pose_of(x)
+            d = self.distances_mm(pose, float(x[0]))
+            last["x"], last["pose"], last["d"] = x.tobytes(), pose, d
             return d
 
         def residuals(x: np.ndarray) -> np.ndarray:
             d = evaluated(x)
-            thumb_mm, opposer_mm = self._contact_mm(d)
-            penetration = REFINE_PENETRATION_WEIGHT * np.maximum(0.0, -(d + REFINE_OVERLAP_MM))
-            return np.concatenate(
-                [[thumb_mm, opposer_mm], penetration, REFINE_SHIFT_WEIGHT_PER_MM * x[1:4], REFINE_TURN_WEIGHT_PER_RAD * x[4:7]]
-            )
+            out = np.empty(n_pairs + 8)
+            out[0] = d[thumb_pairs].min()  # the thumb's and the nearest opposing finger's contact
+            out[1] = min(float(d[m].min()) for m in opposing)
+            out[2 : 2 + n_pairs] = REFINE_PENETRATION_WEIGHT * np.maximum(0.0, -(d + REFINE_OVERLAP_MM))
+            out[2 + n_pairs : 5 + n_pairs] = REFINE_SHIFT_WEIGHT_PER_MM * x[1:4]
+            out[5 + n_pairs :] = REFINE_TURN_WEIGHT_PER_RAD * x[4:7]
+            return out
 
         regularisation = np.zeros((6, 7))
         regularisation[:3, 1:4] = REFINE_SHIFT_WEIGHT_PER_MM * np.eye(3)
         regularisation[3:, 4:7] = REFINE_TURN_WEIGHT_PER_RAD * np.eye(3)
 
         def jacobian(x: np.ndarray) -> np.ndarray:
-            """Analytic in the pose (coal's normals and nearest points through Pinocchio's Jexp6),
-            a finite difference along the closing path (one more evaluation)."""
+            """Analytic in the pose (the contacts' pose gradients through Pinocchio's Jexp6), a
+            finite difference along the closing path (one more evaluation)."""
             fraction = float(x[0])
-            twist = pin.Motion(x[1:4] * 1e-3, x[4:7])
-            pose = pose_of(x)
             # least_squares asks for the Jacobian where it has just evaluated the residuals, whose
-            # coal results the scratch still holds: a third of the evaluations were that repeat
+            # contacts are still at hand: a third of the evaluations were that repeat
             d = last["d"] if last.get("x") == x.tobytes() else evaluated(x)
+            pose = last["pose"]
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
-            by_pose = self._pose_gradients(pose, fraction) @ pin.Jexp6(twist) @ np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
+            by_pose = self._pose_gradients(pose, fraction) @ pin.Jexp6(pin.Motion(x[1:4] * 1e-3, x[4:7])) @ mm_then_rad
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
-            by_fraction = (self.distances_mm(pose, fraction + step) - d) / step
-            grads = np.column_stack([by_fraction, by_pose])  # (n_pairs, 7)
-            thumb = self._thumb_pairs[np.argmin(d[self._thumb_pairs])]
-            opposer = self._opposer_pairs[np.argmin(d[self._opposer_pairs])]
+            grads = np.empty((n_pairs, 7))  # (n_pairs, 7): the place on the path, then the pose
+            grads[:, 0] = (self.distances_mm(pose, fraction + step) - d) / step
+            grads[:, 1:] = by_pose
+            out = np.empty((n_pairs + 8, 7))
+            out[0] = grads[thumb_pairs[np.argmin(d[thumb_pairs])]]
+            out[1] = grads[opposer_pairs[np.argmin(d[opposer_pairs])]]
             active = (-(d + REFINE_OVERLAP_MM) > 0.0)[:, None]
-            penetration = np.where(active, -REFINE_PENETRATION_WEIGHT * grads, 0.0)
-            return np.vstack([grads[thumb], grads[opposer], penetration, regularisation])
+            out[2 : 2 + n_pairs] = np.where(active, -REFINE_PENETRATION_WEIGHT * grads, 0.0)
+            out[2 + n_pairs :] = regularisation
+            return out
 
         x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD

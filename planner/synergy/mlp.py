@@ -33,10 +33,11 @@ class Mlp:
         """x shape (n_in,) or (batch, n_in) -> (n_out,) or (batch, n_out)."""
         h = np.asarray(x, dtype=np.float64)
         last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w.T + b
+        for k, (w, b) in enumerate(zip(self._transposed, self.biases)):
+            h = h @ w
+            h += b
             if k < last:
-                h = np.tanh(h)
+                np.tanh(h, out=h)
         return h
 
     def with_tangents(self, x: npt.ArrayLike, n_seeds: int) -> np.ndarray:
