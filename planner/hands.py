@@ -85,13 +85,15 @@ class Hand:
         preshape[kept] = np.asarray(posture_deg, dtype=np.float64)[kept]
         return preshape
 
-    @property
+    @cached_property
     def lower_deg(self) -> np.ndarray:
-        return np.array([m.min_deg for m in self.motors])
+        """The motors' lower limits (read-only: every check and plan reads them)."""
+        return _read_only(np.array([m.min_deg for m in self.motors], dtype=np.float64))
 
-    @property
+    @cached_property
     def upper_deg(self) -> np.ndarray:
-        return np.array([m.max_deg for m in self.motors])
+        """The motors' upper limits (read-only)."""
+        return _read_only(np.array([m.max_deg for m in self.motors], dtype=np.float64))
 
     @property
     def training_configuration_ids(self) -> tuple[int, ...]:
@@ -139,6 +141,11 @@ class Hand:
                 f"unknown configuration id {configuration_id}; valid: "
                 f"{min(self.configurations)}..{max(self.configurations)}",
             ) from None
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
 
 
 def limit_excess_deg(positions_deg: npt.ArrayLike, lower_deg: npt.ArrayLike, upper_deg: npt.ArrayLike) -> np.ndarray:

@@ -32,9 +32,11 @@ def synergy_line(
     if not synergy.conditional:
         firm = synergy.decode(latent, decode_condition)
         return latent, anchored_positions_deg(firm, firm, initial_deg, target_deg)
-    conditions = np.repeat(np.vstack([decode_condition, encode_condition]), len(latent), axis=0)
-    firm, plain = np.split(synergy.decode(np.vstack([latent, latent]), conditions), 2)
-    return latent, anchored_positions_deg(plain, firm, initial_deg, target_deg)
+    n = len(latent)
+    conditions = np.empty((2 * n, synergy.condition_dim))
+    conditions[:n], conditions[n:] = decode_condition, encode_condition
+    both = synergy.decode(np.concatenate([latent, latent]), conditions)
+    return latent, anchored_positions_deg(both[n:], both[:n], initial_deg, target_deg)
 
 
 def joint_line(initial_deg: npt.ArrayLike, target_deg: npt.ArrayLike, steps: int) -> np.ndarray:
