@@ -70,8 +70,8 @@ def _best_ms(call, repeats: int = 5) -> float:
 
 def phase_times_ms(problem, functions, terms) -> dict[str, float]:
     """What one SQP iteration spends, by phase, timed at the straight line (best of 5): the
-    decoder, the kinematic rows and their Jacobian (forward kinematics, every pair's distance
-    and gradient: compiled C, or CasADi's virtual machine; coal for a cylinder's pairs), and the
+    decoder, the kinematic rows and their derivatives along dq/dz (forward kinematics, every
+    pair's distance and gradient: compiled C, or CasADi's virtual machine), and the
     assembly of the residuals, J and the QP's values (the QP's own solve time comes from the
     solver's runs)."""
     z = problem.z_line

@@ -1,5 +1,5 @@
 """The OPTIMISED planner: latent waypoints optimised with CasADi (the decoder; the kinematic rows
-from the hand's Pinocchio model as one graph, compiled to C; coal for a cylinder's distances) +
+from the hand's Pinocchio model as one graph, compiled to C, every object shape by formula) +
 OSQP (SQP steps); the same NLP written symbolically in CasADi and solved by IPOPT as the
 reference (solver "ipopt").
 
