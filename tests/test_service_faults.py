@@ -85,7 +85,8 @@ def test_a_killed_worker_is_replaced_and_only_its_call_gets_unavailable(one_work
     with grpc.insecure_channel(f"127.0.0.1:{one_worker_server.port}") as ch:
         stub = pb_grpc.RegraspPlannerStub(ch)
         in_flight = stub.PlanRegrasp.future(heavy_request(), timeout=60)
-        wait_until(lambda: victim in pool.busy_pids, "the heavy call to reach the worker")
+        # begun, not only sent: a worker killed before it reads a request has it run elsewhere
+        wait_until(lambda: victim in pool.running_pids, "the heavy call to start in the worker")
         os.kill(victim, signal.SIGKILL)
         assert in_flight.exception(timeout=30).code() == grpc.StatusCode.UNAVAILABLE
         assert "retry" in in_flight.exception().details()
@@ -145,7 +146,7 @@ def test_the_client_retries_a_call_whose_worker_died(one_worker_server):
 
     thread = threading.Thread(target=call)
     thread.start()
-    wait_until(lambda: victim in pool.busy_pids, "the call to reach the worker")
+    wait_until(lambda: victim in pool.running_pids, "the call to start in the worker")
     os.kill(victim, signal.SIGKILL)
     thread.join(timeout=90)
     assert not thread.is_alive()

@@ -468,9 +468,17 @@ class PlanningPool:
 
     @property
     def busy_pids(self) -> tuple[int, ...]:
-        """Process ids of the workers running a request now."""
+        """Process ids of the workers a request was sent to and has not come back from."""
         with self._lock:
             return tuple(sorted(w.process.pid for w in self._workers if w.task is not None))
+
+    @property
+    def running_pids(self) -> tuple[int, ...]:
+        """Process ids of the workers that have begun their request (said "started"): one that
+        dies now has its call answered UNAVAILABLE, where one that dies before is given the
+        request again on another worker."""
+        with self._lock:
+            return tuple(sorted(w.process.pid for w in self._workers if w.task is not None and w.task.started))
 
     # -- requests ----------------------------------------------------------------------------
 
