@@ -398,7 +398,7 @@ class _ContactResiduals:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
         better of the two by the same residuals (the refinement may find nothing better)."""
         base = guess.pose
-        thumb_pairs, opposer_pairs, opposing = self._thumb_pairs, self._opposer_pairs, self._opposing
+        thumb_pairs, opposer_pairs = self._thumb_pairs, self._opposer_pairs
         n_pairs = self._thumb.size
         mm_then_rad = np.diag([1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0])
 
@@ -416,8 +416,7 @@ class _ContactResiduals:
         def residuals(x: np.ndarray) -> np.ndarray:
             d = evaluated(x)
             out = np.empty(n_pairs + 8)
-            out[0] = d[thumb_pairs].min()  # the thumb's and the nearest opposing finger's contact
-            out[1] = min(float(d[m].min()) for m in opposing)
+            out[0], out[1] = self._contact_mm(d)
             out[2 : 2 + n_pairs] = REFINE_PENETRATION_WEIGHT * np.maximum(0.0, -(d + REFINE_OVERLAP_MM))
             out[2 + n_pairs : 5 + n_pairs] = REFINE_SHIFT_WEIGHT_PER_MM * x[1:4]
             out[5 + n_pairs :] = REFINE_TURN_WEIGHT_PER_RAD * x[4:7]

@@ -149,7 +149,7 @@ class DecoderFunctions:
 
     def _mlp_batch(self, z: np.ndarray, c: np.ndarray, plain_condition: npt.ArrayLike | None, fade: npt.ArrayLike | None) -> DecodedBatch:
         """batch() of an MLP synergy in numpy: both conditions' postures and latent Jacobians in
-        one forward-mode pass (decode_with_tangents), 0.19 ms for 9 waypoints faded against 0.49 ms
+        one forward-mode pass (decode_with_tangents), 0.14 ms for 9 waypoints faded against 0.49 ms
         for the MX graph in CasADi's virtual machine (the same values to 3e-14 deg)."""
         m = z.shape[0]
         if plain_condition is None:

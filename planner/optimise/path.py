@@ -52,10 +52,11 @@ def start_compiling(hand: Hand, latent_dims: Iterable[int], settings: OptimiserS
     settings = settings.for_hand(hand)
     thumb = hand.kinematics.fingertip_names.index(settings.thumb)
     handles: dict[tuple[str, int], Compiled] = {}
+    seed_counts = sorted(set(latent_dims))
     for obj in (None, *hand.configurations.values()):
         terms = kinematic_terms(hand, settings, obj)
         kind = object_kind(terms)
-        for n_seeds in sorted(set(latent_dims)):
+        for n_seeds in seed_counts:
             if (kind, n_seeds) not in handles:
                 handles[kind, n_seeds] = stage_handle(hand.kinematics, stage_layout(terms, kind, thumb), n_seeds)
     return list(handles.values())
