@@ -68,7 +68,7 @@ CONTACT_TOLERANCE_MM = 2.0
 # the solution lands inside it), the penalty's weight against the contact residuals, how far the
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
-# evaluations allowed (40: 314 of the 330 iCub training grasps within the tolerance for the named
+# evaluations allowed (40: 313 of the 330 iCub training grasps within the tolerance for the named
 # objects, 328 resized; 27-37 taken at the median on fresh postures, a refined placement 14-18 ms
 # on this machine, most of it SciPy's own Python).
 REFINE_OVERLAP_MM = 0.5
@@ -79,6 +79,11 @@ REFINE_SHIFT_WEIGHT_PER_MM = 0.02
 REFINE_TURN_WEIGHT_PER_RAD = 2.0
 REFINE_FRACTION_STEP = 1e-2  # finite-difference step along the closing path (1% of the travel)
 REFINE_MAX_EVALUATIONS = 40
+# SciPy's relative tolerances on the cost's decrease and on the step (ftol, xtol). Its default
+# 1e-8 took 13% more evaluations for the last 0.03 mm (120 fresh iCub postures, 329 of the 330
+# training grasps; one moved 20 mm); 1e-5 stops short where the guess lies on the closing path's
+# bound, whose first steps are tiny (report/measurements.md).
+REFINE_RELATIVE_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -457,7 +462,10 @@ class _ContactResiduals:
         # was tried: twice as fast, and in contact on 327 of the 330 iCub training grasps against
         # 314, but where this stalls it moves the object up to 64 mm, and the regrasps held fewer
         # runs (draw 2: 4-9 fewer of 180 per planner; report/measurements.md)
-        solution = least_squares(residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS)
+        solution = least_squares(
+            residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS,
+            ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE,
+        )
         if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
             return guess
         return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
