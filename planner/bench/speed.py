@@ -2,6 +2,10 @@
 on postures the process has never seen (held-out pairs, perturbed anew at every request).
 
     python -m planner.bench.speed [--repeats 300] [--steps 10] [--planners linear joint_linear optimised]
+    python -m planner.bench.speed --placements [--repeats 300]
+
+--placements times the object placement alone (grasp_placement.place_object, both ends of each
+fresh pair, every posture new so never cached), overall and by the object's shape.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import numpy as np
 
 from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
 from planner.data import load_grasp_data, resolve_data_dir
+from planner.kinematics.grasp_placement import place_object
 from planner.planning import load_context, plan_regrasp, start_compiling
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
 
@@ -32,11 +37,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", default=None, help="recorded data directory (default: resolve_data_dir)")
     parser.add_argument("--perturb-deg", type=float, default=1.0, help="fresh postures: the largest move per motor")
     parser.add_argument("--planners", nargs="+", default=["linear", "joint_linear", "optimised"], choices=[p.value for p in PlannerKind])
+    parser.add_argument("--placements", action="store_true", help="time the object placement alone on fresh postures instead")
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
     start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
     fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)), args.perturb_deg)
+    if args.placements:
+        return _placements(ctx, fresh, args.repeats)
     library = [(c, a, b) for c in hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
     print(f"{hand.name}, {args.steps} steps; library: {len(library)} library pairs, cycled; fresh: the pairs of draw "
           f"{FRESH_PAIR_SEED}, each posture moved by up to {args.perturb_deg:g} deg anew at every request")
@@ -56,6 +64,25 @@ def main(argv: list[str] | None = None) -> int:
                 if k >= WARM_UP:
                     times_ms.append((time.perf_counter() - started) * 1e3)
             print(f"{planner.name:<13} {label:<8} {_summary(times_ms)}")
+    return 0
+
+
+def _placements(ctx, fresh: FreshPostures, repeats: int) -> int:
+    """The placement of both ends of ``repeats`` fresh pairs (after WARM_UP pairs), by shape."""
+    hand = ctx.hand
+    by_shape: dict[str, list[float]] = {}
+    for k in range(WARM_UP + repeats):
+        c, q0, q1 = fresh.next()
+        obj = hand.configurations[c]
+        for q in (q0, q1):
+            started = time.perf_counter()
+            place_object(hand.kinematics, hand.fingers.thumb, obj, q, hand.preshape_deg(q))
+            if k >= WARM_UP:
+                by_shape.setdefault(obj.shape, []).append((time.perf_counter() - started) * 1e3)
+    print(f"{hand.name}: the object placement of both ends of {repeats} fresh pairs (draw {FRESH_PAIR_SEED}, each posture moved anew)")
+    print(f"placement     all      {_summary([t for times in by_shape.values() for t in times])}")
+    for shape, times in sorted(by_shape.items()):
+        print(f"placement     {shape:<8} {_summary(times)}")
     return 0
 
 
