@@ -31,10 +31,11 @@ def test_the_placement_benchmark_times_both_ends_of_fresh_pairs_by_shape(ctx, da
     from planner.bench import speed
 
     hand = ctx.hand
-    fresh = FreshPostures(hand, load_grasp_data(hand, data_dir), perturb_deg=1.0, seed=7)
+    data = load_grasp_data(hand, data_dir)
+    fresh = FreshPostures(hand, data, perturb_deg=1.0, seed=7)
     assert speed._placements(ctx, fresh, repeats=3) == 0
     lines = capsys.readouterr().out.splitlines()
     rows = {line.split()[1]: line for line in lines if line.startswith("placement")}
     assert "n=6 " in rows["all"]  # both ends of 3 pairs, the warm-up's left out
-    shapes = {hand.configurations[p.configuration_id].shape for p in paper_pairs(hand, load_grasp_data(hand, data_dir), seed=7)[speed.WARM_UP : speed.WARM_UP + 3]}
+    shapes = {hand.configurations[p.configuration_id].shape for p in paper_pairs(hand, data, seed=7)[speed.WARM_UP : speed.WARM_UP + 3]}
     assert set(rows) == {"all", *shapes}

@@ -18,7 +18,7 @@ import numpy as np
 from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
 from planner.data import load_grasp_data, resolve_data_dir
 from planner.kinematics.grasp_placement import place_object
-from planner.planning import load_context, plan_regrasp, start_compiling
+from planner.planning import HandContext, load_context, plan_regrasp, start_compiling
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
 
 WARM_UP = 10  # requests of each kind before timing (the models' first calls, the decoder's graphs)
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _placements(ctx, fresh: FreshPostures, repeats: int) -> int:
+def _placements(ctx: HandContext, fresh: FreshPostures, repeats: int) -> int:
     """The placement of both ends of ``repeats`` fresh pairs (after WARM_UP pairs), by shape."""
     hand = ctx.hand
     by_shape: dict[str, list[float]] = {}

@@ -69,8 +69,8 @@ CONTACT_TOLERANCE_MM = 2.0
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
 # evaluations allowed (40: 313 of the 330 iCub training grasps within the tolerance for the named
-# objects, 328 resized; 27-37 taken at the median on fresh postures, a refined placement 14-18 ms
-# on this machine, most of it SciPy's own Python).
+# objects, 328 resized; 24 taken on average on fresh postures at the tolerances below, 28 at
+# SciPy's default, a refined placement 14-18 ms on this machine, most of it SciPy's own Python).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
@@ -466,6 +466,7 @@ class _ContactResiduals:
             residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS,
             ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE,
         )
-        if 2.0 * solution.cost >= float(residuals(x0) @ residuals(x0)):
+        at_guess = residuals(x0)
+        if 2.0 * solution.cost >= float(at_guess @ at_guess):
             return guess
         return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
