@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -13,12 +14,15 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
 import viser
+import websockets.sync.client
 
 from planner.export.files import write_plan_file
 from planner.export.mcap_io import read_mcap
@@ -111,17 +115,54 @@ def test_view_of_a_file_without_a_recording_says_how_to_make_one(tmp_path, recor
     assert result.stderr.strip() == f"error: {bare}: holds no recording of a validated run: write one with plan ... --validate --out FILE.mcap"
 
 
-def screenshot(url: str, path: Path, size: str = "1000,700", budget_ms: int = 15000) -> None:
-    """Headless Chromium's screenshot of ``url`` after ``budget_ms`` of virtual time; WebGL
-    through SwiftShader (no GPU here), flags for running as root with no network beyond loopback."""
-    with tempfile.TemporaryDirectory() as profile:
-        subprocess.run(
+class HeadlessChromium:
+    """Headless Chromium on ``url``, driven over its DevTools protocol, so a test can take shots in
+    real time until the scene is drawn. WebGL through SwiftShader (no GPU here); flags for running
+    as root with no network beyond loopback. Chromium's own ``--screenshot`` waits on *virtual*
+    time, which runs ahead while the page idles on its websocket: in CI a 60 s budget shot a page
+    the scene had not reached (826 hand pixels)."""
+
+    def __init__(self, url: str, size: str = "1000,700") -> None:
+        self.profile = tempfile.TemporaryDirectory()
+        self.process = subprocess.Popen(
             [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
-             "--use-angle=swiftshader", "--enable-unsafe-swiftshader", f"--window-size={size}",
-             f"--virtual-time-budget={budget_ms}", f"--screenshot={path}", url],
-            capture_output=True, timeout=180, check=True,
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={self.profile.name}", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+             f"--window-size={size}", "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0", url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
+        browser = ""
+        for line in self.process.stderr:  # "DevTools listening on ws://127.0.0.1:PORT/devtools/browser/ID"
+            if line.startswith("DevTools listening on "):
+                browser = line.split(" on ", 1)[1].strip()
+                break
+        if not browser:
+            raise AssertionError(f"chromium exited ({self.process.wait()}) before opening its DevTools port")
+        # the rest of its stderr is drained so a chatty browser never blocks on a full pipe
+        threading.Thread(target=self.process.stderr.read, daemon=True).start()
+        devtools = browser.split("/devtools/", 1)[0].replace("ws://", "http://")
+        with urllib.request.urlopen(devtools + "/json/list", timeout=30) as listing:
+            page = next(target for target in json.load(listing) if target["type"] == "page")
+        self.page = websockets.sync.client.connect(page["webSocketDebuggerUrl"], max_size=None, proxy=None, open_timeout=30)
+        self.calls = 0
+
+    def screenshot_png(self) -> bytes:
+        self.calls += 1
+        self.page.send(json.dumps({"id": self.calls, "method": "Page.captureScreenshot", "params": {"format": "png"}}))
+        while True:  # events the page sends unasked are skipped; our call's answer carries its id
+            answer = json.loads(self.page.recv(timeout=120))
+            if answer.get("id") == self.calls:
+                return base64.b64decode(answer["result"]["data"])
+
+    def close(self) -> None:
+        self.page.close()
+        self.process.terminate()
+        try:
+            self.process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self.profile.cleanup()
 
 
 def colour_pixels(rgb: np.ndarray) -> tuple[int, int]:
@@ -139,19 +180,20 @@ def test_headless_chromium_draws_the_hand_and_the_object(viewer, tmp_path):
 
     shot = tmp_path / "viewer.png"
     # The page loads three.js and the scene over the websocket, then SwiftShader draws it on the
-    # CPU: on a loaded machine the first budget can end before the scene is drawn (seen once:
-    # 800 hand pixels), so a shot short of the scene is taken again with more time.
-    hand = obj = 0
-    for budget_ms in (15000, 30000, 60000):
-        try:
-            screenshot(viewer.url, shot, budget_ms=budget_ms)
-        except subprocess.TimeoutExpired:
-            # seen once with every core busy (two reports and the suite): Chromium never returned
-            # from its virtual-time budget; a fresh browser on the next budget did
-            continue
-        hand, obj = colour_pixels(np.asarray(Image.open(shot).convert("RGB")))
-        if hand > 10000 and obj > 5000:
-            break
+    # CPU: seconds on an idle machine, longer on a loaded one, so shots are taken every second
+    # until the scene is in or three minutes of real time have passed (measured here: 15 s idle,
+    # 32 s with both cores busy; the scene arrives in parts, 826 hand pixels the first).
+    browser = HeadlessChromium(viewer.url)
+    try:
+        deadline = time.monotonic() + 180
+        while True:
+            shot.write_bytes(browser.screenshot_png())
+            hand, obj = colour_pixels(np.asarray(Image.open(shot).convert("RGB")))
+            if (hand > 10000 and obj > 5000) or time.monotonic() > deadline:
+                break
+            time.sleep(1)
+    finally:
+        browser.close()
     if "REGRASP_VIEWER_SHOT" in os.environ:  # where to keep it for a look (README's figure)
         shutil.copy(shot, os.environ["REGRASP_VIEWER_SHOT"])
     # Measured: about 35 000 hand and 23 000 object pixels of 700 000 in a 1000 x 700 window.
