@@ -150,3 +150,34 @@ def test_without_a_compiler_the_placement_is_the_same(ctx, monkeypatch, tmp_path
         monkeypatch.undo()
         compiled.reset()
         compiled_placement.clear_cache()
+
+
+def test_the_placements_coal_path_is_evaluates_distances_to_the_bit(any_ctx):
+    """A cylinder's placement reads coal through DistanceQuery.object_distances_mm, which skips
+    evaluate's tips and derivatives: along the same sequence of postures and poses (coal's GJK
+    warm-starts from each pair's previous result) the same distances to the bit, and the pose
+    gradients of some pairs the rows of all of them."""
+    ctx = any_ctx
+    hand = ctx.hand
+    obj = next(o for o in hand.configurations.values() if o.shape == "cylinder")
+    contacts = grasp_placement._CoalContacts(hand.kinematics, obj)
+    query, in_body = contacts._query, object_shape(obj)[1]
+    by_evaluate = query.scratch()
+    rng = np.random.default_rng(3)
+    overlaps = 0
+    for posture in _recorded_postures(ctx, 6, seed=4):
+        postures = np.vstack([hand.preshape_deg(posture), posture])
+        for _ in range(4):
+            pose = pin.SE3(pin.exp3(rng.normal(size=3)), np.array([0.0, 0.0, 0.03]) + rng.normal(0.0, 0.02, 3))
+            ours = contacts.candidates_mm(postures, [pose])[0]
+            theirs = query.evaluate(postures, [pose * in_body] * 2, scratch=by_evaluate, tips=(), tip_jacobians=False).distances_mm
+            assert np.array_equal(ours, theirs)
+            one = query.evaluate(posture[None], [pose * in_body], scratch=by_evaluate, tips=(), tip_jacobians=False).distances_mm[0]
+            assert np.array_equal(contacts.distances_mm(posture, pose), one)
+            overlaps += int(np.sum(theirs < 0))
+            every = contacts.pose_gradients(posture, pose)  # of the distances just computed
+            rows = np.flatnonzero(rng.random(query.n_pairs) < 0.3)
+            some = contacts.pose_gradients(posture, pose, rows)
+            assert np.array_equal(some[rows], every[rows])
+            assert not np.any(np.delete(some, rows, axis=0))
+    assert overlaps >= 10, overlaps  # penetrations (coal's EPA) among them

@@ -36,7 +36,6 @@ fingers' have a formula (distances.py), the palm's box against a cylinder not ye
 from __future__ import annotations
 
 import functools
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -305,28 +304,26 @@ class _CoalContacts:
 
     def candidates_mm(self, postures: np.ndarray, poses: list[pin.SE3]) -> np.ndarray:
         """(K, n_postures, P): each pose at every posture."""
-        out = []
-        for pose in poses:
-            shape_pose = pose * self._in_body
-            out.append(self._query.evaluate(postures, [shape_pose] * len(postures), scratch=self._scratch, tips=(), tip_jacobians=False).distances_mm)
+        query, scratch = self._query, self._scratch
+        out = [query.object_distances_mm(postures, [pose * self._in_body] * len(postures), scratch) for pose in poses]
         self._last = None
         return np.array(out)
 
     def distances_mm(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
-        d = self._query.evaluate(motors_deg[None], [pose * self._in_body], scratch=self._scratch, tips=(), tip_jacobians=False).distances_mm[0]
+        d = self._query.object_distances_mm(motors_deg[None], [pose * self._in_body], self._scratch)[0]
         self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes())
         return d
 
-    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: np.ndarray | None = None) -> np.ndarray:
         """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
         from coal's results (normal from the hand's geometry to the object, the object's nearest
-        point): moving the object along the normal separates the pair."""
+        point): moving the object along the normal separates the pair. rows: the pairs wanted
+        (None: all); the others' rows are left zero."""
         if self._last != (motors_deg.tobytes(), pose.homogeneous.tobytes()):
             self.distances_mm(motors_deg, pose)
-        results = itertools.islice(self._scratch[1].distanceResults, self._query.n_pairs)
         # read first, then one batched product: numpy per pair (np.cross above all) was most of a
         # refinement's time
-        read = np.array([(r.normal, r.getNearestPoint2()) for r in results])  # (n_pairs, 2, 3)
+        read = self._query.pair_normals_and_points(self._scratch, rows)  # (n_pairs, 2, 3)
         rotation, translation = pose.rotation, pose.translation
         normal_body = read[:, 0] @ rotation  # R^T n, row by row
         point_body = (read[:, 1] - translation) @ rotation  # pose.actInv(p)
@@ -358,7 +355,8 @@ class _CompiledContacts:
         self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes(), gradient)
         return d
 
-    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3) -> np.ndarray:
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: np.ndarray | None = None) -> np.ndarray:
+        """Every pair's (its formulas give them all at once; ``rows`` is the coal path's)."""
         last = self._last
         if last is not None and last[:2] == (motors_deg.tobytes(), pose.homogeneous.tobytes()):
             return last[2]
@@ -396,8 +394,8 @@ class _ContactResiduals:
         thumb_mm, opposer_mm = self._contact_mm(d)
         return max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and float(d.min()) >= -CONTACT_TOLERANCE_MM
 
-    def _pose_gradients(self, pose: pin.SE3, fraction: float) -> np.ndarray:
-        return self._contacts.pose_gradients(self._posture(fraction), pose)
+    def _pose_gradients(self, pose: pin.SE3, fraction: float, rows: np.ndarray | None = None) -> np.ndarray:
+        return self._contacts.pose_gradients(self._posture(fraction), pose, rows)
 
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
         """Least squares over (place on the closing path, shift mm, turn rad) from ``guess``; the
@@ -439,17 +437,20 @@ class _ContactResiduals:
             # contacts are still at hand: a third of the evaluations were that repeat
             d = last["d"] if last.get("x") == x.tobytes() else evaluated(x)
             pose = last["pose"]
+            thumb_row, opposer_row = thumb_pairs[np.argmin(d[thumb_pairs])], opposer_pairs[np.argmin(d[opposer_pairs])]
+            active = -(d + REFINE_OVERLAP_MM) > 0.0
+            # only these rows of the pose gradient are read below (coal's: the rest are not read)
+            rows = np.union1d(np.flatnonzero(active), [thumb_row, opposer_row])
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
-            by_pose = self._pose_gradients(pose, fraction) @ pin.Jexp6(pin.Motion(x[1:4] * 1e-3, x[4:7])) @ mm_then_rad
+            by_pose = self._pose_gradients(pose, fraction, rows) @ pin.Jexp6(pin.Motion(x[1:4] * 1e-3, x[4:7])) @ mm_then_rad
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
             grads = np.empty((n_pairs, 7))  # (n_pairs, 7): the place on the path, then the pose
             grads[:, 0] = (self.distances_mm(pose, fraction + step) - d) / step
             grads[:, 1:] = by_pose
             out = np.empty((n_pairs + 8, 7))
-            out[0] = grads[thumb_pairs[np.argmin(d[thumb_pairs])]]
-            out[1] = grads[opposer_pairs[np.argmin(d[opposer_pairs])]]
-            active = (-(d + REFINE_OVERLAP_MM) > 0.0)[:, None]
-            out[2 : 2 + n_pairs] = np.where(active, -REFINE_PENETRATION_WEIGHT * grads, 0.0)
+            out[0] = grads[thumb_row]
+            out[1] = grads[opposer_row]
+            out[2 : 2 + n_pairs] = np.where(active[:, None], -REFINE_PENETRATION_WEIGHT * grads, 0.0)
             out[2 + n_pairs :] = regularisation
             return out
 

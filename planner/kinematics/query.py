@@ -253,6 +253,39 @@ class DistanceQuery:
             )
         return KinematicValues(tips_m, jacobians, dist * 1000.0, grads)
 
+    def object_distances_mm(
+        self, motors_deg: np.ndarray, object_placements: Sequence[pin.SE3], scratch: tuple[pin.Data, pin.GeometryData]
+    ) -> np.ndarray:
+        """The pair distances (m, n_pairs) mm at postures (m, n_motors), the object at its
+        placement at each: ``evaluate``'s distances alone, by the same C++ calls in the same
+        order on ``scratch`` (so the same values to the bit, coal's warm starts included),
+        without its tips, derivatives and result arrays, which were half of its time for the
+        placement's 20 pairs (73 us a posture). Needs an object in the query."""
+        data, geometry_data = scratch
+        model, geometry, n_pairs = self.model, self.geometry, self.n_pairs
+        q = self.kinematics.configuration(np.atleast_2d(motors_deg))
+        out = np.empty((q.shape[0], n_pairs))
+        for k, placement in enumerate(object_placements):
+            pin.forwardKinematics(model, data, q[k])
+            pin.updateGeometryPlacements(model, data, geometry, geometry_data)
+            geometry_data.oMg[self.object_index] = placement
+            pin.computeDistances(geometry, geometry_data)
+            out[k] = [r.min_distance for r in itertools.islice(geometry_data.distanceResults, n_pairs)]
+        return out * 1000.0
+
+    def pair_normals_and_points(
+        self, scratch: tuple[pin.Data, pin.GeometryData], rows: Sequence[int] | None = None
+    ) -> np.ndarray:
+        """(n_pairs, 2, 3): coal's normal and the nearest point on the second geometry of each
+        pair in ``rows`` (None: all) from the last distances on ``scratch``, zeros elsewhere:
+        each pair read is a few Python proxies, most of a cylinder refinement's Jacobian."""
+        results = scratch[1].distanceResults
+        out = np.zeros((self.n_pairs, 2, 3))
+        for p in range(self.n_pairs) if rows is None else map(int, rows):  # Python ints: the vector proxy takes no numpy ones
+            result = results[p]
+            out[p, 0], out[p, 1] = result.normal, result.getNearestPoint2()
+        return out
+
     def _tip_jacobians_m_per_deg(self, tip_points_m: np.ndarray, world_jacobians: np.ndarray, tips: list[int]) -> np.ndarray:
         """d tip / d motors (m, len(tips), 3, n_motors) of the tips at ``tip_points_m`` (m, len(tips), 3)
         from the postures' world Jacobians (m, 6, nv): the frame origin t moves by v + w x t =
