@@ -39,3 +39,21 @@ def test_the_placement_benchmark_times_both_ends_of_fresh_pairs_by_shape(ctx, da
     assert "n=6 " in rows["all"]  # both ends of 3 pairs, the warm-up's left out
     shapes = {hand.configurations[p.configuration_id].shape for p in paper_pairs(hand, data, seed=7)[speed.WARM_UP : speed.WARM_UP + 3]}
     assert set(rows) == {"all", *shapes}
+
+
+def test_a_robots_request_moves_its_initial_posture_and_names_its_target_and_streams_differ(ctx, data_dir):
+    """to-named (planner.bench.speed): the pair's initial posture moved, its target the pair's
+    grasp type, which the library holds for that object; another stream of perturbations never
+    gives fresh's postures (whose placements would be cached)."""
+    hand = ctx.hand
+    data = load_grasp_data(hand, data_dir)
+    pairs = paper_pairs(hand, data, seed=7)
+    fresh = FreshPostures(hand, data, perturb_deg=1.0, seed=7)
+    named = FreshPostures(hand, data, perturb_deg=1.0, seed=7, stream=2)
+    for pair in pairs:
+        configuration, initial, target_type = named.next_to_named()
+        _, fresh_initial, _ = fresh.next()
+        assert configuration == pair.configuration_id and target_type == pair.target_type
+        assert 0.0 < np.max(np.abs(initial - pair.initial_deg)) <= 1.0
+        assert not np.array_equal(initial, fresh_initial)
+        assert ctx.library.lookup(configuration, target_type, "target").grasp_type == target_type

@@ -1,7 +1,7 @@
 """Load test over loopback: N concurrent clients for T seconds, mixed request kinds.
 
     python -m planner.bench.load [--workers 1 2] [--clients 4] [--seconds 10] [--mix linear=1,joint_linear=1] [--warmup-passes 0]
-        [--postures library|fresh]
+        [--postures library|fresh|to-named]
     python -m planner.bench.load --faults [kill flood rss] [--seconds 15] [--rss-requests 10000]
 
 Starts server.py itself on a free loopback port for each --workers value (or uses --address),
@@ -43,12 +43,13 @@ KINDS = {
 
 def run_load(
     address: str, clients: int, seconds: float, mix: dict[str, int], max_requests: int, timeout_s: float, hand: str,
-    warmup_passes: int = 0, fresh: FreshPostures | None = None,
+    warmup_passes: int = 0, fresh: FreshPostures | None = None, named_targets: bool = False,
 ) -> dict:
     """warmup_passes: untimed passes over the library pairs, each with every kind of the mix,
     before the timed load (each worker process caches the object placements of what it has
     planned, so the first plans of a pair cost more than a running service's). fresh: send
-    postures the server has never seen instead (every request new) of the library pairs."""
+    postures the server has never seen instead (every request new) of the library pairs;
+    named_targets: only their initial postures, the targets by grasp type (a robot's request)."""
     with RegraspClient(address) as probe:
         probe.wait_ready(60)
         description = probe.describe(hand, timeout_s=10)
@@ -75,6 +76,10 @@ def run_load(
                 kind = schedule[k % len(schedule)]
                 if fresh is None:
                     configuration, initial, target = base[k % len(base)]
+                elif named_targets:
+                    with lock:
+                        configuration, q0, target = fresh.next_to_named()
+                    initial = q0.tolist()
                 else:
                     with lock:
                         configuration, q0, q1 = fresh.next()
@@ -128,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rss-requests", type=int, default=10000, help="--faults rss: requests sent")
     parser.add_argument("--warmup-passes", type=int, default=0, help="untimed passes over the library pairs first (per-process caches)")
     parser.add_argument(
-        "--postures", choices=("library", "fresh"), default="library",
-        help="library grasps (placed once per worker), or postures never seen: held-out pairs perturbed anew at every request",
+        "--postures", choices=("library", "fresh", "to-named"), default="library",
+        help="library grasps (placed once per worker), or postures never seen: held-out pairs perturbed anew at every "
+             "request, or (to-named) their initial postures so perturbed and their targets by grasp type",
     )
-    parser.add_argument("--data", default=None, help="--postures fresh: recorded data directory (default: resolve_data_dir)")
+    parser.add_argument("--data", default=None, help="--postures fresh or to-named: recorded data directory (default: resolve_data_dir)")
     args = parser.parse_args(argv)
     if args.faults is not None:
         run_faults(args.faults or list(FAULT_SCENARIOS), args.hand, args.seconds, args.rss_requests)
@@ -141,11 +147,12 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
     fresh = None
-    if args.postures == "fresh":
+    if args.postures in ("fresh", "to-named"):
         hand = load_hand(args.hand)
         fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)))
     if args.address:
-        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh))
+        _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh,
+                                        args.postures == "to-named"))
         return 0
     throughput = {}
     for workers in args.workers:
@@ -158,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         try:
             result = run_load(
-                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh
+                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh,
+                args.postures == "to-named",
             )
         finally:
             proc.terminate()

@@ -53,10 +53,14 @@ class FreshPostures:
     ``perturb_deg`` per motor anew at every call, as a robot's posture
     is never exactly a recorded grasp. ``next()`` gives (configuration id, initial, target)."""
 
-    def __init__(self, hand: Hand, data: GraspData, perturb_deg: float = 1.0, seed: int = FRESH_PAIR_SEED) -> None:
+    def __init__(
+        self, hand: Hand, data: GraspData, perturb_deg: float = 1.0, seed: int = FRESH_PAIR_SEED, stream: int = 1
+    ) -> None:
+        """``stream``: which sequence of perturbations (two streams never give a posture twice,
+        so neither finds the other's placements cached)."""
         self._hand = hand
         self._pairs = paper_pairs(hand, data, seed=seed)
-        self._rng = np.random.default_rng([seed, 1])
+        self._rng = np.random.default_rng([seed, stream])
         self._perturb_deg = perturb_deg
         self._k = 0
 
@@ -71,3 +75,11 @@ class FreshPostures:
             for q in (pair.initial_deg, pair.target_deg)
         ]
         return pair.configuration_id, moved[0], moved[1]
+
+    def next_to_named(self) -> tuple[int, np.ndarray, str]:
+        """The next pair as a robot sends it: its initial posture moved as ``next()`` moves it,
+        its target by grasp type (a library grasp, placed once per process): (configuration id,
+        initial, target grasp type)."""
+        pair = self._pairs[self._k % len(self._pairs)]
+        configuration, initial, _ = self.next()
+        return configuration, initial, pair.target_type

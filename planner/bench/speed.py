@@ -1,5 +1,7 @@
-"""In-process planning time, on library grasps (placed and cached after their first request) and
-on postures the process has never seen (held-out pairs, perturbed anew at every request).
+"""In-process planning time, on library grasps (placed and cached after their first request), on
+postures the process has never seen (held-out pairs, perturbed anew at every request), and from
+such a posture to a grasp named by type (to-named: what a robot sends, its measured posture and
+the grasp it wants; one fresh end to place, the library's target placed once).
 
     python -m planner.bench.speed [--repeats 300] [--steps 10] [--planners linear joint_linear optimised]
     python -m planner.bench.speed --placements [--repeats 300]
@@ -42,22 +44,29 @@ def main(argv: list[str] | None = None) -> int:
     ctx = load_context(args.hand)
     start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
-    fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)), args.perturb_deg)
+    data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
+    fresh = FreshPostures(hand, data, args.perturb_deg)
     if args.placements:
         return _placements(ctx, fresh, args.repeats)
+    # other perturbations than fresh's, or its initial postures would be placed already
+    to_named = FreshPostures(hand, data, args.perturb_deg, stream=2)
     library = [(c, a, b) for c in hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
     print(f"{hand.name}, {args.steps} steps; library: {len(library)} library pairs, cycled; fresh: the pairs of draw "
-          f"{FRESH_PAIR_SEED}, each posture moved by up to {args.perturb_deg:g} deg anew at every request")
+          f"{FRESH_PAIR_SEED}, each posture moved by up to {args.perturb_deg:g} deg anew at every request; to-named: the same "
+          "pairs' initial postures so moved, their targets by grasp type")
     for planner in (PlannerKind(p) for p in args.planners):
-        for label in ("library", "fresh"):
+        for label in ("library", "fresh", "to-named"):
             times_ms = []
             for k in range(WARM_UP + args.repeats):
                 if label == "library":
                     c, a, b = library[k % len(library)]
                     initial, target = LibraryGrasp(a), LibraryGrasp(b)
-                else:
+                elif label == "fresh":
                     c, q0, q1 = fresh.next()
                     initial, target = JointsGrasp(tuple(q0)), JointsGrasp(tuple(q1))
+                else:
+                    c, q0, target_type = to_named.next_to_named()
+                    initial, target = JointsGrasp(tuple(q0)), LibraryGrasp(target_type)
                 request = RegraspRequest(hand.name, initial, target, ConfigurationRef(c), planner, args.steps)
                 started = time.perf_counter()
                 plan_regrasp(request, ctx)
