@@ -36,6 +36,7 @@ fingers' have a formula (distances.py), the palm's box against a cylinder not ye
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -295,6 +296,8 @@ class _CoalContacts:
     contact (a box against a cylinder) has no formula here. Evaluated in the order the search asks, one candidate at a time: coal's
     GJK starts from each pair's previous result, so the order is part of the result."""
 
+    reads_rows = True  # pose_gradients reads coal's results of the rows asked for only
+
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         self._in_body = object_shape(obj)[1]
         self._query = _placement_query(kinematics, obj)
@@ -314,7 +317,7 @@ class _CoalContacts:
         self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes())
         return d
 
-    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: np.ndarray | None = None) -> np.ndarray:
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: Sequence[int] | None = None) -> np.ndarray:
         """(n_pairs, 6): d(distance mm)/d(body twist of the object's pose: shift m, turn rad),
         from coal's results (normal from the hand's geometry to the object, the object's nearest
         point): moving the object along the normal separates the pair. rows: the pairs wanted
@@ -333,6 +336,8 @@ class _CoalContacts:
 class _CompiledContacts:
     """The same distances from their formulas (balls and boxes), compiled: a batch of candidate
     poses in one call per posture, a pose's gradient with its distances."""
+
+    reads_rows = False  # every pair's gradient comes with the distances
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         shape, in_body = object_shape(obj)
@@ -355,7 +360,7 @@ class _CompiledContacts:
         self._last = (motors_deg.tobytes(), pose.homogeneous.tobytes(), gradient)
         return d
 
-    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: np.ndarray | None = None) -> np.ndarray:
+    def pose_gradients(self, motors_deg: np.ndarray, pose: pin.SE3, rows: Sequence[int] | None = None) -> np.ndarray:
         """Every pair's (its formulas give them all at once; ``rows`` is the coal path's)."""
         last = self._last
         if last is not None and last[:2] == (motors_deg.tobytes(), pose.homogeneous.tobytes()):
@@ -394,7 +399,7 @@ class _ContactResiduals:
         thumb_mm, opposer_mm = self._contact_mm(d)
         return max(abs(thumb_mm), abs(opposer_mm)) <= CONTACT_TOLERANCE_MM and float(d.min()) >= -CONTACT_TOLERANCE_MM
 
-    def _pose_gradients(self, pose: pin.SE3, fraction: float, rows: np.ndarray | None = None) -> np.ndarray:
+    def _pose_gradients(self, pose: pin.SE3, fraction: float, rows: Sequence[int] | None = None) -> np.ndarray:
         return self._contacts.pose_gradients(self._posture(fraction), pose, rows)
 
     def refine(self, guess: GraspPlacement) -> GraspPlacement:
@@ -439,8 +444,9 @@ class _ContactResiduals:
             pose = last["pose"]
             thumb_row, opposer_row = thumb_pairs[np.argmin(d[thumb_pairs])], opposer_pairs[np.argmin(d[opposer_pairs])]
             active = -(d + REFINE_OVERLAP_MM) > 0.0
-            # only these rows of the pose gradient are read below (coal's: the rest are not read)
-            rows = np.union1d(np.flatnonzero(active), [thumb_row, opposer_row])
+            # only these rows of the pose gradient are read below: coal's contacts read no others
+            # (a row twice is read twice, cheaper than np.union1d's sort); compiled ones have all
+            rows = [thumb_row, opposer_row, *np.flatnonzero(active).tolist()] if self._contacts.reads_rows else None
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
             by_pose = self._pose_gradients(pose, fraction, rows) @ pin.Jexp6(pin.Motion(x[1:4] * 1e-3, x[4:7])) @ mm_then_rad
             step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
