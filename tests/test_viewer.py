@@ -131,19 +131,30 @@ class HeadlessChromium:
              f"--window-size={size}", "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0", url],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
-        browser = ""
-        for line in self.process.stderr:  # "DevTools listening on ws://127.0.0.1:PORT/devtools/browser/ID"
-            if line.startswith("DevTools listening on "):
-                browser = line.split(" on ", 1)[1].strip()
-                break
-        if not browser:
-            raise AssertionError(f"chromium exited ({self.process.wait()}) before opening its DevTools port")
-        # the rest of its stderr is drained so a chatty browser never blocks on a full pipe
-        threading.Thread(target=self.process.stderr.read, daemon=True).start()
-        devtools = browser.split("/devtools/", 1)[0].replace("ws://", "http://")
-        with urllib.request.urlopen(devtools + "/json/list", timeout=30) as listing:
-            page = next(target for target in json.load(listing) if target["type"] == "page")
-        self.page = websockets.sync.client.connect(page["webSocketDebuggerUrl"], max_size=None, proxy=None, open_timeout=30)
+        listening = "DevTools listening on "  # then ws://127.0.0.1:PORT/devtools/browser/ID
+        self.stderr_lines: list[str] = []
+        opened = threading.Event()
+
+        def drain() -> None:  # all of its stderr, so a chatty browser never blocks on a full pipe
+            for line in self.process.stderr:
+                self.stderr_lines.append(line)
+                if line.startswith(listening):
+                    opened.set()
+            opened.set()  # it exited
+
+        threading.Thread(target=drain, daemon=True).start()
+        try:
+            opened.wait(60)
+            browser = next((line[len(listening):].strip() for line in self.stderr_lines if line.startswith(listening)), "")
+            if not browser:
+                raise AssertionError("chromium opened no DevTools port within 60 s: " + "".join(self.stderr_lines)[-2000:])
+            devtools = browser.split("/devtools/", 1)[0].replace("ws://", "http://")
+            with urllib.request.urlopen(devtools + "/json/list", timeout=30) as listing:
+                page = next(target for target in json.load(listing) if target["type"] == "page")
+            self.page = websockets.sync.client.connect(page["webSocketDebuggerUrl"], max_size=None, proxy=None, open_timeout=30)
+        except BaseException:
+            self._stop()
+            raise
         self.calls = 0
 
     def screenshot_png(self) -> bytes:
@@ -156,6 +167,9 @@ class HeadlessChromium:
 
     def close(self) -> None:
         self.page.close()
+        self._stop()
+
+    def _stop(self) -> None:
         self.process.terminate()
         try:
             self.process.wait(timeout=20)
