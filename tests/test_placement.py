@@ -181,3 +181,27 @@ def test_the_placements_coal_path_is_evaluates_distances_to_the_bit(any_ctx):
             assert np.array_equal(some[rows], every[rows])
             assert not np.any(np.delete(some, rows, axis=0))
     assert overlaps >= 10, overlaps  # penetrations (coal's EPA) among them
+
+
+def test_the_start_overlap_is_coals_deepest_penetration_at_the_pre_shape(ctx, data_dir):
+    """grasp_placement.start_overlap_mm (bench.validate's grasps that start inside the hand):
+    the deepest of evaluate's signed distances at the pre-shape with the object placed for the
+    held grasp, 0 where all are clear; among the recorded training grasps some start clear and
+    some over 0.5 mm inside (51 of 330 in this release)."""
+    from planner.data import load_grasp_data, training_subset
+
+    hand = ctx.hand
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    overlaps = []
+    for i in range(0, len(train), 4):
+        held = train.positions_deg[i]
+        obj = hand.configurations[int(train.configuration_ids[i])]
+        opened = hand.preshape_deg(held)
+        placement = grasp_placement.place_object(hand.kinematics, hand.fingers.thumb, obj, held, opened)
+        query = grasp_placement._placement_query(hand.kinematics, obj)
+        d = query.evaluate(opened[None], [placement.shape_pose(obj)], scratch=query.scratch(), tips=(), tip_jacobians=False).distances_mm[0]
+        overlap = grasp_placement.start_overlap_mm(hand.kinematics, hand.fingers.thumb, obj, held, opened)
+        assert overlap == max(0.0, -float(d.min()))
+        overlaps.append(overlap)
+    overlaps = np.array(overlaps)
+    assert np.sum(overlaps == 0.0) >= 20 and np.sum(overlaps > 0.5) >= 3, np.sort(overlaps)[-10:]

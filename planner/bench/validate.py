@@ -36,6 +36,7 @@ from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_
 from planner.bench.evaluate import RegraspTask, Variant, map_tasks, run_regrasp_task
 from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
+from planner.kinematics.grasp_placement import start_overlap_mm
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
@@ -160,11 +161,35 @@ def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int)
     print("  failed runs by rule: " + ", ".join(f"{k} {n}" for k, n in sorted(rules.items(), key=lambda kv: -kv[1])))
     mixed = sum(0 < r.held_runs < r.runs for _, r in reports)
     print(f"  grasps with mixed outcomes over their runs: {mixed}/{len(reports)} = {mixed / len(reports):.1%}")
+    inside = starts_inside(hand, data, validator, stride)
     for label, by in (("opened fully (flexion open, opposition lower limit)", None), ("opened 20 deg on every flexion motor", 20.0)):
         opened = static_reports(hand, data, validator, stride, by)
         held, total = _held_runs(opened)
-        print(f"  {label}: dropped {total - held}/{total} = {(total - held) / total:.1%} of runs")
+        print(f"  {label}: dropped {total - held}/{total} = {(total - held) / total:.1%} of runs, "
+              f"{sum(r.held_runs for (_, r), deep in zip(opened, inside) if deep)} of the {held} held of grasps that start inside")
+    kept = sum(r.held_runs for (_, r), deep in zip(reports, inside) if deep)
+    print(f"  grasps whose object starts over {START_INSIDE_MM:g} mm inside the hand at the pre-shape (where the simulation "
+          f"begins): {int(np.sum(inside))}/{len(inside)}, holding {kept}/{3 * int(np.sum(inside))} runs")
     return reports
+
+
+# How deep the hand at the pre-shape may overlap the placed object before a grasp counts as
+# starting inside it (a quarter of the placement's contact tolerance: coal's depths are exact to
+# well under that, and the refinement's own allowance is 0.5 mm)
+START_INSIDE_MM = 0.5
+
+
+def starts_inside(hand: Hand, data: GraspData, validator: Validator, stride: int) -> np.ndarray:
+    """Per training grasp of static_reports (the same order): whether the simulation starts with
+    the object over START_INSIDE_MM inside the hand (grasp_placement.start_overlap_mm, the object
+    as the validator simulates it)."""
+    train = training_subset(hand, data)
+    out = []
+    for i in range(0, len(train), stride):
+        posture = train.positions_deg[i]
+        obj = validator.gripped(hand.configurations[int(train.configuration_ids[i])], posture).obj
+        out.append(start_overlap_mm(hand.kinematics, hand.fingers.thumb, obj, posture, hand.preshape_deg(posture)) > START_INSIDE_MM)
+    return np.array(out, dtype=bool)
 
 
 def bench_timestep(hand: Hand, data: GraspData, validator: Validator, stride: int) -> None:

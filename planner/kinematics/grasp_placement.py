@@ -155,6 +155,22 @@ def place_object(
     return _placements.get_or_build(key, lambda: _place_object(kinematics, thumb, obj, held, opened))
 
 
+def start_overlap_mm(
+    kinematics: HandKinematics, thumb: str, obj: ObjectConfig, held_deg: npt.ArrayLike, open_deg: npt.ArrayLike
+) -> float:
+    """How deep (mm, 0 when clear) the hand at ``open_deg`` overlaps the object placed for
+    ``held_deg``: where the validator's simulation begins (the pre-shape, the object at its
+    placement), so an object that starts inside the fingers can be told from one that is
+    gripped (opened hands that still hold gather there: report/measurements.md). Coal's signed
+    distances on a scratch of its own."""
+    held = np.asarray(held_deg, dtype=np.float64)
+    opened = np.asarray(open_deg, dtype=np.float64)
+    placement = place_object(kinematics, thumb, obj, held, opened)
+    query = _placement_query(kinematics, obj)
+    d = query.object_distances_mm(opened[None], [placement.shape_pose(obj)], query.scratch())[0]
+    return max(0.0, -float(d.min()))
+
+
 def _opposing_of(names: tuple[str, ...], on_thumb: np.ndarray, on_finger: np.ndarray) -> tuple[str, ...]:
     """Step 1: the fingers whose last two capsules come nearest the thumb's last at the held
     posture (the points of one posture, (F, 3))."""
