@@ -223,19 +223,10 @@ class DistanceQuery:
                 tips_m[k, wanted] = [data.oMf[fid].translation for fid in tip_frames]
             if not distances or self.n_pairs == 0:
                 continue
-            pin.updateGeometryPlacements(model, data, self.geometry, geometry_data)
             placement = None if object_placements is None else object_placements[k]
-            active_pairs = self.n_pairs
-            if self.object_index >= 0:
-                if placement is not None:
-                    geometry_data.oMg[self.object_index] = placement
-                else:
-                    active_pairs = n_finger_pairs
+            active_pairs = n_finger_pairs if self.object_index >= 0 and placement is None else self.n_pairs
+            dist[k, :active_pairs] = self._distances_m(data, geometry_data, placement, active_pairs)
             results = geometry_data.distanceResults
-            pin.computeDistances(self.geometry, geometry_data)
-            # iterating the result vector is a quarter cheaper than indexing it (Python proxies
-            # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
-            dist[k, :active_pairs] = [r.min_distance for r in itertools.islice(results, active_pairs)]
             if gradient_below_mm is None:
                 continue
             below = np.flatnonzero(dist[k, :active_pairs] * 1000.0 < gradient_below_mm[k, :active_pairs]).tolist()
@@ -262,16 +253,23 @@ class DistanceQuery:
         without its tips, derivatives and result arrays, which were half of its time for the
         placement's 20 pairs (73 us a posture). Needs an object in the query."""
         data, geometry_data = scratch
-        model, geometry, n_pairs = self.model, self.geometry, self.n_pairs
         q = self.kinematics.configuration(np.atleast_2d(motors_deg))
-        out = np.empty((q.shape[0], n_pairs))
+        out = np.empty((q.shape[0], self.n_pairs))
         for k, placement in enumerate(object_placements):
-            pin.forwardKinematics(model, data, q[k])
-            pin.updateGeometryPlacements(model, data, geometry, geometry_data)
-            geometry_data.oMg[self.object_index] = placement
-            pin.computeDistances(geometry, geometry_data)
-            out[k] = [r.min_distance for r in itertools.islice(geometry_data.distanceResults, n_pairs)]
+            pin.forwardKinematics(self.model, data, q[k])
+            out[k] = self._distances_m(data, geometry_data, placement, self.n_pairs)
         return out * 1000.0
+
+    def _distances_m(self, data: pin.Data, geometry_data: pin.GeometryData, placement: pin.SE3 | None, n: int) -> list[float]:
+        """After the forward kinematics in ``data``: every pair's signed distance computed with the
+        object at ``placement`` (None: left where it was), the first ``n`` read, metres."""
+        pin.updateGeometryPlacements(self.model, data, self.geometry, geometry_data)
+        if self.object_index >= 0 and placement is not None:
+            geometry_data.oMg[self.object_index] = placement
+        pin.computeDistances(self.geometry, geometry_data)
+        # iterating the result vector is a quarter cheaper than indexing it (Python proxies
+        # per element dominate: ~30 us for 79 pairs against 3 us for coal's distances)
+        return [r.min_distance for r in itertools.islice(geometry_data.distanceResults, n)]
 
     def pair_normals_and_points(
         self, scratch: tuple[pin.Data, pin.GeometryData], rows: Sequence[int] | None = None
