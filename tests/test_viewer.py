@@ -123,13 +123,18 @@ class HeadlessChromium:
     the scene had not reached (826 hand pixels)."""
 
     def __init__(self, url: str, size: str = "1000,700") -> None:
-        self.profile = tempfile.TemporaryDirectory()
+        # a straggling helper process may still write into the profile as it is removed (seen in
+        # CI: "Directory not empty: 'Default'"): a leftover temp folder is no failure of the drawing
+        self.profile = tempfile.TemporaryDirectory(ignore_cleanup_errors=True)
         self.process = subprocess.Popen(
             [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
              "--disable-background-networking", "--disable-component-update", "--disable-sync",
              f"--user-data-dir={self.profile.name}", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
              f"--window-size={size}", "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0", url],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            # its own process group: /usr/bin/chromium is a shell wrapper, so terminating it alone left
+            # the browser and its helpers running (and writing into the profile as it was removed)
+            start_new_session=True,
         )
         listening = "DevTools listening on "  # then ws://127.0.0.1:PORT/devtools/browser/ID
         self.stderr_lines: list[str] = []
@@ -170,12 +175,17 @@ class HeadlessChromium:
         self._stop()
 
     def _stop(self) -> None:
-        self.process.terminate()
+        group = self.process.pid  # start_new_session: the group's id is the browser's pid
+        os.killpg(group, signal.SIGTERM)
         try:
             self.process.wait(timeout=20)
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()
+        try:
+            os.killpg(group, signal.SIGKILL)  # any helper that outlived the browser
+        except ProcessLookupError:
+            pass
         self.profile.cleanup()
 
 
