@@ -253,14 +253,17 @@ def _contact_mm(hand, obj, held: np.ndarray, placement) -> tuple[float, float, f
     return float(d[labels == thumb].min()), min(float(d[labels == f].min()) for f in others), float(d.min())
 
 
-@pytest.mark.parametrize("resized, at_least", [(False, 311), (True, 325)])
+@pytest.mark.parametrize("resized, at_least", [(False, 324), (True, 327)])
 def test_the_placement_puts_thumb_and_an_opposer_on_the_surface_of_most_training_grasps(ctx, data_dir, resized, at_least):
     """The validation issue's contact test: thumb and an opposing finger within 2 mm of the surface,
     nothing deeper than 2 mm, at the place on the closing path where the object is put, for the
-    object as the validator simulates it: the named one, 313 of 330 (the cylinders held along
-    their length, 59 and 76 mm, are longer than the opened hand spans), or with the opt-in
-    resizing (planner/validate/gripped.py) 328 of 330 (330 with the thumb's tip instead of its
-    pad, whose placement held 29 fewer of the 990 static-hold runs)."""
+    object as the validator simulates it: the named one, 326 of 330 (313 before a guess on the
+    open end of the closing path kept its place there: the cylinders held along their length, 59 and
+    76 mm, are longer than the opened hand spans, and the refinement started on that bound
+    stopped with them inside the fingers), or with the opt-in resizing
+    (planner/validate/gripped.py) 329 of 330 (330 with the thumb's tip instead of its pad, whose
+    placement held 29 fewer of the 990 static-hold runs). A little below both: another CPU's
+    floats may tip a marginal grasp."""
     from planner.data import load_grasp_data, training_subset
     from planner.kinematics.grasp_placement import CONTACT_TOLERANCE_MM, place_object
     from planner.validate.gripped import object_as_gripped

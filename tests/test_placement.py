@@ -205,3 +205,32 @@ def test_the_start_overlap_is_coals_deepest_penetration_at_the_pre_shape(ctx, da
         overlaps.append(overlap)
     overlaps = np.array(overlaps)
     assert np.sum(overlaps == 0.0) >= 20 and np.sum(overlaps > 0.5) >= 3, np.sort(overlaps)[-10:]
+
+
+def test_a_guess_on_the_open_end_of_the_closing_path_is_refined_in_its_pose_alone(ctx, data_dir):
+    """Where the open hand's pads are already nearer than the object is wide, the placement stays
+    at the pre-shape (span fraction exactly 0) and its pose alone is refined: every such iCub
+    training grasp ends with the thumb and an opposer on the surface and the object clear of the
+    open hand within the contact tolerance. The refinement that also moved the place on the path
+    started on its bound and stopped there with cylinders held along their length 8-22 mm inside
+    the open fingers, where the validator's simulation begins."""
+    from planner.data import load_grasp_data, training_subset
+
+    hand = ctx.hand
+    kinematics, thumb = hand.kinematics, hand.fingers.thumb
+    train = training_subset(hand, load_grasp_data(hand, data_dir))
+    at_open_end = []
+    for held, cid in zip(train.positions_deg, train.configuration_ids):
+        obj = hand.configurations[int(cid)]
+        opened = hand.preshape_deg(held)
+        placement = grasp_placement.place_object(kinematics, thumb, obj, held, opened)
+        if placement.span_fraction == 0.0:
+            contacts = grasp_placement._contacts(kinematics, obj)
+            labels = [label[0] for label in contacts.pair_labels]
+            residuals = grasp_placement._ContactResiduals(contacts, labels, thumb, placement.opposing, held, opened)
+            overlap_mm = grasp_placement.start_overlap_mm(kinematics, thumb, obj, held, opened)
+            at_open_end.append((obj.name, residuals.found(placement), overlap_mm))
+    assert len(at_open_end) >= 40, len(at_open_end)
+    assert {name for name, _, _ in at_open_end} >= {"big cylinder, top", "small cylinder, top", "big ball"}
+    assert all(found for _, found, _ in at_open_end), [a for a in at_open_end if not a[1]]
+    assert max(overlap for _, _, overlap in at_open_end) <= grasp_placement.CONTACT_TOLERANCE_MM

@@ -25,7 +25,8 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    pose and the place on the closing path are refined together by least squares on the signed
    distances (scipy.optimize.least_squares, its bounded trust-region method; the pose's
    derivatives analytic): the thumb's and the nearest opposing finger's distances to zero, every
-   part's penetration to nothing.
+   part's penetration to nothing. A place at the open end of the closing path (the open hand's
+   pads already nearer than the object is wide) stays there, and the pose alone is refined.
 
 The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
 1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
@@ -68,9 +69,10 @@ CONTACT_TOLERANCE_MM = 2.0
 # the solution lands inside it), the penalty's weight against the contact residuals, how far the
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
-# evaluations allowed (40: 313 of the 330 iCub training grasps within the tolerance for the named
-# objects, 328 resized; 24 taken on average on fresh postures at the tolerances below, 28 at
-# SciPy's default, a refined placement 14-18 ms on this machine, most of it SciPy's own Python).
+# evaluations allowed (40: 326 of the 330 iCub training grasps within the tolerance for the named
+# objects, 329 resized; 22 taken on average on fresh postures at the tolerances below, and 7 of 33
+# cylinders' refinements stop at 40; a refined placement 7-16 ms by shape on this machine, most of
+# it SciPy's own Python).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
@@ -81,8 +83,8 @@ REFINE_FRACTION_STEP = 1e-2  # finite-difference step along the closing path (1%
 REFINE_MAX_EVALUATIONS = 40
 # SciPy's relative tolerances on the cost's decrease and on the step (ftol, xtol). Its default
 # 1e-8 took 13% more evaluations for the last 0.03 mm (120 fresh iCub postures, 329 of the 330
-# training grasps; one moved 20 mm); 1e-5 stops short where the guess lies on the closing path's
-# bound, whose first steps are tiny (report/measurements.md).
+# training grasps; one moved 20 mm); 1e-5 stopped short where the guess lay on the closing path's
+# bound, whose first steps were tiny, before such a guess kept its place (report/measurements.md).
 REFINE_RELATIVE_TOLERANCE = 1e-6
 
 
@@ -450,9 +452,26 @@ class _ContactResiduals:
         regularisation[:3, 1:4] = REFINE_SHIFT_WEIGHT_PER_MM * np.eye(3)
         regularisation[3:, 4:7] = REFINE_TURN_WEIGHT_PER_RAD * np.eye(3)
 
+        x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        # A guess at the open end of the closing path keeps its place there and the pose alone
+        # is refined: there the open hand's pads are already nearer than the object is wide, and
+        # SciPy's trust region started on that bound creeps along it (its scaling shrinks the
+        # steps of a variable at its bound): on 120 fresh iCub placements it stopped 9 times with
+        # the object 8-22 mm inside the open hand, where the validator's simulation begins, and
+        # its refinements were the slowest (report/measurements.md). Pinning the held end too
+        # (the fingers never as near as the object is wide) moved 24 Shadow and 12 iCub training
+        # placements, one more in contact and none fewer inside the open hand: not done.
+        pinned = guess.span_fraction == 0.0
+        free = slice(1, 7) if pinned else slice(0, 7)
+
+        def full(y: np.ndarray) -> np.ndarray:
+            x = x0.copy()
+            x[free] = y
+            return x
+
         def jacobian(x: np.ndarray) -> np.ndarray:
             """Analytic in the pose (the contacts' pose gradients through Pinocchio's Jexp6), a
-            finite difference along the closing path (one more evaluation)."""
+            finite difference along the closing path (one more evaluation; none when pinned)."""
             fraction = float(x[0])
             # least_squares asks for the Jacobian where it has just evaluated the residuals, whose
             # contacts are still at hand: a third of the evaluations were that repeat
@@ -465,18 +484,18 @@ class _ContactResiduals:
             rows = [thumb_row, opposer_row, *np.flatnonzero(active).tolist()] if self._contacts.reads_rows else None
             # Jexp6 maps the twist coordinates (m, rad) to the body twist of the pose; x shifts in mm
             by_pose = self._pose_gradients(pose, fraction, rows) @ pin.Jexp6(pin.Motion(x[1:4] * 1e-3, x[4:7])) @ mm_then_rad
-            step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
-            grads = np.empty((n_pairs, 7))  # (n_pairs, 7): the place on the path, then the pose
-            grads[:, 0] = (self.distances_mm(pose, fraction + step) - d) / step
+            grads = np.zeros((n_pairs, 7))  # (n_pairs, 7): the place on the path, then the pose
+            if not pinned:
+                step = REFINE_FRACTION_STEP if fraction + REFINE_FRACTION_STEP <= 1.0 else -REFINE_FRACTION_STEP
+                grads[:, 0] = (self.distances_mm(pose, fraction + step) - d) / step
             grads[:, 1:] = by_pose
             out = np.empty((n_pairs + 8, 7))
             out[0] = grads[thumb_row]
             out[1] = grads[opposer_row]
             out[2 : 2 + n_pairs] = np.where(active[:, None], -REFINE_PENETRATION_WEIGHT * grads, 0.0)
             out[2 + n_pairs :] = regularisation
-            return out
+            return out[:, free]
 
-        x0 = np.array([guess.span_fraction, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
         lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])
         upper = np.array([1.0, shift, shift, shift, turn, turn, turn])
@@ -486,10 +505,11 @@ class _ContactResiduals:
         # 314, but where this stalls it moves the object up to 64 mm, and the regrasps held fewer
         # runs (draw 2: 4-9 fewer of 180 per planner; report/measurements.md)
         solution = least_squares(
-            residuals, x0, jac=jacobian, bounds=(lower, upper), max_nfev=REFINE_MAX_EVALUATIONS,
-            ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE,
+            lambda y: residuals(full(y)), x0[free], jac=lambda y: jacobian(full(y)), bounds=(lower[free], upper[free]),
+            max_nfev=REFINE_MAX_EVALUATIONS, ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE,
         )
         at_guess = residuals(x0)
         if 2.0 * solution.cost >= float(at_guess @ at_guess):
             return guess
-        return GraspPlacement(pose_of(solution.x), guess.opposing, float(solution.x[0]))
+        x = full(solution.x)
+        return GraspPlacement(pose_of(x), guess.opposing, float(x[0]))
