@@ -147,12 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown kinds {unknown}; valid: {', '.join(KINDS)}")
     fresh = None
+    named_targets = args.postures == "to-named"
     if args.postures in ("fresh", "to-named"):
         hand = load_hand(args.hand)
         fresh = FreshPostures(hand, load_grasp_data(hand, resolve_data_dir(hand.name, args.data)))
     if args.address:
         _print(args.address, run_load(args.address, args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh,
-                                        args.postures == "to-named"))
+                                        named_targets))
         return 0
     throughput = {}
     for workers in args.workers:
@@ -165,8 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         try:
             result = run_load(
-                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh,
-                args.postures == "to-named",
+                f"127.0.0.1:{port}", args.clients, args.seconds, mix, args.max_requests, args.timeout_s, args.hand, args.warmup_passes, fresh, named_targets,
             )
         finally:
             proc.terminate()

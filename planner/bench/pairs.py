@@ -65,6 +65,18 @@ class FreshPostures:
         self._k = 0
 
     def next(self) -> tuple[int, np.ndarray, np.ndarray]:
+        pair, initial, target = self._next_moved()
+        return pair.configuration_id, initial, target
+
+    def next_to_named(self) -> tuple[int, np.ndarray, str]:
+        """The next pair as a robot sends it: its initial posture moved as ``next()`` moves it,
+        its target by grasp type (a library grasp, placed once per process): (configuration id,
+        initial, target grasp type)."""
+        pair, initial, _ = self._next_moved()
+        return pair.configuration_id, initial, pair.target_type
+
+    def _next_moved(self) -> tuple[PaperPair, np.ndarray, np.ndarray]:
+        """The next pair and its two postures, each moved anew."""
         pair = self._pairs[self._k % len(self._pairs)]
         self._k += 1
         # Within the limits, or no further out than the recorded posture (recordings pass the
@@ -74,12 +86,4 @@ class FreshPostures:
                     np.minimum(self._hand.lower_deg, q), np.maximum(self._hand.upper_deg, q))
             for q in (pair.initial_deg, pair.target_deg)
         ]
-        return pair.configuration_id, moved[0], moved[1]
-
-    def next_to_named(self) -> tuple[int, np.ndarray, str]:
-        """The next pair as a robot sends it: its initial posture moved as ``next()`` moves it,
-        its target by grasp type (a library grasp, placed once per process): (configuration id,
-        initial, target grasp type)."""
-        pair = self._pairs[self._k % len(self._pairs)]
-        configuration, initial, _ = self.next()
-        return configuration, initial, pair.target_type
+        return pair, moved[0], moved[1]
