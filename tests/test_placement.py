@@ -234,3 +234,54 @@ def test_a_guess_on_the_open_end_of_the_closing_path_is_refined_in_its_pose_alon
     assert {name for name, _, _ in at_open_end} >= {"big cylinder, top", "small cylinder, top", "big ball"}
     assert all(found for _, found, _ in at_open_end), [a for a in at_open_end if not a[1]]
     assert max(overlap for _, _, overlap in at_open_end) <= grasp_placement.CONTACT_TOLERANCE_MM
+
+
+def _quadratic(target: np.ndarray):
+    """Residuals x - target and their Jacobian (a bowl whose least point is ``target``), and the
+    points they were evaluated at."""
+    seen: list[np.ndarray] = []
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        seen.append(np.array(x))
+        return np.concatenate([x - target, 0.1 * (x - target) ** 2])
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        return np.vstack([np.eye(x.size), np.diag(0.2 * (x - target))])
+
+    return residuals, jacobian, seen
+
+
+def test_the_refinement_keeps_levenberg_marquardts_solution_only_within_the_bounds():
+    """grasp_placement._refinement_solution: where Levenberg-Marquardt's solution keeps to the
+    bounds it is the answer, to the bit; where it leaves them the bounded trust region's, which
+    keeps to them; a pinned place (levenberg_marquardt=False) goes to the trust region at once."""
+    from scipy.optimize import least_squares
+
+    lower, upper, x0 = np.array([0.0, -1.0]), np.array([1.0, 1.0]), np.array([0.5, 0.0])
+    inside = np.array([0.7, -0.3])
+    residuals, jacobian, seen = _quadratic(inside)
+    found = grasp_placement._refinement_solution(residuals, jacobian, x0, lower, upper, levenberg_marquardt=True)
+    evaluated = [x.copy() for x in seen]
+    seen.clear()
+    tolerance = grasp_placement.REFINE_RELATIVE_TOLERANCE
+    alone = least_squares(residuals, x0, jac=jacobian, method="lm", ftol=tolerance, xtol=tolerance,
+                          max_nfev=grasp_placement.REFINE_MAX_EVALUATIONS)
+    assert np.array_equal(found.x, alone.x)
+    assert len(evaluated) == len(seen) and all(np.array_equal(a, b) for a, b in zip(evaluated, seen))
+    np.testing.assert_allclose(found.x, inside, atol=1e-6)
+
+    outside = np.array([1.4, -0.3])  # the place on the closing path past its held end
+    residuals, jacobian, _ = _quadratic(outside)
+    found = grasp_placement._refinement_solution(residuals, jacobian, x0, lower, upper, levenberg_marquardt=True)
+    assert np.all(found.x >= lower) and np.all(found.x <= upper)
+    np.testing.assert_allclose(found.x, [1.0, -0.3], atol=1e-4)
+
+    residuals, jacobian, seen = _quadratic(inside)
+    found = grasp_placement._refinement_solution(residuals, jacobian, x0, lower, upper, levenberg_marquardt=False)
+    evaluated = [x.copy() for x in seen]
+    seen.clear()
+    bounded = least_squares(residuals, x0, jac=jacobian, bounds=(lower, upper), ftol=tolerance, xtol=tolerance,
+                            max_nfev=grasp_placement.REFINE_MAX_EVALUATIONS)
+    assert np.array_equal(found.x, bounded.x)
+    # the trust region's evaluations and no others (none of Levenberg-Marquardt's before them)
+    assert len(evaluated) == len(seen) and all(np.array_equal(a, b) for a, b in zip(evaluated, seen))

@@ -23,10 +23,11 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    surface, or any part of the hand deeper than that inside it (the opposition axis through two
    points is only a first guess: other capsules of the thumb may reach the object first), the
    pose and the place on the closing path are refined together by least squares on the signed
-   distances (scipy.optimize.least_squares, its bounded trust-region method; the pose's
-   derivatives analytic): the thumb's and the nearest opposing finger's distances to zero, every
-   part's penetration to nothing. A place at the open end of the closing path (the open hand's
-   pads already nearer than the object is wide) stays there, and the pose alone is refined.
+   distances (scipy.optimize.least_squares: MINPACK's Levenberg-Marquardt, or its bounded trust
+   region where that leaves the bounds; the pose's derivatives analytic): the thumb's and the
+   nearest opposing finger's distances to zero, every part's penetration to nothing. A place at
+   the open end of the closing path (the open hand's pads already nearer than the object is
+   wide) stays there, and the pose alone is refined by the bounded trust region.
 
 The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
 1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
@@ -37,13 +38,13 @@ fingers' have a formula (distances.py), the palm's box against a cylinder not ye
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 from planner.cache import LruCache
 from planner.kinematics.model import HandKinematics
@@ -70,9 +71,8 @@ CONTACT_TOLERANCE_MM = 2.0
 # object may move (mm) and turn (rad) from the first guess, the weights that keep it near, the
 # finite-difference step along the closing path (the pose's derivatives are analytic) and the
 # evaluations allowed (40: 326 of the 330 iCub training grasps within the tolerance for the named
-# objects, 329 resized; 22 taken on average on fresh postures at the tolerances below, and 7 of 33
-# cylinders' refinements stop at 40; a refined placement 7-16 ms by shape on this machine, most of
-# it SciPy's own Python).
+# objects; on fresh postures Levenberg-Marquardt takes 12-14 on average, the bounded trust region
+# 23-25, and 7 of 33 cylinders' trust-region refinements stop at 40).
 REFINE_OVERLAP_MM = 0.5
 REFINE_PENETRATION_WEIGHT = 3.0
 REFINE_MAX_SHIFT_MM = 50.0
@@ -81,7 +81,8 @@ REFINE_SHIFT_WEIGHT_PER_MM = 0.02
 REFINE_TURN_WEIGHT_PER_RAD = 2.0
 REFINE_FRACTION_STEP = 1e-2  # finite-difference step along the closing path (1% of the travel)
 REFINE_MAX_EVALUATIONS = 40
-# SciPy's relative tolerances on the cost's decrease and on the step (ftol, xtol). Its default
+# SciPy's relative tolerances on the cost's decrease and on the step (ftol, xtol; the trust
+# region's figures, Levenberg-Marquardt takes the same). Its default
 # 1e-8 took 13% more evaluations for the last 0.03 mm (120 fresh iCub postures, 329 of the 330
 # training grasps; one moved 20 mm); 1e-5 stopped short where the guess lay on the closing path's
 # bound, whose first steps were tiny, before such a guess kept its place (report/measurements.md).
@@ -285,6 +286,31 @@ def _place_object(
     return contact.refine(guess)
 
 
+def _refinement_solution(
+    residuals: Callable[[np.ndarray], np.ndarray],
+    jacobian: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    levenberg_marquardt: bool,
+) -> OptimizeResult:
+    """The refinement's least squares from ``x0`` within [lower, upper].
+
+    levenberg_marquardt: MINPACK's Levenberg-Marquardt first, whose loop is compiled, where SciPy's
+    bounded trust region spends most of a refinement in its own Python (0.3-0.4 ms an iteration;
+    12-15 evaluations against 23-28); its solution stands where it keeps to the bounds, else
+    (a sixth to a quarter of the refinements) the bounded trust region runs from ``x0``. Both put
+    as many placements in contact, as few inside the open hand, and hold as many static runs
+    (report/measurements.md). Clipping its steps to the bounds instead stalled on them and moved
+    objects up to 64 mm. False: the bounded trust region alone."""
+    options = dict(jac=jacobian, max_nfev=REFINE_MAX_EVALUATIONS, ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE)
+    if levenberg_marquardt:
+        solution = least_squares(residuals, x0, method="lm", **options)
+        if np.all(solution.x >= lower) and np.all(solution.x <= upper):
+            return solution
+    return least_squares(residuals, x0, bounds=(lower, upper), **options)
+
+
 @functools.cache
 def _shifts() -> tuple[tuple[float, float], ...]:
     """Step 4's shifts off the axis tried: (mm, direction angle rad), no shift first."""
@@ -348,7 +374,9 @@ class _CoalContacts:
         rotation, translation = pose.rotation, pose.translation
         normal_body = read[:, 0] @ rotation  # R^T n, row by row
         point_body = (read[:, 1] - translation) @ rotation  # pose.actInv(p)
-        return 1000.0 * np.hstack([normal_body, np.cross(point_body, normal_body)])
+        # p x n by its components (np.cross's own arithmetic, a quarter of its time at this size)
+        moment = point_body[:, [1, 2, 0]] * normal_body[:, [2, 0, 1]] - point_body[:, [2, 0, 1]] * normal_body[:, [1, 2, 0]]
+        return 1000.0 * np.hstack([normal_body, moment])
 
 
 class _CompiledContacts:
@@ -497,16 +525,15 @@ class _ContactResiduals:
             return out[:, free]
 
         shift, turn = REFINE_MAX_SHIFT_MM, REFINE_MAX_TURN_RAD
-        lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])
-        upper = np.array([1.0, shift, shift, shift, turn, turn, turn])
+        lower = np.array([0.0, -shift, -shift, -shift, -turn, -turn, -turn])[free]
+        upper = np.array([1.0, shift, shift, shift, turn, turn, turn])[free]
 
-        # SciPy's bounded trust-region method. MINPACK's Levenberg-Marquardt (bounds by clipping)
-        # was tried: twice as fast, and in contact on 327 of the 330 iCub training grasps against
-        # 314, but where this stalls it moves the object up to 64 mm, and the regrasps held fewer
-        # runs (draw 2: 4-9 fewer of 180 per planner; report/measurements.md)
-        solution = least_squares(
-            lambda y: residuals(full(y)), x0[free], jac=lambda y: jacobian(full(y)), bounds=(lower[free], upper[free]),
-            max_nfev=REFINE_MAX_EVALUATIONS, ftol=REFINE_RELATIVE_TOLERANCE, xtol=REFINE_RELATIVE_TOLERANCE,
+        # A place free on the closing path: MINPACK's Levenberg-Marquardt first (see
+        # _refinement_solution). A pinned place keeps the bounded trust region: Levenberg-Marquardt
+        # there moved 19 of the 330 iCub training placements by over 1 mm and the static hold fell
+        # by 22 runs of 990 (report/measurements.md).
+        solution = _refinement_solution(
+            lambda y: residuals(full(y)), lambda y: jacobian(full(y)), x0[free], lower, upper, levenberg_marquardt=not pinned
         )
         at_guess = residuals(x0)
         if 2.0 * solution.cost >= float(at_guess @ at_guess):
