@@ -117,7 +117,7 @@ class QpPattern:
     build_qp writes the values in that order directly. Both patterns have O(N) entries.
     """
 
-    def __init__(self, problem: "PathProblem") -> None:
+    def __init__(self, problem: "PathProblem | QpSizes") -> None:
         n, d, m, n_motors, steps = problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors, problem.steps
         slack = problem.uses_slack
         nx = n + (1 if slack else 0)
@@ -159,6 +159,29 @@ class QpPattern:
         out = matrix.copy()
         out.data = np.asarray(values, dtype=np.float64).copy()
         return out
+
+
+class QpSizes(NamedTuple):
+    """What a QpPattern depends on: a problem's sizes (PathProblem's fields of these names)."""
+
+    n_variables: int
+    latent_dim: int
+    n_interior: int
+    n_motors: int
+    steps: int
+    uses_slack: bool
+
+
+def qp_pattern(problem: "PathProblem") -> QpPattern:
+    """The QpPattern of the problem's sizes, made once per sizes and shared (read only: with_values
+    copies): every request of the same steps, hand and model has the same, and making one cost
+    0.3 ms, a fiftieth of a fresh OPTIMISED request."""
+    return _qp_pattern(QpSizes(problem.n_variables, problem.latent_dim, problem.n_interior, problem.n_motors, problem.steps, bool(problem.uses_slack)))
+
+
+@functools.lru_cache(maxsize=64)
+def _qp_pattern(sizes: QpSizes) -> QpPattern:
+    return QpPattern(sizes)
 
 
 def _pattern(rows: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
@@ -503,7 +526,7 @@ def build_qp(
     recover_limits: False only forbids a motor past its bound to go further (the fallback when
     the demands to come back make the QP infeasible together).
     """
-    pattern = QpPattern(problem) if pattern is None else pattern
+    pattern = qp_pattern(problem) if pattern is None else pattern
     n, n_motors, steps = problem.n_variables, problem.n_motors, problem.steps
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)

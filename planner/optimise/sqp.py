@@ -28,6 +28,7 @@ from planner.optimise.problem import (
     least_squares,
     limit_excess_deg,
     model_cost,
+    qp_pattern,
 )
 from planner.kinematics import DistanceQuery
 
@@ -106,7 +107,7 @@ def solve_sqp(
     start = current
     if problem.n_variables == 0 or settings.max_iterations == 0:
         return SqpResult(current, start, "converged" if problem.n_variables == 0 else "max_iterations", 0, 0, problem.n_variables == 0)
-    pattern = QpPattern(problem)
+    pattern = qp_pattern(problem)
     radius = settings.trust_radius
     multipliers = None
     if problem.uses_slack:  # the largest jump is the active one on the line
