@@ -299,7 +299,7 @@ def _refinement_solution(
     levenberg_marquardt: MINPACK's Levenberg-Marquardt first, whose loop is compiled, where SciPy's
     bounded trust region spends most of a refinement in its own Python (0.3-0.4 ms an iteration;
     12-15 evaluations against 23-28); its solution stands where it keeps to the bounds, else
-    (a sixth to a quarter of the refinements) the bounded trust region runs from ``x0``. Both put
+    (an eighth to a quarter of the refinements) the bounded trust region runs from ``x0``. Both put
     as many placements in contact, as few inside the open hand, and hold as many static runs
     (report/measurements.md). Clipping its steps to the bounds instead stalled on them and moved
     objects up to 64 mm. False: the bounded trust region alone."""
