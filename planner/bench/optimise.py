@@ -25,12 +25,12 @@ from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import (
     build_problem,
-    QpPattern,
     build_qp,
     interior_postures,
     kinematic_residuals,
     least_squares,
     min_distances_mm,
+    qp_pattern,
     residuals_at,
 )
 from planner.planning import load_context
@@ -79,7 +79,7 @@ def phase_times_ms(problem, functions, terms) -> dict[str, float]:
     decode = _best_ms(lambda: interior_postures(problem, functions, z))
     rows = _best_ms(lambda: kinematic_residuals(problem, terms, decoded.positions_deg, decoded.jacobians_deg_per_latent))
     residuals = _best_ms(lambda: residuals_at(problem, terms, decoded, z))
-    pattern = QpPattern(problem)
+    pattern = qp_pattern(problem)  # the SQP's own, made once per size
     it = problem.line
 
     def linearise() -> None:
