@@ -5,8 +5,10 @@
 Trains the CVAE of paper 000 and its comparison models (paper 000 Sect. 5): VAE, AE, PCA and
 back-constrained GPLVMs with linear, MLP and RBF back constraints. For each model NAME writes
 NAME.npz (weights, normalisation) and NAME.json (kind, architecture, config, data hash,
-metrics), and library.json (grasp library: recorded postures, from the data alone). Deterministic
-for a seed. ``--only cvae,pca`` trains a subset (the library is rewritten every time).
+metrics), library.json (grasp library: recorded postures, from the data alone) and placements.json
+(the object placement of every recorded training grasp, the placement's warm start: from the data
+and the robot alone). Deterministic for a seed. ``--only cvae,pca`` trains a subset (the library
+and the placements are rewritten every time; ``--only none`` trains nothing else).
 """
 
 from __future__ import annotations
@@ -18,8 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.data import conditions_of, load_grasp_data, resolve_data_dir, training_subset
-from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, load_hand
+from planner.data import GraspData, conditions_of, load_grasp_data, resolve_data_dir, training_subset
+from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
+from planner.kinematics.grasp_placement import search_placement
+from planner.kinematics.placement import shape_key
+from planner.kinematics.recorded_placements import RecordedPlacement, RecordedPlacements
 from planner.library import build_library
 from planner.synergy.evaluate import latent_box, reconstruction_mse_deg2, smoothness
 from planner.synergy.exported import SYNERGY_NAMES
@@ -71,6 +76,21 @@ def space_metrics(synergy, positions_deg: np.ndarray, conditions: np.ndarray) ->
     return metrics
 
 
+def record_placements(hand: Hand, data: GraspData) -> RecordedPlacements:
+    """The placement search's own result (not warm-started) for every recorded training grasp."""
+    rows = np.flatnonzero(np.isin(data.configuration_ids, hand.training_configuration_ids))
+    by_shape: dict[tuple, list[RecordedPlacement]] = {}
+    for row in rows:
+        c = int(data.configuration_ids[row])
+        obj = hand.configurations[c]
+        held = np.array(data.positions_deg[row], dtype=np.float64)
+        opened = hand.preshape_deg(held)
+        found = search_placement(hand.kinematics, hand.fingers.thumb, obj, held, opened, recorded=None)
+        entry = RecordedPlacement(c, int(row), held, opened, found.pose, found.opposing, found.span_fraction)
+        by_shape.setdefault(shape_key(obj), []).append(entry)
+    return RecordedPlacements(hand.name, {key: tuple(group) for key, group in by_shape.items()})
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--hand", default="icub")
@@ -96,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     library = build_library(hand, data)
     library.save(out / "library.json", hand.name)
-    summary = {"written": str(out), "library_entries": len(library.entries)}
-    for name in args.only.split(","):
+    placements = record_placements(hand, data)
+    placements.save(out / "placements.json")
+    summary = {"written": str(out), "library_entries": len(library.entries), "recorded_placements": sum(len(g) for g in placements.by_shape.values())}
+    for name in [] if args.only == "none" else args.only.split(","):
         started = time.perf_counter()
         synergy = train_model(name, train.positions_deg, conditions, args.seed, args.epochs, size_label=args.size_label)
         train_s = time.perf_counter() - started

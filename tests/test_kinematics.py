@@ -229,7 +229,7 @@ def test_placements_are_cached_on_their_exact_inputs(ctx):
     first = grasp_placement.place_object(*args, held, hand.preshape_deg(held))
     assert grasp_placement.place_object(*args, held.copy(), hand.preshape_deg(held)) is first
     # what the cache returns is what a fresh search finds
-    fresh = grasp_placement._place_object(*args, held, hand.preshape_deg(held))
+    fresh = grasp_placement.search_placement(*args, held, hand.preshape_deg(held))
     assert np.array_equal(fresh.pose.homogeneous, first.pose.homogeneous) and fresh.opposing == first.opposing
     closer = held + 2.0
     assert grasp_placement.place_object(*args, closer, hand.preshape_deg(closer)) is not first

@@ -119,8 +119,8 @@ def test_a_compiled_placement_is_the_coal_placement(any_ctx, kind):
     postures = _recorded_postures(ctx, 12, seed=2)
     for held in postures:
         args = (hand.kinematics, hand.fingers.thumb, obj, held, hand.preshape_deg(held))
-        ours = grasp_placement._place_object(*args)
-        coal_path = grasp_placement._place_object(*args, contacts=grasp_placement._CoalContacts(hand.kinematics, obj))
+        ours = grasp_placement.search_placement(*args)
+        coal_path = grasp_placement.search_placement(*args, contacts=grasp_placement._CoalContacts(hand.kinematics, obj))
         assert ours.opposing == coal_path.opposing
         moved_mm = np.linalg.norm(ours.pose.translation - coal_path.pose.translation) * 1e3
         moved_span = abs(ours.span_fraction - coal_path.span_fraction)
@@ -134,7 +134,7 @@ def test_without_a_compiler_the_placement_is_the_same(ctx, monkeypatch, tmp_path
     jobs = [(hand.configurations[c], held) for c in SHAPES.values() for held in _recorded_postures(ctx, 4, seed=3)]
 
     def placements():
-        return [grasp_placement._place_object(hand.kinematics, hand.fingers.thumb, obj, held, hand.preshape_deg(held)) for obj, held in jobs]
+        return [grasp_placement.search_placement(hand.kinematics, hand.fingers.thumb, obj, held, hand.preshape_deg(held)) for obj, held in jobs]
 
     with_compiler = placements()
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))

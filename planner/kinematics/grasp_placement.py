@@ -29,6 +29,13 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
    the open end of the closing path (the open hand's pads already nearer than the object is
    wide) stays there, and the pose alone is refined by the bounded trust region.
 
+Before step 4, a posture within recorded_placements.NEAR_DEG of a recorded training grasp of the
+same object (a robot holds the grasp it was commanded, give or take its servos) tries that grasp's
+placement, from the table the training command writes, at its own place on the closing path, and
+keeps it where it passes step 5's test (a recorded grasp itself gets its own entry): the scan and
+one evaluation instead of the search, and no jump where the search's choice of turn or shift
+flips between neighbouring postures (recorded_placements.py).
+
 The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
 1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
 a cylinder's contacts are coal's (its normals and nearest points give the pose gradient): the
@@ -53,6 +60,7 @@ from planner.kinematics.query import PALM_PART
 from planner.kinematics import compiled_placement
 from planner.kinematics.compiled_placement import PLACED_SHAPES, facing, pad_radius_m, placement_contacts
 from planner.kinematics.distances import pose_vector
+from planner.kinematics.recorded_placements import RecordedPlacement, RecordedPlacements
 from planner.types import ObjectConfig
 
 OPPOSING_TOLERANCE_MM = 10.0
@@ -134,11 +142,12 @@ def _thumb_and_facing(kinematics: HandKinematics, thumb: str, motors_deg: np.nda
 
 # Placements kept, least recently used dropped first. A placement of a posture never seen costs
 # 1-40 ms (p50 3-18 ms by shape: the scan and bisection along the closing path, a search of turns
-# and shifts, and in half of them the refinement), and
+# and shifts, and in half of them the refinement; 0.3-1 ms where a recorded grasp's is kept), and
 # the same grasp is placed again and again: library grasps recur across requests, and a
 # validated OPTIMISED plan places its initial grasp in the optimiser and again in the validator.
 MAX_PLACEMENTS = 256
 _placements: LruCache[GraspPlacement] = LruCache(MAX_PLACEMENTS)
+_recorded: dict[HandKinematics, RecordedPlacements] = {}  # use_recorded_placements
 
 
 def place_object(
@@ -149,13 +158,24 @@ def place_object(
     open_deg: npt.ArrayLike,
 ) -> GraspPlacement:
     """The object's pose for the held posture (motors, deg), closing from ``open_deg`` (the
-    pre-shape). ``thumb``: the hand's thumb (Hand.fingers.thumb). Deterministic, so cached on
-    its exact inputs (MAX_PLACEMENTS)."""
+    pre-shape). ``thumb``: the hand's thumb (Hand.fingers.thumb). Warm-started from the hand's
+    recorded placements where use_recorded_placements gave them. Deterministic, so cached on its
+    exact inputs (MAX_PLACEMENTS)."""
     held = np.asarray(held_deg, dtype=np.float64)
     opened = np.asarray(open_deg, dtype=np.float64)
-    # HandKinematics hashes by identity: an entry is of that very hand
-    key = (kinematics, thumb, shape_key(obj), held.tobytes(), opened.tobytes())
-    return _placements.get_or_build(key, lambda: _place_object(kinematics, thumb, obj, held, opened))
+    recorded = _recorded.get(kinematics)
+    # HandKinematics hashes by identity: an entry is of that very hand (and of that very table)
+    key = (kinematics, thumb, shape_key(obj), held.tobytes(), opened.tobytes(), recorded)
+    return _placements.get_or_build(key, lambda: search_placement(kinematics, thumb, obj, held, opened, recorded=recorded))
+
+
+def use_recorded_placements(kinematics: HandKinematics, recorded: RecordedPlacements | None) -> None:
+    """place_object's warm start for this hand from now on (None: none): load_context gives
+    the shipped models' table."""
+    if recorded is None:
+        _recorded.pop(kinematics, None)
+    else:
+        _recorded[kinematics] = recorded
 
 
 def start_overlap_mm(
@@ -206,16 +226,23 @@ def _held_gap_mm(kinematics: HandKinematics, thumb: str, held_bytes: bytes) -> f
     return float(_pad_gaps_m(on_thumb, on_finger, columns, pad_radius_m(kinematics, thumb))[0][0]) * 1e3
 
 
-def _place_object(
+def search_placement(
     kinematics: HandKinematics,
     thumb: str,
     obj: ObjectConfig,
     held: np.ndarray,
     opened: np.ndarray,
     contacts: "_CoalContacts | _CompiledContacts | None" = None,
+    recorded: RecordedPlacements | None = None,
 ) -> GraspPlacement:
     """The search of the module's docstring, uncached. ``contacts``: the object's distances
-    (default: compiled for a ball or a box, coal's for a cylinder; tests compare the two)."""
+    (default: compiled for a ball or a box, coal's for a cylinder; tests compare the two).
+    ``recorded``: the recorded grasps' placements, whose nearest is tried first (none: the search
+    alone, as the training command records them)."""
+    near = recorded.near(shape_key(obj), held) if recorded is not None else None
+    if near is not None and _same_closing(near, held, opened):
+        # the recorded grasp itself (or library.json's copy of it, rounded to 1e-6 deg)
+        return GraspPlacement(near.pose, near.opposing, near.span_fraction)
     names, on_thumb, on_finger = _thumb_and_facing(kinematics, thumb, held)
     opposing = _opposing_of(names, on_thumb[0], on_finger[0])
     columns = [names.index(f) for f in opposing]
@@ -251,6 +278,17 @@ def _place_object(
 
     contacts = _contacts(kinematics, obj) if contacts is None else contacts
     labels = [label[0] for label in contacts.pair_labels]
+    contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
+    if near is not None and near.opposing == opposing:
+        # A posture near a recorded grasp keeps that grasp's placement where it is in contact at
+        # this posture's own place on its closing path: a fifth of a search's evaluations, and the
+        # object does not jump where the search's choice of turn or shift would (recorded_placements.py).
+        kept = GraspPlacement(near.pose, opposing, spanning)
+        if contact.found(kept):
+            return kept
+        if contacts.carries_state:  # coal's GJK would start from the test's results: the search on its own
+            contacts = _contacts(kinematics, obj)
+            contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     bystander = np.array([part == PALM_PART or (part != thumb and part not in opposing) for part in labels])
     thumb_pairs = np.array([part == thumb for part in labels])
     opposer_pairs = [np.array([part == f for part in labels]) for f in opposing]
@@ -280,10 +318,18 @@ def _place_object(
             if candidate_cost < best_cost - 1e-9:
                 best, best_cost = candidate, float(candidate_cost)
     guess = GraspPlacement(pin.SE3(rotation, best), opposing, spanning)
-    contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     if contact.found(guess):
         return guess
     return contact.refine(guess)
+
+
+# within this (deg, every motor) a posture is the recorded grasp: library.json keeps its postures
+# to 1e-6 deg
+SAME_DEG = 1e-5
+
+
+def _same_closing(near: RecordedPlacement, held: np.ndarray, opened: np.ndarray) -> bool:
+    return bool(np.max(np.abs(near.positions_deg - held)) <= SAME_DEG and np.max(np.abs(near.open_deg - opened)) <= SAME_DEG)
 
 
 def _refinement_solution(
@@ -341,6 +387,7 @@ class _CoalContacts:
     GJK starts from each pair's previous result, so the order is part of the result."""
 
     reads_rows = True  # pose_gradients reads coal's results of the rows asked for only
+    carries_state = True  # each evaluation starts from the previous one's (see above)
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         self._in_body = object_shape(obj)[1]
@@ -384,6 +431,7 @@ class _CompiledContacts:
     poses in one call per posture, a pose's gradient with its distances."""
 
     reads_rows = False  # every pair's gradient comes with the distances
+    carries_state = False
 
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         shape, in_body = object_shape(obj)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,12 +10,16 @@ from typing import TYPE_CHECKING
 
 from planner.errors import InvalidRequest, ModelNotFound, quoted
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
+from planner.kinematics.grasp_placement import use_recorded_placements
+from planner.kinematics.recorded_placements import RecordedPlacements
 from planner.library import GraspLibrary
 from planner.synergy.exported import SYNERGY_NAMES, Synergy, load_synergy
 from planner.validate.settings import ValidationSettings
 
 if TYPE_CHECKING:
     from planner.validate import Validator
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,6 +30,9 @@ class HandContext:
     models_dir: Path
     validation_settings: ValidationSettings = ValidationSettings()
     validator_threads: int = 2  # mujoco.rollout threads per validation (see load_context)
+    # the recorded training grasps' placements, the object placement's warm start (None: no
+    # placements.json in the models)
+    recorded_placements: RecordedPlacements | None = None
     _validator: Validator | None = field(default=None, init=False, repr=False)
     _validator_lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
@@ -64,7 +72,16 @@ def load_context(
         raise ModelNotFound(f"no grasp library {library_path}; run: python -m planner.train --hand {hand.name}")
     # Parse the kinematic model now, not inside the first request.
     _ = hand.kinematics
-    return HandContext(hand, synergies, GraspLibrary.load(library_path), models_dir, validator_threads=validator_threads)
+    placements_path = models_dir / hand.name / "placements.json"
+    recorded = None
+    if placements_path.is_file():
+        recorded = RecordedPlacements.load(placements_path, hand.configurations)
+    else:
+        log.warning("no %s: every object placement is searched from scratch; run: python -m planner.train --hand %s", placements_path, hand.name)
+    use_recorded_placements(hand.kinematics, recorded)
+    return HandContext(
+        hand, synergies, GraspLibrary.load(library_path), models_dir, validator_threads=validator_threads, recorded_placements=recorded
+    )
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,104 @@
+"""The placements of the recorded training grasps, a warm start for the postures robots send.
+
+A robot's posture is never exactly a recorded grasp, but it is often near one: a hand that was
+commanded a library grasp, or a plan that ended at one, holds it give or take its servos. Where a
+posture is within NEAR_DEG on every motor of a recorded grasp of the same object, the search of
+grasp_placement.py tries that grasp's placement first, and keeps it where it is in contact at the
+posture's own place on its closing path (the module's test: the thumb and an opposing finger
+within its tolerance of the surface, nothing deeper inside); elsewhere it searches as before.
+
+Written by the training command (models/<hand>/placements.json, from the data and the robot's
+geometry alone, like the grasp library); its entries are the search's own results, so a recorded
+grasp's placement is the same with and without them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from planner.kinematics.placement import shape_key
+from planner.types import ObjectConfig
+
+# How far (deg, on every motor) a posture may be from a recorded grasp for that grasp's
+# placement to be tried. 120 fresh iCub postures (draw 7) moved by up to 1 deg: 88 kept their
+# recorded grasp's placement; by up to 3 deg: 69. The static hold of the 330 training grasps so
+# moved (3 runs each, bench.validate --static-only --perturb-deg): 805 / 789 of 990 runs against
+# 804 / 788 searched from scratch (report/measurements.md). Beyond 4 deg no such check was made.
+NEAR_DEG = 4.0
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedPlacement:
+    configuration_id: int
+    data_row: int  # row of grasps.npy
+    positions_deg: np.ndarray  # (n_motors,)
+    open_deg: np.ndarray  # the pre-shape it closed from (Hand.preshape_deg)
+    pose: pin.SE3  # the object's body frame in the palm frame (GraspPlacement.pose)
+    opposing: tuple[str, ...]
+    span_fraction: float
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedPlacements:
+    """Per object shape (placement.shape_key), its recorded grasps' placements."""
+
+    hand: str
+    by_shape: dict[tuple, tuple[RecordedPlacement, ...]]
+
+    def __post_init__(self) -> None:
+        stacked = {key: np.array([e.positions_deg for e in entries]) for key, entries in self.by_shape.items()}
+        object.__setattr__(self, "_postures_deg", stacked)
+
+    def near(self, key: tuple, held_deg: np.ndarray) -> RecordedPlacement | None:
+        """The recorded grasp of this shape nearest ``held_deg`` (the largest motor difference;
+        the first of the nearest), if within NEAR_DEG on every motor."""
+        postures = self._postures_deg.get(key)  # type: ignore[attr-defined]
+        if postures is None:
+            return None
+        gaps = np.max(np.abs(postures - held_deg), axis=1)
+        k = int(np.argmin(gaps))
+        return self.by_shape[key][k] if gaps[k] <= NEAR_DEG else None
+
+    def save(self, path: Path) -> None:
+        # repr-exact floats (json writes them so), so a recorded grasp's placement reads back to the bit
+        entries = [e for group in self.by_shape.values() for e in group]
+        header = {"hand": self.hand, "what": "the object placement (planner/kinematics/grasp_placement.py) of every recorded training grasp"}
+        rows = [
+            {
+                "configuration_id": e.configuration_id,
+                "data_row": e.data_row,
+                "positions_deg": [float(v) for v in e.positions_deg],
+                "open_deg": [float(v) for v in e.open_deg],
+                "rotation": [float(v) for v in e.pose.rotation.ravel()],
+                "translation_m": [float(v) for v in e.pose.translation],
+                "opposing": list(e.opposing),
+                "span_fraction": float(e.span_fraction),
+            }
+            for e in sorted(entries, key=lambda e: e.data_row)
+        ]
+        # an entry a line: diffs show which grasps' placements moved
+        body = ",\n".join(json.dumps(row) for row in rows)
+        path.write_text(json.dumps(header)[:-1] + ', "entries": [\n' + body + "\n]}\n")
+
+    @classmethod
+    def load(cls, path: Path, configurations: dict[int, ObjectConfig]) -> "RecordedPlacements":
+        """``configurations``: the hand's (Hand.configurations), whose objects key the entries."""
+        payload = json.loads(path.read_text())
+        by_shape: dict[tuple, list[RecordedPlacement]] = {}
+        for e in payload["entries"]:
+            c = int(e["configuration_id"])
+            if c not in configurations:
+                raise ValueError(f"{path}: configuration {c} is not one of the hand's")
+            entry = RecordedPlacement(
+                c, int(e["data_row"]), np.array(e["positions_deg"], dtype=np.float64), np.array(e["open_deg"], dtype=np.float64),
+                pin.SE3(np.array(e["rotation"], dtype=np.float64).reshape(3, 3), np.array(e["translation_m"], dtype=np.float64)),
+                tuple(e["opposing"]), float(e["span_fraction"]),
+            )
+            by_shape.setdefault(shape_key(configurations[c]), []).append(entry)
+        return cls(payload["hand"], {key: tuple(group) for key, group in by_shape.items()})
+
