@@ -13,13 +13,16 @@ fresh pair, every posture new so never cached), overall and by the object's shap
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
 
 from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
 from planner.data import load_grasp_data, resolve_data_dir
-from planner.kinematics.grasp_placement import place_object
+from planner.kinematics.grasp_placement import place_object, use_recorded_placements
+from planner.kinematics.placement import shape_key
+from planner.kinematics.recorded_placements import NEAR_DEG
 from planner.planning import HandContext, load_context, plan_regrasp, start_compiling
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
 
@@ -40,8 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--perturb-deg", type=float, default=1.0, help="fresh postures: the largest move per motor")
     parser.add_argument("--planners", nargs="+", default=["linear", "joint_linear", "optimised"], choices=[p.value for p in PlannerKind])
     parser.add_argument("--placements", action="store_true", help="time the object placement alone on fresh postures instead")
+    parser.add_argument(
+        "--no-recorded-placements", action="store_true",
+        help="search every object placement from scratch (not from the recorded grasps' placements)",
+    )
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
+    if args.no_recorded_placements:
+        use_recorded_placements(ctx.hand.kinematics, None)
+        ctx = dataclasses.replace(ctx, recorded_placements=None)
     start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
@@ -77,21 +87,27 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _placements(ctx: HandContext, fresh: FreshPostures, repeats: int) -> int:
-    """The placement of both ends of ``repeats`` fresh pairs (after WARM_UP pairs), by shape."""
+    """The placement of both ends of ``repeats`` fresh pairs (after WARM_UP pairs), by shape, and
+    how many kept a recorded grasp's placement (recorded_placements.py)."""
     hand = ctx.hand
     by_shape: dict[str, list[float]] = {}
+    kept = 0
     for k in range(WARM_UP + repeats):
         c, q0, q1 = fresh.next()
         obj = hand.configurations[c]
         for q in (q0, q1):
             started = time.perf_counter()
-            place_object(hand.kinematics, hand.fingers.thumb, obj, q, hand.preshape_deg(q))
+            placement = place_object(hand.kinematics, hand.fingers.thumb, obj, q, hand.preshape_deg(q))
             if k >= WARM_UP:
                 by_shape.setdefault(obj.shape, []).append((time.perf_counter() - started) * 1e3)
+                near = ctx.recorded_placements.near(shape_key(obj), q) if ctx.recorded_placements is not None else None
+                kept += near is not None and placement.pose is near.pose
     print(f"{hand.name}: the object placement of both ends of {repeats} fresh pairs (draw {FRESH_PAIR_SEED}, each posture moved anew)")
     print(f"placement     all      {_summary([t for times in by_shape.values() for t in times])}")
     for shape, times in sorted(by_shape.items()):
         print(f"placement     {shape:<8} {_summary(times)}")
+    source = "none: searched from scratch" if ctx.recorded_placements is None else f"{kept} of {2 * repeats}"
+    print(f"kept a recorded grasp's placement (within {NEAR_DEG:g} deg of it, in contact): {source}")
     return 0
 
 

@@ -37,12 +37,14 @@ from planner.bench.evaluate import RegraspTask, Variant, map_tasks, run_regrasp_
 from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.kinematics.grasp_placement import start_overlap_mm
+from planner.kinematics.grasp_placement import use_recorded_placements
 from planner.planning import HandContext, load_context, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)
+STATIC_PERTURBATION_SEED = 11  # --perturb-deg's draw: never used to choose a setting
 
 
 
@@ -125,13 +127,21 @@ def opened_deg(hand: Hand, posture_deg: np.ndarray, by_deg: float | None) -> np.
     return opened
 
 
-def static_reports(hand: Hand, data: GraspData, validator: Validator, stride: int, opened_by: float | None | str = "held"):
+def static_reports(
+    hand: Hand, data: GraspData, validator: Validator, stride: int, opened_by: float | None | str = "held", perturb_deg: float = 0.0
+):
     """(grasp type, report) per recorded training grasp: the hand holds it (current), then keeps
-    it ("held") or opens at once to ``opened_by`` (None: fully open)."""
+    it ("held") or opens at once to ``opened_by`` (None: fully open). ``perturb_deg``: each grasp
+    first moved by up to that much per motor (a fixed draw), as a robot's posture never is a
+    recorded grasp."""
     train = training_subset(hand, data)
+    rng = np.random.default_rng(STATIC_PERTURBATION_SEED)
     out = []
     for i in range(0, len(train), stride):
-        posture = train.positions_deg[i]
+        posture = np.array(train.positions_deg[i])
+        if perturb_deg:
+            moved = posture + rng.uniform(-perturb_deg, perturb_deg, posture.shape)
+            posture = np.clip(moved, np.minimum(hand.lower_deg, posture), np.maximum(hand.upper_deg, posture))
         waypoint = posture if opened_by == "held" else opened_deg(hand, posture, opened_by)
         obj = hand.configurations[int(train.configuration_ids[i])]
         report = validator.validate(_spec(validator, obj, waypoint[None], i, 3, posture))
@@ -143,8 +153,8 @@ def _held_runs(reports) -> tuple[int, int]:
     return sum(r.held_runs for _, r in reports), sum(r.runs for _, r in reports)
 
 
-def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int) -> list:
-    reports = static_reports(hand, data, validator, stride)
+def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int, perturb_deg: float = 0.0) -> list:
+    reports = static_reports(hand, data, validator, stride, perturb_deg=perturb_deg)
     by_type: dict[str, list] = defaultdict(list)
     rules: dict[str, int] = defaultdict(int)
     for grasp_type, report in reports:
@@ -153,7 +163,8 @@ def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int)
             if not run.held:
                 rules[run.failed_rule] += 1
     held, total = _held_runs(reports)
-    print(f"static hold of the recorded training grasps, strict rule, 3 runs each: held runs {held}/{total} = {held / total:.1%} (goal >= 95%)")
+    moved = f", each moved by up to {perturb_deg:g} deg (draw {STATIC_PERTURBATION_SEED})" if perturb_deg else ""
+    print(f"static hold of the recorded training grasps{moved}, strict rule, 3 runs each: held runs {held}/{total} = {held / total:.1%} (goal >= 95%)")
     for grasp_type, group in sorted(by_type.items()):
         h = sum(r.held_runs for r in group)
         t = sum(r.runs for r in group)
@@ -371,6 +382,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pair-seed", type=int, default=PAIR_SEED, help="draw of the paper-protocol pairs")
     parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
+    parser.add_argument("--perturb-deg", type=float, default=0.0, help="--static-only: each grasp moved by up to this much per motor first")
+    parser.add_argument(
+        "--no-recorded-placements", action="store_true",
+        help="search every object placement from scratch in this process (not from the recorded grasps' placements)",
+    )
     parser.add_argument("--no-pairs", action="store_true", help="sections 1-4, without the paper-protocol pairs")
     parser.add_argument("--no-repair", action="store_true", help="the pairs without the repair variant")
     parser.add_argument("--workers", type=int, default=0, help="the pairs' plans in this many processes (0: here)")
@@ -385,6 +401,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     ctx = load_context(args.hand, models_dir=args.models)
+    if args.no_recorded_placements:
+        use_recorded_placements(ctx.hand.kinematics, None)
     if args.resize_objects:
         ctx = dataclasses.replace(ctx, validation_settings=dataclasses.replace(ctx.validation_settings, resize_object_to_grip=True))
     hand = ctx.hand
@@ -398,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_fresh_timing(ctx, data)
         return 0
     if args.static_only:
-        bench_static(hand, data, validator, 10 if args.quick else 1)
+        bench_static(hand, data, validator, 10 if args.quick else 1, args.perturb_deg)
         return 0
     if not args.pairs_only:
         bench_timing(hand, data, 5 if args.quick else 20)
