@@ -281,13 +281,14 @@ def search_placement(
     contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     if near is not None and near.opposing == opposing:
         # A posture near a recorded grasp keeps that grasp's placement where it is in contact at
-        # this posture's own place on its closing path: a fifth of a search's evaluations, and the
-        # object does not jump where the search's choice of turn or shift would (recorded_placements.py).
+        # this posture's own place on its closing path: one evaluation instead of the turns, shifts
+        # and refinement, and the object does not jump where the search's choice of turn or shift
+        # would (recorded_placements.py).
         kept = GraspPlacement(near.pose, opposing, spanning)
         if contact.found(kept):
             return kept
         if contacts.carries_state:  # coal's GJK would start from the test's results: the search on its own
-            contacts = _contacts(kinematics, obj)
+            contacts = type(contacts)(kinematics, obj)
             contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     bystander = np.array([part == PALM_PART or (part != thumb and part not in opposing) for part in labels])
     thumb_pairs = np.array([part == thumb for part in labels])
