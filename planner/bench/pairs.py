@@ -26,11 +26,14 @@ class PaperPair:
 
 
 def paper_pairs(
-    hand: Hand, data: GraspData, per_configuration: int = PAIRS_PER_CONFIGURATION, seed: int = PAIR_SEED
+    hand: Hand, data: GraspData, per_configuration: int = PAIRS_PER_CONFIGURATION, seed: int = PAIR_SEED,
+    configuration_ids: tuple[int, ...] | None = None,
 ) -> list[PaperPair]:
+    """``configuration_ids``: whose recorded grasps to pair (None: the training configurations,
+    paper 000's protocol)."""
     rng = np.random.default_rng(seed)
     pairs = []
-    for configuration_id in hand.training_configuration_ids:
+    for configuration_id in hand.training_configuration_ids if configuration_ids is None else configuration_ids:
         rows = np.flatnonzero(data.configuration_ids == configuration_id)
         for _ in range(per_configuration):
             a, b = (int(r) for r in rng.choice(rows, size=2, replace=False))
@@ -54,12 +57,13 @@ class FreshPostures:
     is never exactly a recorded grasp. ``next()`` gives (configuration id, initial, target)."""
 
     def __init__(
-        self, hand: Hand, data: GraspData, perturb_deg: float = 1.0, seed: int = FRESH_PAIR_SEED, stream: int = 1
+        self, hand: Hand, data: GraspData, perturb_deg: float = 1.0, seed: int = FRESH_PAIR_SEED, stream: int = 1,
+        configuration_ids: tuple[int, ...] | None = None,
     ) -> None:
         """``stream``: which sequence of perturbations (two streams never give a posture twice,
-        so neither finds the other's placements cached)."""
+        so neither finds the other's placements cached). ``configuration_ids``: paper_pairs'."""
         self._hand = hand
-        self._pairs = paper_pairs(hand, data, seed=seed)
+        self._pairs = paper_pairs(hand, data, seed=seed, configuration_ids=configuration_ids)
         self._rng = np.random.default_rng([seed, stream])
         self._perturb_deg = perturb_deg
         self._k = 0
@@ -87,3 +91,8 @@ class FreshPostures:
             for q in (pair.initial_deg, pair.target_deg)
         ]
         return pair, moved[0], moved[1]
+
+
+def held_out_configuration_ids(hand: Hand) -> tuple[int, ...]:
+    """The configurations no model trained on (objects the recorded placements do not hold)."""
+    return tuple(sorted(set(hand.configurations) - set(hand.training_configuration_ids)))

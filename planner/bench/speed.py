@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures
+from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures, held_out_configuration_ids
 from planner.data import load_grasp_data, resolve_data_dir
 from planner.kinematics.grasp_placement import place_object, use_recorded_placements
 from planner.kinematics.placement import shape_key
@@ -44,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planners", nargs="+", default=["linear", "joint_linear", "optimised"], choices=[p.value for p in PlannerKind])
     parser.add_argument("--placements", action="store_true", help="time the object placement alone on fresh postures instead")
     parser.add_argument(
+        "--held-out-objects", action="store_true",
+        help="fresh postures of the configurations outside the training set (objects no recorded placement holds)",
+    )
+    parser.add_argument(
         "--no-recorded-placements", action="store_true",
         help="search every object placement from scratch (not from the recorded grasps' placements)",
     )
@@ -55,11 +59,14 @@ def main(argv: list[str] | None = None) -> int:
     start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))
-    fresh = FreshPostures(hand, data, args.perturb_deg)
+    objects = held_out_configuration_ids(hand) if args.held_out_objects else None
+    fresh = FreshPostures(hand, data, args.perturb_deg, configuration_ids=objects)
+    if objects is not None:
+        print(f"fresh and to-named pairs of the {len(objects)} held-out configurations {list(objects)}, not the training ones")
     if args.placements:
         return _placements(ctx, fresh, args.repeats)
     # other perturbations than fresh's, or its initial postures would be placed already
-    to_named = FreshPostures(hand, data, args.perturb_deg, stream=2)
+    to_named = FreshPostures(hand, data, args.perturb_deg, stream=2, configuration_ids=objects)
     library = [(c, a, b) for c in hand.training_configuration_ids for a, b in [ctx.library.grasp_types_for(c)[:2]]]
     print(f"{hand.name}, {args.steps} steps; library: {len(library)} library pairs, cycled; fresh: the pairs of draw "
           f"{FRESH_PAIR_SEED}, each posture moved by up to {args.perturb_deg:g} deg anew at every request; to-named: the same "
