@@ -57,3 +57,19 @@ def test_a_robots_request_moves_its_initial_posture_and_names_its_target_and_str
         assert 0.0 < np.max(np.abs(initial - pair.initial_deg)) <= 1.0
         assert not np.array_equal(initial, fresh_initial)
         assert ctx.library.lookup(configuration, target_type, "target").grasp_type == target_type
+
+
+def test_held_out_fresh_postures_are_of_the_configurations_outside_the_training_set(ctx, data_dir):
+    """--held-out-objects: the 8 configurations no model trained on, whose objects the recorded
+    placements do not hold."""
+    from planner.bench.pairs import held_out_configuration_ids
+    from planner.kinematics.placement import shape_key
+
+    hand = ctx.hand
+    data = load_grasp_data(hand, data_dir)
+    held_out = held_out_configuration_ids(hand)
+    assert len(held_out) == 8 and not set(held_out) & set(hand.training_configuration_ids)
+    fresh = FreshPostures(hand, data, perturb_deg=1.0, seed=7, configuration_ids=held_out)
+    drawn = {fresh.next()[0] for _ in range(5 * len(held_out))}
+    assert drawn == set(held_out)
+    assert all(shape_key(hand.configurations[c]) not in ctx.recorded_placements.by_shape for c in held_out)
