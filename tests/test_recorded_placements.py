@@ -50,11 +50,27 @@ def test_the_shipped_placements_are_the_searchs_of_every_recorded_training_grasp
 def test_the_table_reads_back_to_the_bit(ctx, tmp_path):
     path = tmp_path / "placements.json"
     ctx.recorded_placements.save(path)
-    again = RecordedPlacements.load(path, ctx.hand.configurations)
+    again = RecordedPlacements.load(path, ctx.hand.name, ctx.hand.n_motors, ctx.hand.configurations)
     for a, b in zip(_entries(ctx), [e for group in again.by_shape.values() for e in group]):
         assert a.data_row == b.data_row and a.opposing == b.opposing and a.span_fraction == b.span_fraction
         assert np.array_equal(a.positions_deg, b.positions_deg) and np.array_equal(a.open_deg, b.open_deg)
         assert np.array_equal(a.pose.homogeneous, b.pose.homogeneous)
+
+
+def test_a_table_of_another_hand_or_shape_is_refused_naming_the_file(ctx, shadow_ctx, tmp_path):
+    import json
+
+    hand = ctx.hand
+    path = tmp_path / "placements.json"
+    shadow_ctx.recorded_placements.save(path)
+    with pytest.raises(ValueError, match=r"placements.json: the placements of hand 'shadow', not 'icub'"):
+        RecordedPlacements.load(path, hand.name, hand.n_motors, hand.configurations)
+    ctx.recorded_placements.save(path)
+    payload = json.loads(path.read_text())
+    payload["entries"][3]["positions_deg"] = payload["entries"][3]["positions_deg"][:-1]
+    path.write_text(json.dumps(payload))
+    with pytest.raises(ValueError, match=r"entry 3: want 9 motors"):
+        RecordedPlacements.load(path, hand.name, hand.n_motors, hand.configurations)
 
 
 def test_a_recorded_grasp_and_its_library_copy_get_the_recorded_placement(ctx):

@@ -86,19 +86,25 @@ class RecordedPlacements:
         path.write_text(json.dumps(header)[:-1] + ', "entries": [\n' + body + "\n]}\n")
 
     @classmethod
-    def load(cls, path: Path, configurations: dict[int, ObjectConfig]) -> "RecordedPlacements":
-        """``configurations``: the hand's (Hand.configurations), whose objects key the entries."""
+    def load(cls, path: Path, hand: str, n_motors: int, configurations: dict[int, ObjectConfig]) -> "RecordedPlacements":
+        """The table of ``hand`` (its motor count, its Hand.configurations, whose objects key the
+        entries); ValueError naming the file and the entry where it is not that hand's."""
         payload = json.loads(path.read_text())
+        if payload.get("hand") != hand:
+            raise ValueError(f"{path}: the placements of hand {payload.get('hand')!r}, not {hand!r}")
         by_shape: dict[tuple, list[RecordedPlacement]] = {}
-        for e in payload["entries"]:
+        for k, e in enumerate(payload["entries"]):
             c = int(e["configuration_id"])
             if c not in configurations:
-                raise ValueError(f"{path}: configuration {c} is not one of the hand's")
+                raise ValueError(f"{path}: entry {k}: configuration {c} is not one of the hand's")
+            postures = [np.array(e[name], dtype=np.float64) for name in ("positions_deg", "open_deg")]
+            rotation = np.array(e["rotation"], dtype=np.float64)
+            translation = np.array(e["translation_m"], dtype=np.float64)
+            if any(p.shape != (n_motors,) for p in postures) or rotation.shape != (9,) or translation.shape != (3,):
+                raise ValueError(f"{path}: entry {k}: want {n_motors} motors, a 3x3 rotation and a translation")
             entry = RecordedPlacement(
-                c, int(e["data_row"]), np.array(e["positions_deg"], dtype=np.float64), np.array(e["open_deg"], dtype=np.float64),
-                pin.SE3(np.array(e["rotation"], dtype=np.float64).reshape(3, 3), np.array(e["translation_m"], dtype=np.float64)),
+                c, int(e["data_row"]), postures[0], postures[1], pin.SE3(rotation.reshape(3, 3), translation),
                 tuple(e["opposing"]), float(e["span_fraction"]),
             )
             by_shape.setdefault(shape_key(configurations[c]), []).append(entry)
-        return cls(payload["hand"], {key: tuple(group) for key, group in by_shape.items()})
-
+        return cls(hand, {key: tuple(group) for key, group in by_shape.items()})

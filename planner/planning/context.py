@@ -75,7 +75,7 @@ def load_context(
     placements_path = models_dir / hand.name / "placements.json"
     recorded = None
     if placements_path.is_file():
-        recorded = RecordedPlacements.load(placements_path, hand.configurations)
+        recorded = RecordedPlacements.load(placements_path, hand.name, hand.n_motors, hand.configurations)
     else:
         log.warning("no %s: every object placement is searched from scratch; run: python -m planner.train --hand %s", placements_path, hand.name)
     use_recorded_placements(hand.kinematics, recorded)
