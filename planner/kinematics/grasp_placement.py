@@ -31,10 +31,11 @@ objects (the position servos squeeze; at the held posture the thumb-opposer pad 
 
 Before step 4, a posture within recorded_placements.NEAR_DEG of a recorded training grasp of the
 same object (a robot holds the grasp it was commanded, give or take its servos) tries that grasp's
-placement, from the table the training command writes, at its own place on the closing path, and
-keeps it where it passes step 5's test (a recorded grasp itself gets its own entry): the scan and
-one evaluation instead of the search, and no jump where the search's choice of turn or shift
-flips between neighbouring postures (recorded_placements.py).
+placement, from the table the training command writes, at the posture's own place on the
+closing path (step 2), then at the recorded grasp's, and keeps it where it passes step 5's test
+(a recorded grasp itself gets its own entry): the scan and one or two evaluations instead of the
+search, and no jump where the search's choice of turn or shift flips between neighbouring
+postures (recorded_placements.py).
 
 The geometry is compiled (compiled_placement.py: the thumb's pad against the fingers for steps
 1-2, and for balls and boxes every contact with its pose gradient, in batches of candidates);
@@ -280,13 +281,16 @@ def search_placement(
     labels = [label[0] for label in contacts.pair_labels]
     contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)
     if near is not None and near.opposing == opposing:
-        # A posture near a recorded grasp keeps that grasp's placement where it is in contact at
-        # this posture's own place on its closing path: one evaluation instead of the turns, shifts
-        # and refinement, and the object does not jump where the search's choice of turn or shift
-        # would (recorded_placements.py).
-        kept = GraspPlacement(near.pose, opposing, spanning)
-        if contact.found(kept):
-            return kept
+        # A posture near a recorded grasp keeps that grasp's placement where it is in contact: one
+        # or two evaluations instead of the turns, shifts and refinement, and the object does not
+        # jump where the search's choice of turn or shift would (recorded_placements.py). Tried at
+        # the span found above, then at the recorded grasp's own place on the path, where its
+        # refinement moved it (most Shadow grasps): at the first alone 58 of 120 fresh Shadow
+        # postures kept it, 88 iCub ones; at either 116 and 116.
+        for span in dict.fromkeys((spanning, near.span_fraction)):
+            kept = GraspPlacement(near.pose, opposing, span)
+            if contact.found(kept):
+                return kept
         if contacts.carries_state:  # coal's GJK would start from the test's results: the search on its own
             contacts = type(contacts)(kinematics, obj)
             contact = _ContactResiduals(contacts, labels, thumb, opposing, held, opened)

@@ -4,8 +4,9 @@ A robot's posture is never exactly a recorded grasp, but it is often near one: a
 commanded a library grasp, or a plan that ended at one, holds it give or take its servos. Where a
 posture is within NEAR_DEG on every motor of a recorded grasp of the same object, the search of
 grasp_placement.py tries that grasp's placement first, and keeps it where it is in contact at the
-posture's own place on its closing path (the module's test: the thumb and an opposing finger
-within its tolerance of the surface, nothing deeper inside); elsewhere it searches as before.
+posture's own place on its closing path or at the recorded grasp's (the module's test: the thumb
+and an opposing finger within its tolerance of the surface, nothing deeper inside); elsewhere it
+searches as before.
 
 Written by the training command (models/<hand>/placements.json, from the data and the robot's
 geometry alone, like the grasp library); its entries are the search's own results, so a recorded
@@ -25,10 +26,11 @@ from planner.kinematics.placement import shape_key
 from planner.types import ObjectConfig
 
 # How far (deg, on every motor) a posture may be from a recorded grasp for that grasp's
-# placement to be tried. 120 fresh iCub postures (draw 7) moved by up to 1 deg: 88 kept their
-# recorded grasp's placement; by up to 3 deg: 69. The static hold of the 330 training grasps so
-# moved (3 runs each, bench.validate --static-only --perturb-deg): 805 / 789 of 990 runs against
-# 804 / 788 searched from scratch (report/measurements.md). Beyond 4 deg no such check was made.
+# placement to be tried. 120 fresh iCub postures (draw 7) moved by up to 1 deg: 116 kept their
+# recorded grasp's placement; by up to 3 deg: 96 (Shadow 116 and 63). The static hold of the
+# training grasps so moved (3 runs each, bench.validate --static-only --perturb-deg 1|3): iCub
+# 805 / 792 of 990 runs against 804 / 788 searched from scratch, Shadow 630 / 619 of 813 against
+# 626 / 622 (report/measurements.md). Beyond 4 deg no such check was made.
 NEAR_DEG = 4.0
 
 
