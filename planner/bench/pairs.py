@@ -83,14 +83,16 @@ class FreshPostures:
         """The next pair and its two postures, each moved anew."""
         pair = self._pairs[self._k % len(self._pairs)]
         self._k += 1
-        # Within the limits, or no further out than the recorded posture (recordings pass the
-        # limits by up to the hand's limit_tolerance_deg, which requests may too).
-        moved = [
-            np.clip(q + self._rng.uniform(-self._perturb_deg, self._perturb_deg, q.shape),
-                    np.minimum(self._hand.lower_deg, q), np.maximum(self._hand.upper_deg, q))
-            for q in (pair.initial_deg, pair.target_deg)
-        ]
+        moved = [moved_posture(self._hand, q, self._rng, self._perturb_deg) for q in (pair.initial_deg, pair.target_deg)]
         return pair, moved[0], moved[1]
+
+
+def moved_posture(hand: Hand, posture_deg: np.ndarray, rng: np.random.Generator, perturb_deg: float) -> np.ndarray:
+    """``posture_deg`` with every motor moved by up to ``perturb_deg`` (uniform, from ``rng``),
+    within the limits or no further out than the recorded posture (recordings pass the limits by
+    up to the hand's limit_tolerance_deg, which requests may too)."""
+    moved = posture_deg + rng.uniform(-perturb_deg, perturb_deg, posture_deg.shape)
+    return np.clip(moved, np.minimum(hand.lower_deg, posture_deg), np.maximum(hand.upper_deg, posture_deg))
 
 
 def held_out_configuration_ids(hand: Hand) -> tuple[int, ...]:

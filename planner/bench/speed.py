@@ -13,17 +13,16 @@ fresh pair, every posture new so never cached), overall and by the object's shap
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import numpy as np
 
 from planner.bench.pairs import FRESH_PAIR_SEED, FreshPostures, held_out_configuration_ids
 from planner.data import load_grasp_data, resolve_data_dir
-from planner.kinematics.grasp_placement import place_object, use_recorded_placements
+from planner.kinematics.grasp_placement import place_object
 from planner.kinematics.placement import shape_key
 from planner.kinematics.recorded_placements import NEAR_DEG
-from planner.planning import HandContext, load_context, plan_regrasp, start_compiling
+from planner.planning import HandContext, load_context, placements_searched, plan_regrasp, start_compiling
 from planner.types import ConfigurationRef, JointsGrasp, LibraryGrasp, PlannerKind, RegraspRequest
 
 WARM_UP = 10  # requests of each kind before timing (the models' first calls, the decoder's graphs)
@@ -54,8 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     ctx = load_context(args.hand)
     if args.no_recorded_placements:
-        use_recorded_placements(ctx.hand.kinematics, None)
-        ctx = dataclasses.replace(ctx, recorded_placements=None)
+        ctx = placements_searched(ctx)
     start_compiling(ctx)  # as the server's workers do at start-up: the compiled functions made (and built, where not cached)
     hand = ctx.hand
     data = load_grasp_data(hand, resolve_data_dir(hand.name, args.data))

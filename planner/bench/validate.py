@@ -34,11 +34,10 @@ import numpy as np
 
 from planner.data import GraspData, load_grasp_data, resolve_data_dir, training_subset
 from planner.bench.evaluate import RegraspTask, Variant, map_tasks, run_regrasp_task
-from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, paper_pairs
+from planner.bench.pairs import FRESH_PAIR_SEED, PAIR_SEED, FreshPostures, moved_posture, paper_pairs
 from planner.hands import DEFAULT_MODELS_DIR, Hand
 from planner.kinematics.grasp_placement import start_overlap_mm
-from planner.kinematics.grasp_placement import use_recorded_placements
-from planner.planning import HandContext, load_context, plan_regrasp
+from planner.planning import HandContext, load_context, placements_searched, plan_regrasp
 from planner.types import ConfigurationRef, JointsGrasp, ObjectConfig, PlannerKind, RegraspRequest, ValidationSpec
 from planner.validate import Validator
 
@@ -140,8 +139,7 @@ def static_reports(
     for i in range(0, len(train), stride):
         posture = np.array(train.positions_deg[i])
         if perturb_deg:
-            moved = posture + rng.uniform(-perturb_deg, perturb_deg, posture.shape)
-            posture = np.clip(moved, np.minimum(hand.lower_deg, posture), np.maximum(hand.upper_deg, posture))
+            posture = moved_posture(hand, posture, rng, perturb_deg)
         waypoint = posture if opened_by == "held" else opened_deg(hand, posture, opened_by)
         obj = hand.configurations[int(train.configuration_ids[i])]
         report = validator.validate(_spec(validator, obj, waypoint[None], i, 3, posture))
@@ -402,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     ctx = load_context(args.hand, models_dir=args.models)
     if args.no_recorded_placements:
-        use_recorded_placements(ctx.hand.kinematics, None)
+        ctx = placements_searched(ctx)
     if args.resize_objects:
         ctx = dataclasses.replace(ctx, validation_settings=dataclasses.replace(ctx.validation_settings, resize_object_to_grip=True))
     hand = ctx.hand

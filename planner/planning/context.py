@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -82,6 +82,13 @@ def load_context(
     return HandContext(
         hand, synergies, GraspLibrary.load(library_path), models_dir, validator_threads=validator_threads, recorded_placements=recorded
     )
+
+
+def placements_searched(ctx: HandContext) -> HandContext:
+    """``ctx`` without its recorded placements, in this process: every object placement searched
+    from scratch (the benches' comparison with the warm start)."""
+    use_recorded_placements(ctx.hand.kinematics, None)
+    return replace(ctx, recorded_placements=None)
 
 
 @dataclass(frozen=True, eq=False)
