@@ -43,7 +43,7 @@ from planner.validate import Validator
 
 PROTOTYPE_TYPES = ("tripod", "palmar_pinch", "tip_pinch", "lateral")
 PROTOTYPE_CONFIGURATIONS = (1, 2, 3, 6, 7)
-STATIC_PERTURBATION_SEED = 11  # --perturb-deg's draw: never used to choose a setting
+STATIC_PERTURBATION_SEED = 11  # --perturb-deg's default draw: never used to choose a setting
 
 
 
@@ -127,14 +127,15 @@ def opened_deg(hand: Hand, posture_deg: np.ndarray, by_deg: float | None) -> np.
 
 
 def static_reports(
-    hand: Hand, data: GraspData, validator: Validator, stride: int, opened_by: float | None | str = "held", perturb_deg: float = 0.0
+    hand: Hand, data: GraspData, validator: Validator, stride: int, opened_by: float | None | str = "held", perturb_deg: float = 0.0,
+    perturb_seed: int = STATIC_PERTURBATION_SEED,
 ):
     """(grasp type, report) per recorded training grasp: the hand holds it (current), then keeps
     it ("held") or opens at once to ``opened_by`` (None: fully open). ``perturb_deg``: each grasp
-    first moved by up to that much per motor (a fixed draw), as a robot's posture never is a
-    recorded grasp."""
+    first moved by up to that much per motor (draw ``perturb_seed``), as a robot's posture never
+    is a recorded grasp."""
     train = training_subset(hand, data)
-    rng = np.random.default_rng(STATIC_PERTURBATION_SEED)
+    rng = np.random.default_rng(perturb_seed)
     out = []
     for i in range(0, len(train), stride):
         posture = np.array(train.positions_deg[i])
@@ -151,8 +152,10 @@ def _held_runs(reports) -> tuple[int, int]:
     return sum(r.held_runs for _, r in reports), sum(r.runs for _, r in reports)
 
 
-def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int, perturb_deg: float = 0.0) -> list:
-    reports = static_reports(hand, data, validator, stride, perturb_deg=perturb_deg)
+def bench_static(
+    hand: Hand, data: GraspData, validator: Validator, stride: int, perturb_deg: float = 0.0, perturb_seed: int = STATIC_PERTURBATION_SEED
+) -> list:
+    reports = static_reports(hand, data, validator, stride, perturb_deg=perturb_deg, perturb_seed=perturb_seed)
     by_type: dict[str, list] = defaultdict(list)
     rules: dict[str, int] = defaultdict(int)
     for grasp_type, report in reports:
@@ -161,7 +164,7 @@ def bench_static(hand: Hand, data: GraspData, validator: Validator, stride: int,
             if not run.held:
                 rules[run.failed_rule] += 1
     held, total = _held_runs(reports)
-    moved = f", each moved by up to {perturb_deg:g} deg (draw {STATIC_PERTURBATION_SEED})" if perturb_deg else ""
+    moved = f", each moved by up to {perturb_deg:g} deg (draw {perturb_seed})" if perturb_deg else ""
     print(f"static hold of the recorded training grasps{moved}, strict rule, 3 runs each: held runs {held}/{total} = {held / total:.1%} (goal >= 95%)")
     for grasp_type, group in sorted(by_type.items()):
         h = sum(r.held_runs for r in group)
@@ -381,6 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pairs-only", action="store_true", help="only the paper-protocol pairs (section 5)")
     parser.add_argument("--static-only", action="store_true", help="only the calibration on the recorded grasps (section 3)")
     parser.add_argument("--perturb-deg", type=float, default=0.0, help="--static-only: each grasp moved by up to this much per motor first")
+    parser.add_argument("--perturb-seed", type=int, default=STATIC_PERTURBATION_SEED, help="--perturb-deg's draw")
     parser.add_argument(
         "--no-recorded-placements", action="store_true",
         help="search every object placement from scratch in this process (not from the recorded grasps' placements)",
@@ -414,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         bench_fresh_timing(ctx, data)
         return 0
     if args.static_only:
-        bench_static(hand, data, validator, 10 if args.quick else 1, args.perturb_deg)
+        bench_static(hand, data, validator, 10 if args.quick else 1, args.perturb_deg, args.perturb_seed)
         return 0
     if not args.pairs_only:
         bench_timing(hand, data, 5 if args.quick else 20)
