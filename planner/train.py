@@ -23,7 +23,6 @@ import numpy as np
 from planner.data import GraspData, conditions_of, load_grasp_data, resolve_data_dir, training_subset
 from planner.hands import DEFAULT_MODELS_DIR, DEFAULT_ROBOTS_DIR, Hand, load_hand
 from planner.kinematics.grasp_placement import search_placement
-from planner.kinematics.placement import shape_key
 from planner.kinematics.recorded_placements import RecordedPlacement, RecordedPlacements
 from planner.library import build_library
 from planner.synergy.evaluate import latent_box, reconstruction_mse_deg2, smoothness
@@ -78,17 +77,14 @@ def space_metrics(synergy, positions_deg: np.ndarray, conditions: np.ndarray) ->
 
 def record_placements(hand: Hand, data: GraspData) -> RecordedPlacements:
     """The placement search's own result (not warm-started) for every recorded training grasp."""
-    rows = np.flatnonzero(np.isin(data.configuration_ids, hand.training_configuration_ids))
-    by_shape: dict[tuple, list[RecordedPlacement]] = {}
-    for row in rows:
+    entries = []
+    for row in np.flatnonzero(np.isin(data.configuration_ids, hand.training_configuration_ids)):
         c = int(data.configuration_ids[row])
-        obj = hand.configurations[c]
         held = np.array(data.positions_deg[row], dtype=np.float64)
         opened = hand.preshape_deg(held)
-        found = search_placement(hand.kinematics, hand.fingers.thumb, obj, held, opened, recorded=None)
-        entry = RecordedPlacement(c, int(row), held, opened, found.pose, found.opposing, found.span_fraction)
-        by_shape.setdefault(shape_key(obj), []).append(entry)
-    return RecordedPlacements(hand.name, {key: tuple(group) for key, group in by_shape.items()})
+        found = search_placement(hand.kinematics, hand.fingers.thumb, hand.configurations[c], held, opened, recorded=None)
+        entries.append(RecordedPlacement(c, int(row), held, opened, found.pose, found.opposing, found.span_fraction))
+    return RecordedPlacements.grouped(hand.name, entries, hand.configurations)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,6 +56,14 @@ class RecordedPlacements:
         stacked = {key: np.array([e.positions_deg for e in entries]) for key, entries in self.by_shape.items()}
         object.__setattr__(self, "_postures_deg", stacked)
 
+    @classmethod
+    def grouped(cls, hand: str, entries: list[RecordedPlacement], configurations: dict[int, ObjectConfig]) -> "RecordedPlacements":
+        """``entries`` keyed by their configurations' object shapes (Hand.configurations)."""
+        by_shape: dict[tuple, list[RecordedPlacement]] = {}
+        for entry in entries:
+            by_shape.setdefault(shape_key(configurations[entry.configuration_id]), []).append(entry)
+        return cls(hand, {key: tuple(group) for key, group in by_shape.items()})
+
     def near(self, key: tuple, held_deg: np.ndarray) -> RecordedPlacement | None:
         """The recorded grasp of this shape nearest ``held_deg`` (the largest motor difference;
         the first of the nearest), if within NEAR_DEG on every motor."""
@@ -94,7 +102,7 @@ class RecordedPlacements:
         payload = json.loads(path.read_text())
         if payload.get("hand") != hand:
             raise ValueError(f"{path}: the placements of hand {payload.get('hand')!r}, not {hand!r}")
-        by_shape: dict[tuple, list[RecordedPlacement]] = {}
+        entries = []
         for k, e in enumerate(payload["entries"]):
             c = int(e["configuration_id"])
             if c not in configurations:
@@ -104,9 +112,8 @@ class RecordedPlacements:
             translation = np.array(e["translation_m"], dtype=np.float64)
             if any(p.shape != (n_motors,) for p in postures) or rotation.shape != (9,) or translation.shape != (3,):
                 raise ValueError(f"{path}: entry {k}: want {n_motors} motors, a 3x3 rotation and a translation")
-            entry = RecordedPlacement(
+            entries.append(RecordedPlacement(
                 c, int(e["data_row"]), postures[0], postures[1], pin.SE3(rotation.reshape(3, 3), translation),
                 tuple(e["opposing"]), float(e["span_fraction"]),
-            )
-            by_shape.setdefault(shape_key(configurations[c]), []).append(entry)
-        return cls(hand, {key: tuple(group) for key, group in by_shape.items()})
+            ))
+        return cls.grouped(hand, entries, configurations)
