@@ -30,7 +30,8 @@ from planner.types import ObjectConfig
 # recorded grasp's placement; by up to 3 deg: 96 (Shadow 116 and 63). The static hold of the
 # training grasps so moved (3 runs each, bench.validate --static-only --perturb-deg 1|3): iCub
 # 805 / 792 of 990 runs against 804 / 788 searched from scratch, Shadow 630 / 619 of 813 against
-# 626 / 622 (report/measurements.md). Beyond 4 deg no such check was made.
+# 626 / 622 (draw 11; over draws 11-13 the Shadow's 2 / 6 runs fewer on average, the iCub's as
+# many: report/measurements.md). Beyond 4 deg no such check was made.
 NEAR_DEG = 4.0
 
 
