@@ -292,3 +292,12 @@ def test_the_server_starts_without_a_compiler_plans_and_says_which_backend():
             proc.kill()
     assert proc.returncode == 0, output
     assert "evaluations=CasADi virtual machine" in output, output
+
+
+def test_a_copy_shares_the_prepared_stage_only_where_the_stage_reads_the_same(ctx):
+    """build_problem's widened copy evaluates with the inputs prepared for the line's problem;
+    a copy with another field the stage reads is refused, naming it."""
+    problem, _, terms = _problem(ctx, *SHAPES["cylinder"])
+    evaluation.share_prepared(problem, dataclasses.replace(problem, cost_scale=2.0 * problem.cost_scale))
+    with pytest.raises(ValueError, match="thresholds_mm"):
+        evaluation.share_prepared(problem, dataclasses.replace(problem, thresholds_mm=problem.thresholds_mm - 1.0))

@@ -394,7 +394,7 @@ def build_problem(
     start = evaluate(problem, functions, terms, problem.z_line)
     line = start.positions_deg
     line_jumps = np.sum(np.diff(line, axis=0) ** 2, axis=1)
-    return dataclasses.replace(
+    widened = dataclasses.replace(
         problem,
         lower_deg=np.minimum(lower_deg, line.min(axis=0)),
         upper_deg=np.maximum(upper_deg, line.max(axis=0)),
@@ -403,6 +403,10 @@ def build_problem(
         end_distances_mm=end_distances,
         line=start,
     )
+    from planner.optimise.symbolic.evaluation import share_prepared  # at the call: see kinematic_residuals
+
+    share_prepared(problem, widened)
+    return widened
 
 
 def kinematic_residuals(

@@ -163,6 +163,26 @@ def _request(problem: PathProblem, terms: DistanceQuery) -> _Request:
     return found
 
 
+# What _Request reads of a problem: a copy that shares these evaluates alike.
+_STAGE_FIELDS = (
+    "steps", "thumb_tip", "weights", "aperture_tips", "aperture_targets_mm", "all_object_placements",
+    "thresholds_mm", "grip_masks", "grip_limits_mm",
+)
+
+
+def share_prepared(problem: PathProblem, copy: PathProblem) -> None:
+    """Let ``copy`` (dataclasses.replace of ``problem`` in other fields than the stage reads: the
+    bounds, scales and line that build_problem sets once the line is evaluated) evaluate with
+    the inputs prepared for ``problem``, rather than preparing them again (0.12 ms a request)."""
+    changed = [name for name in _STAGE_FIELDS if getattr(problem, name) is not getattr(copy, name)]
+    if changed:
+        raise ValueError(f"not the same stage: {', '.join(changed)} replaced")
+    with _requests_lock:
+        found = _requests.get(problem)
+        if found is not None:
+            _requests[copy] = found
+
+
 def kinematic_residuals(
     problem: PathProblem, terms: DistanceQuery, positions_deg: np.ndarray, directions: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

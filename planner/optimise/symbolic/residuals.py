@@ -17,6 +17,8 @@ expression, the iCub's 79 pairs and their Jacobian are 0.9 MB of C that gcc need
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 
 import casadi
@@ -63,9 +65,24 @@ class StageLayout:
         return {"aperture": np.arange(t), "collision": t + np.arange(p), "grip": t + p + np.arange(t)}
 
 
+_layouts: "weakref.WeakKeyDictionary[DistanceQuery, dict[tuple[str, int], StageLayout]]" = weakref.WeakKeyDictionary()
+_layouts_lock = threading.Lock()
+
+
 def stage_layout(terms: DistanceQuery, kind: str, thumb_tip: int) -> StageLayout:
     """The query's pairs as capsule columns of the symbolic kinematics; ``kind``: the object's
-    shape at the waypoints (SHAPE_NONE: no object, its pairs left out)."""
+    shape at the waypoints (SHAPE_NONE: no object, its pairs left out). Made once per query
+    (shared, cached) and arguments: 40 us, twice a request otherwise."""
+    with _layouts_lock:
+        found = _layouts.setdefault(terms, {}).get((kind, thumb_tip))
+    if found is None:
+        found = _stage_layout(terms, kind, thumb_tip)
+        with _layouts_lock:
+            _layouts[terms][kind, thumb_tip] = found
+    return found
+
+
+def _stage_layout(terms: DistanceQuery, kind: str, thumb_tip: int) -> StageLayout:
     kin = symbolic_kinematics(terms.kinematics)
     column = {g: k for k, g in enumerate(kin.capsule_geometries)}
     kinds = terms.pair_kinds
