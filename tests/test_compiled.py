@@ -29,7 +29,7 @@ from planner.optimise.config import OptimiserSettings
 from planner.optimise.symbolic import evaluation
 from planner.kinematics.distances import object_kind
 from planner.kinematics.symbolic import symbolic_kinematics
-from planner.optimise.symbolic.residuals import stage_evaluation
+from planner.optimise.symbolic.residuals import BOUND_MARGIN_MM, BOUNDED_KINDS, stage_evaluation
 from planner.service.generated.regrasp.v1 import regrasp_pb2 as pb
 from planner.service.generated.regrasp.v1 import regrasp_pb2_grpc as pb_grpc
 from planner.service.ports import free_port
@@ -117,7 +117,19 @@ def test_the_rows_are_what_pinocchio_and_coal_compute(case):
         finite = ~object_pairs
     else:
         finite = np.ones(terms.n_pairs, dtype=bool)
-    np.testing.assert_allclose(distances[:, finite], coal.distances_mm[:, finite], atol=tolerance_mm)
+    # A box's or cylinder's pair that no row reads (no grip row, its bound above 0 and its
+    # threshold: residuals.py) has its lower bound for a distance: below coal's, above 0.
+    bounded = np.zeros_like(distances, dtype=bool)
+    if kind in BOUNDED_KINDS:
+        bounded[:, object_pairs] = distances[:, object_pairs] < coal.distances_mm[:, object_pairs] - tolerance_mm
+        assert bounded.sum() >= 0.1 * distances[:, object_pairs].size  # the bound leaves pairs out
+        assert np.all(distances[bounded] > BOUND_MARGIN_MM) and np.all(distances[bounded] > problem.thresholds_mm[bounded])
+        holding = np.zeros(terms.n_pairs, dtype=bool)
+        if problem.uses_grip:
+            holding = problem.grip_masks.any(axis=0)
+        assert not np.any(bounded[:, holding])
+    exact = finite[None, :] & ~bounded
+    np.testing.assert_allclose(distances[exact], coal.distances_mm[exact], atol=tolerance_mm)
 
     w = problem.weights
     tips = list(problem.aperture_tips)

@@ -18,6 +18,8 @@ from planner.optimise import symbolic as S
 from planner.optimise.decoder import decoder_functions
 from planner.optimise.path import kinematic_terms, object_placer
 from planner.optimise.problem import build_problem
+from planner.optimise.symbolic.residuals import BOUNDED_KINDS
+from planner.kinematics.distances import object_kind as distances_kind
 from planner.types import Condition
 
 STEPS = 10
@@ -211,8 +213,15 @@ def test_the_objective_at_the_straight_line_equals_problem_pys(setup, configurat
     assert line["collision"] > 0  # the hinges are tested, not only zeros
     if grip:
         assert line["grip"] > 0
-    finite = np.isfinite(problem.line.distances_mm)
-    np.testing.assert_allclose(distances[finite], problem.line.distances_mm[finite], rtol=0, atol=COAL_DEFAULT_TOLERANCE_MM)
+    line_mm = problem.line.distances_mm
+    finite = np.isfinite(line_mm)
+    # The SQP's stage leaves out the box and cylinder pairs that no row reads, their lower bounds
+    # (above 0) standing in (residuals.py); every other distance is the NLP's
+    bounded = finite & (line_mm < distances - COAL_DEFAULT_TOLERANCE_MM)
+    if np.any(bounded):
+        assert distances_kind(terms) in BOUNDED_KINDS and np.all(line_mm[bounded] > 0.0)
+        assert not np.any(bounded[:, terms.pair_kinds == FINGER_FINGER])
+    np.testing.assert_allclose(distances[finite & ~bounded], line_mm[finite & ~bounded], rtol=0, atol=COAL_DEFAULT_TOLERANCE_MM)
 
 
 def test_the_objectives_gradient_is_finite_and_matches_central_differences(setup):

@@ -596,11 +596,17 @@ def min_distances_mm(
     """(min finger-object, min finger-finger) signed distance along the whole plan, ends included, mm.
 
     it: the Iterate of these positions, whose interior distances are reused when it has them.
+    The SQP's stage leaves out finger-object pairs clear of the object (their lower bounds, above
+    0, stand in: symbolic/residuals.py), so the reused least finger-object distance is exact
+    where it is at most 0; above 0 (the hand touches the object nowhere) it is evaluated anew.
     """
-    if it is not None and problem.end_distances_mm is not None and np.all(np.isfinite(it.distances_mm)):
+    object_pairs = terms.pair_kinds == FINGER_OBJECT
+    reused = it is not None and problem.end_distances_mm is not None and bool(np.all(np.isfinite(it.distances_mm)))
+    if reused:
         d = np.vstack([problem.end_distances_mm, it.distances_mm])
-    else:
+        reused = not np.any(object_pairs) or float(d[:, object_pairs].min()) <= 0.0
+    if not reused:
         d = terms.evaluate(positions_deg, problem.all_object_placements, scratch=scratch, tips=()).distances_mm
     ff = d[:, terms.pair_kinds == FINGER_FINGER]
-    fo = d[:, terms.pair_kinds == FINGER_OBJECT]
+    fo = d[:, object_pairs]
     return (float(fo.min()) if fo.size else float("inf"), float(ff.min()) if ff.size else float("inf"))

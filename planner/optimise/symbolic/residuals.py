@@ -29,6 +29,7 @@ from planner.optimise.config import TERMS
 from planner.kinematics.distances import (
     N_DIMENSIONS,
     RIM_DIRECTIONS,
+    SHAPE_BOX,
     SHAPE_CYLINDER,
     SHAPE_NONE,
     _norm,
@@ -197,6 +198,57 @@ def _object_pair_function(kind: str, n: int) -> casadi.Function:
     return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, gradient])
 
 
+# A finger-object pair whose bound clears this much more than what it is compared with is not
+# computed: covers the bound's own rounding and the 1e-10 m under every square root.
+BOUND_MARGIN_MM = 1e-3
+BOUNDED_KINDS = (SHAPE_BOX, SHAPE_CYLINDER)  # a ball's exact distance costs less than any test
+
+
+def _object_bound_function(kind: str) -> casadi.Function:
+    """(p0, p1, radius, pose, dimensions) -> a lower bound (mm) of the capsule's signed distance
+    to the object where it is positive: the distance to a capsule that holds the object (a
+    cylinder's: its axis, its radius; a box's, the best of three: each axis with the radius of
+    its cross-section's half diagonal). A tenth of the exact distance's cost (a cylinder's rim
+    search, a box's pieces and axes)."""
+    p0, p1, radius = casadi.SX.sym("p0", 3), casadi.SX.sym("p1", 3), casadi.SX.sym("radius")
+    pose, dimensions = casadi.SX.sym("pose", 12), casadi.SX.sym("dimensions_m", N_DIMENSIONS)
+    rotation, translation = _pose_from_vector(pose)
+    if kind == SHAPE_CYLINDER:
+        axes = [(rotation[:, 2] * dimensions[1], dimensions[0])]
+    elif kind == SHAPE_BOX:
+        axes = [
+            (rotation[:, k] * dimensions[k], casadi.sqrt(sum(dimensions[j] ** 2 for j in range(3) if j != k)))
+            for k in range(3)
+        ]
+    else:
+        raise NotImplementedError(f"no bound for a {kind}")
+    bounds = [segment_segment_distance_m(p0, p1, translation - half, translation + half) - holder - radius for half, holder in axes]
+    return casadi.Function("object_bound", [p0, p1, radius, pose, dimensions], [1000.0 * casadi.mmax(casadi.vertcat(*bounds))])
+
+
+def _bounded_object_pairs(layout: StageLayout, n: int, inputs: list, bound_inputs: list, thresholds, grip_mask):
+    """The finger-object distances (1, P_o) and their gradients (n, P_o) as _object_pair_function
+    gives them, except where a pair cannot change the rows: a pair of a finger without a grip
+    row (grip_mask 0) whose lower bound (_object_bound_function) clears 0 and its collision
+    threshold. Its collision row is 0 there and so is its derivative (its distance is past the
+    threshold), and no grip row reads it: its exact distance (a cylinder's rim search, a box's
+    pieces and axes) is not computed, the bound stands in for it with a zero gradient. The rows
+    and their Jacobian are those of every pair computed (to the sign of a zero); the distances of
+    such pairs are their bounds, above 0, so every distance at or below 0 is exact (the plan's
+    least finger-object distance where the hand touches the object: problem.min_distances_mm)."""
+    n_fo = len(layout.object_capsules)
+    exact = _object_pair_function(layout.kind, n)
+    symbols = exact.mx_in()
+    bound = casadi.MX.sym("bound")
+    exact_given_bound = casadi.Function("exact_pair", [bound, *symbols], exact.call(symbols))
+    bounded = casadi.Function("bounded_pair", [bound, *symbols], [bound, casadi.MX.zeros(1, n)])
+    gripping = casadi.horzcat(*[grip_mask[f] > 0 if f >= 0 else casadi.MX(0.0) for f in layout.object_fingers])
+    bounds = _object_bound_function(layout.kind).map(n_fo)(*bound_inputs)
+    clear = bounds - BOUND_MARGIN_MM > casadi.fmax(thresholds, 0.0)
+    needed = casadi.logic_or(gripping, casadi.logic_not(clear))
+    return casadi.Function.if_else("needed_pair", exact_given_bound, bounded).map(n_fo)(needed, bounds, *inputs)
+
+
 def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
     """(tips, their derivatives, distances, their gradients (P, n), parameters) -> (rows, d rows along the n seeds)."""
     t, p = layout.n_tips, layout.n_pairs
@@ -234,9 +286,15 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int)
         gradients.append(casadi.reshape(g, n_seeds, n_ff).T)
     if n_fo and layout.kind != SHAPE_NONE:
         c = list(layout.object_capsules)
-        d, g = _object_pair_function(layout.kind, n_seeds).map(n_fo)(
-            starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
-        )
+        poses, sizes = casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
+        inputs = [starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], poses, sizes]
+        if layout.kind in BOUNDED_KINDS:
+            thresholds, grip_mask = parameters[2], parameters[6]
+            d, g = _bounded_object_pairs(
+                layout, n_seeds, inputs, [starts[:, c], ends[:, c], radii[:, c], poses, sizes], thresholds[n_ff:].T, grip_mask
+            )
+        else:
+            d, g = _object_pair_function(layout.kind, n_seeds).map(n_fo)(*inputs)
         distances.append(d.T)
         gradients.append(casadi.reshape(g, n_seeds, n_fo).T)
     distances = casadi.vertcat(*distances) if distances else casadi.MX(0, 1)
