@@ -33,6 +33,7 @@ from planner.optimise.problem import (
 from planner.kinematics import DistanceQuery
 
 USABLE = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+OSQP_ALGEBRA = "builtin"
 CREEPING_STEPS = 3  # negligible steps in a row that end a solve as converged
 
 
@@ -49,8 +50,12 @@ class SqpResult:
 
 
 def _osqp(pattern: QpPattern, qp: QpMatrices, settings: OptimiserSettings) -> osqp.OSQP:
-    """OSQP set up once on the QP's sparsity pattern; each iteration then only updates its values."""
-    solver = osqp.OSQP()
+    """OSQP set up once on the QP's sparsity pattern; each iteration then only updates its values.
+
+    Its builtin algebra named: the default tries to import the CUDA and MKL ones first, and a
+    failed import is not cached (0.28 ms of a 0.56 ms setup, every request); and the plans are
+    then the builtin's wherever another algebra happens to be installed."""
+    solver = osqp.OSQP(algebra=OSQP_ALGEBRA)
     solver.setup(
         pattern.with_values(pattern.P, qp.Px), qp.q, pattern.with_values(pattern.A, qp.Ax), qp.l, qp.u,
         verbose=False, eps_abs=settings.osqp_eps, eps_rel=settings.osqp_eps,
