@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from planner.hands import REPO_ROOT
-from planner.kinematics import FINGER_OBJECT, compiled_placement
+from planner.kinematics import FINGER_FINGER, FINGER_OBJECT, compiled_placement
 from planner import compiled
 from planner.optimise import OptimiserWeights, optimise_path
 from planner.optimise.decoder import decoder_functions
@@ -152,6 +152,21 @@ def test_the_jacobian_is_the_rows_finite_differences(case):
     derivatives along the given directions in the motors (the SQP's are dq/dz) against central
     differences along them."""
     kind, problem, functions, terms = case
+    _assert_the_jacobian_is_the_differences(problem, functions, terms)
+
+
+def test_the_jacobian_is_the_differences_where_finger_pairs_are_near_their_thresholds(case):
+    """The finger-finger rows' gradients are computed only for pairs near their thresholds
+    (residuals.py), which few pairs are at these postures: with every threshold 40 mm higher,
+    many finger-finger rows are active, and their derivatives are still the differences."""
+    _, problem, functions, terms = case
+    raised = dataclasses.replace(problem, thresholds_mm=problem.thresholds_mm + 40.0)
+    jacobian = _assert_the_jacobian_is_the_differences(raised, functions, terms)
+    n_ap, n_ff = len(problem.aperture_tips), int(np.sum(terms.pair_kinds == FINGER_FINGER))
+    assert np.count_nonzero(np.any(jacobian[:, n_ap : n_ap + n_ff] != 0.0, axis=2)) >= 20
+
+
+def _assert_the_jacobian_is_the_differences(problem, functions, terms) -> np.ndarray:
     q = _postures(problem, functions, seed=1)
     directions = _directions(problem, seed=1)
     residuals, jacobian, _ = kinematic_residuals(problem, terms, q, directions)
@@ -167,6 +182,7 @@ def test_the_jacobian_is_the_rows_finite_differences(case):
         np.testing.assert_allclose(jacobian[..., j][smooth], fd[smooth], rtol=1e-4, atol=1e-4)
         checked += int(smooth.sum())
     assert checked > 0.95 * jacobian.size
+    return jacobian
 
 
 @pytest.fixture

@@ -11,8 +11,11 @@ Rows, for a hand with T fingertips and P distance pairs (finger-finger first, th
 
 ``stage_evaluation`` is an MX graph of small SX functions: the forward kinematics with its
 Jacobian, one pair distance of each kind with its gradient, mapped over the pairs, and the rows
-chained through them. The generated C then holds each formula once (inlined into one SX
-expression, the iCub's 79 pairs and their Jacobian are 0.9 MB of C that gcc needs 20-40 s for).
+chained through them. CasADi switches leave out what no row needs: the gradient of a
+finger-finger pair clear of its threshold, and the exact distance of a box's or cylinder's pair
+that no row reads (_bounded_object_pairs); the rows and their Jacobian are the same. The
+generated C then holds each formula once (inlined into one SX expression, the iCub's 79 pairs
+and their Jacobian are 0.9 MB of C that gcc needs 20-40 s for).
 """
 
 from __future__ import annotations
@@ -181,6 +184,37 @@ def _finger_pair_function(n: int) -> casadi.Function:
     return casadi.Function("finger_pair", [*points, *jacobians, radii], [distance, _chained(distance, points, jacobians, n)])
 
 
+# A pair whose distance (a finger-finger pair) or bound (a finger-object pair) clears its
+# threshold by this much has no row to differentiate: covers the bound's own rounding and the
+# 1e-10 m under every square root.
+BOUND_MARGIN_MM = 1e-3
+BOUNDED_KINDS = (SHAPE_BOX, SHAPE_CYLINDER)  # a ball's exact distance costs less than any test
+
+
+def _finger_pair_distance_function() -> casadi.Function:
+    """_finger_pair_function's distance alone (the same expression, so the same value)."""
+    points = [casadi.SX.sym(name, 3) for name in ("p0", "p1", "q0", "q1")]
+    radii = casadi.SX.sym("radii", 2)
+    return casadi.Function("finger_pair_distance", [*points, radii], [1000.0 * (segment_segment_distance_m(*points) - radii[0] - radii[1])])
+
+
+def _finger_pairs(n: int, inputs: list, thresholds):
+    """The finger-finger distances (1, P_f) and their gradients (n, P_f): every distance, but a
+    gradient only where the pair's collision row can have one (its distance not clear of its
+    threshold; elsewhere the row and its derivative are 0, so the gradient's zero changes
+    nothing). Nearly every pair is clear (98% of them on fresh requests), and the gradient, the
+    chain through the four points' derivatives, is most of a pair's cost."""
+    n_ff = int(inputs[0].shape[1])
+    points, jacobians, radii = inputs[:4], inputs[4:8], inputs[8]
+    distances = _finger_pair_distance_function().map(n_ff)(*points, radii)
+    exact = _finger_pair_function(n)
+    symbols = exact.mx_in()
+    gradient = casadi.Function("finger_pair_gradient", symbols, [exact.call(symbols)[1]])
+    none = casadi.Function("clear_pair", symbols, [casadi.MX.zeros(1, n)])
+    near = distances - BOUND_MARGIN_MM <= thresholds
+    return distances, casadi.Function.if_else("near_pair", gradient, none).map(n_ff)(near, *points, *jacobians, radii)
+
+
 def _object_pair_function(kind: str, n: int) -> casadi.Function:
     points = [casadi.SX.sym("p0", 3), casadi.SX.sym("p1", 3)]
     jacobians = [casadi.SX.sym("Jp0", 3 * n), casadi.SX.sym("Jp1", 3 * n)]
@@ -196,12 +230,6 @@ def _object_pair_function(kind: str, n: int) -> casadi.Function:
         found = cylinder_rim_directions(*points, rotation, translation, dimensions[0], dimensions[1])
         distance, gradient = casadi.substitute([distance, gradient], [rim], [found])
     return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, gradient])
-
-
-# A finger-object pair whose bound clears this much more than what it is compared with is not
-# computed: covers the bound's own rounding and the 1e-10 m under every square root.
-BOUND_MARGIN_MM = 1e-3
-BOUNDED_KINDS = (SHAPE_BOX, SHAPE_CYLINDER)  # a ball's exact distance costs less than any test
 
 
 def _object_bound_function(kind: str) -> casadi.Function:
@@ -278,10 +306,10 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int)
     distances, gradients = [], []
     if n_ff:
         i, j = [a for a, _ in layout.finger_pairs], [b for _, b in layout.finger_pairs]
-        d, g = _finger_pair_function(n_seeds).map(n_ff)(
+        d, g = _finger_pairs(n_seeds, [
             starts[:, i], ends[:, i], starts[:, j], ends[:, j], start_j[:, i], end_j[:, i], start_j[:, j], end_j[:, j],
             casadi.vertcat(radii[:, i], radii[:, j]),
-        )
+        ], parameters[2][:n_ff].T)
         distances.append(d.T)
         gradients.append(casadi.reshape(g, n_seeds, n_ff).T)
     if n_fo and layout.kind != SHAPE_NONE:
