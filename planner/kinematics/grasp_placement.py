@@ -67,6 +67,8 @@ from planner.types import ObjectConfig
 OPPOSING_TOLERANCE_MM = 10.0
 CLOSING_SAMPLES = 41  # coarse scan along the closing path, 2.5 % of the travel apart
 SPAN_TOLERANCE = 1e-3  # bisection stops at this fraction of the closing travel (well under 0.1 mm)
+_CLOSING_FRACTIONS = np.linspace(0.0, 1.0, CLOSING_SAMPLES)  # the scan's places, made once
+_CLOSING_FRACTIONS.setflags(write=False)
 SHIFTS_MM = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 N_SHIFT_DIRECTIONS = 8
 SHIFT_PENALTY_PER_MM = 0.05  # prefers the smaller shift when two candidates overlap alike
@@ -257,7 +259,7 @@ def search_placement(
         return pad_gaps_m - width_m, thumb_points, others
 
     # the coarse scan in one call, then the bisection
-    fractions = np.linspace(0.0, 1.0, CLOSING_SAMPLES)
+    fractions = _CLOSING_FRACTIONS
     scanned = gaps(fractions)[0]
     spanning = 0.0
     if scanned[0] >= 0.0:

@@ -18,9 +18,15 @@ import pinocchio as pin
 from planner.types import ObjectConfig
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """u x v of two 3-vectors by np.cross's own arithmetic (the same values), in a tenth of its
+    time: each placement makes two frames (2 us against 29 us a product)."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
 def _perpendicular(u: np.ndarray) -> np.ndarray:
     helper = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    v = np.cross(u, helper)
+    v = _cross(u, helper)
     return v / np.linalg.norm(v)
 
 
@@ -28,7 +34,7 @@ def frame_along(x: np.ndarray) -> np.ndarray:
     """A rotation whose first column is the unit vector x and whose second is perpendicular to x
     and the palm normal (z) where it can be."""
     y = _perpendicular(x)
-    return np.column_stack([x, y, np.cross(x, y)])
+    return np.column_stack([x, y, _cross(x, y)])
 
 
 def grasp_frame(

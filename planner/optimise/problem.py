@@ -540,7 +540,10 @@ def build_qp(
     q = np.zeros(nx)
     q[:n] = 2.0 * ls.gradient()
 
-    lo_box, hi_box = np.full(nx, -radius), np.full(nx, radius)
+    # l and u, written in place: the box (nx), the motor limits (m x n_motors), [the jumps (N)]
+    n_limits = problem.n_interior * n_motors
+    l, u = np.empty(pattern.A.shape[0]), np.empty(pattern.A.shape[0])
+    l[:nx], u[:nx] = -radius, radius
     # A trial point may end up to limit_tolerance_deg past a bound through the linearisation.
     # A motor past its bound is asked back towards it, by at most LIMIT_RECOVERY of what the
     # trust region lets it move (so one demand never makes the QP infeasible): asked only not
@@ -552,27 +555,26 @@ def build_qp(
     above = problem.upper_deg - q_interior  # < 0: past the upper bound
     # how far a motor past its bound is asked back (m, n_motors); 0: only not to go further out
     reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2) if recover_limits else 0.0
-    lower_limit_rows = np.where(below > 0.0, np.minimum(below, reach), below)
-    upper_limit_rows = np.where(above < 0.0, np.maximum(above, -reach), above)
-    lower = [lo_box, lower_limit_rows.ravel()]
-    upper = [hi_box, upper_limit_rows.ravel()]
-    # A's columns (QpPattern): per latent variable its box entry, its waypoint's motor limits
-    # (dq/dz), and the gradients of the two squared jumps it moves.
-    by_column = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)
-    columns = [np.ones((n, 1)), by_column]
+    l[nx : nx + n_limits] = np.where(below > 0.0, np.minimum(below, reach), below).ravel()
+    u[nx : nx + n_limits] = np.where(above < 0.0, np.maximum(above, -reach), above).ravel()
+    # A's columns (QpPattern), written in place: per latent variable its box entry, its
+    # waypoint's motor limits (dq/dz), and the gradients of the two squared jumps it moves
+    width = 1 + n_motors + (2 if slack else 0)
+    Ax = np.empty(pattern.A.nnz)
+    columns = Ax[: n * width].reshape(n, width)
+    columns[:, 0] = 1.0
+    columns[:, 1 : 1 + n_motors] = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)
     if slack:
-        lo_box[n], hi_box[n] = 0.0, np.inf
+        l[n], u[n] = 0.0, np.inf
         jumps = it.jumps_deg
-        ends = 2.0 * (jumps[:-1, None, :] @ it.dq_dz).reshape(n, 1)  # jump i ends at waypoint i
-        starts = -2.0 * (jumps[1:, None, :] @ it.dq_dz).reshape(n, 1)  # jump i + 1 starts there
-        columns += [ends, starts]
-        lower.append(np.full(steps, -np.inf))
-        upper.append(-np.sum(jumps**2, axis=1))
+        columns[:, 1 + n_motors] = 2.0 * (jumps[:-1, None, :] @ it.dq_dz).reshape(n)  # jump i ends at waypoint i
+        columns[:, 2 + n_motors] = -2.0 * (jumps[1:, None, :] @ it.dq_dz).reshape(n)  # jump i + 1 starts there
+        l[nx + n_limits :] = -np.inf
+        u[nx + n_limits :] = -np.sum(jumps**2, axis=1)
         q[n] = problem.weights.max_jump * S
-    Ax = np.hstack(columns).ravel()
-    if slack:
-        Ax = np.concatenate([Ax, [1.0], np.full(steps, -S)])
-    return QpMatrices(pattern, Px, q / scale, Ax, np.concatenate(lower), np.concatenate(upper))
+        Ax[n * width] = 1.0
+        Ax[n * width + 1 :] = -S
+    return QpMatrices(pattern, Px, q / scale, Ax, l, u)
 
 
 def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.ndarray) -> float:
