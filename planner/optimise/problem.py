@@ -538,7 +538,7 @@ def build_qp(
     the demands to come back make the QP infeasible together).
     """
     pattern = qp_pattern(problem) if pattern is None else pattern
-    n, n_motors, steps = problem.n_variables, problem.n_motors, problem.steps
+    n, n_motors = problem.n_variables, problem.n_motors
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
     scale, S = problem.cost_scale, problem.slack_scale_deg2
