@@ -112,7 +112,7 @@ class Residuals(NamedTuple):
     prior_diagonal: np.ndarray  # (latent_dim,): d prior row / d z, the same at every waypoint
     segments: Mapping[str, np.ndarray]  # the row indices of each term (joint_jump, aperture, collision, grip, prior), read-only
     jumps_deg: np.ndarray  # (N, n_motors), ends included: the max-jump slack's constraints
-    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none
+    distances_mm: np.ndarray  # (m, n_pairs); inf for the object's pairs where there is none; bounds above 0 for pairs the stage left out
 
 
 class Iterate(NamedTuple):
@@ -123,5 +123,5 @@ class Iterate(NamedTuple):
     dq_dz: np.ndarray  # (m, n_motors, latent_dim)
     jumps_deg: np.ndarray  # (N, n_motors)
     residuals: Residuals
-    distances_mm: np.ndarray  # (m, n_pairs)
+    distances_mm: np.ndarray  # (m, n_pairs): Residuals.distances_mm
     costs: dict[str, float]

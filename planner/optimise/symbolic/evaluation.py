@@ -192,6 +192,8 @@ def kinematic_residuals(
     along ``directions`` (m, n_motors, k) in the motors (the SQP's: dq/dz).
 
     Returns (residuals (m, n_kin), d residuals / dq directions (m, n_kin, k), distances_mm (m, n_pairs)).
+    The distances are exact but for a box's or cylinder's pairs that no row reads, whose lower
+    bounds (above 0) stand in (residuals._bounded_object_pairs).
     """
     q = np.asarray(positions_deg, dtype=np.float64)
     seeds = np.ascontiguousarray(directions, dtype=np.float64)
