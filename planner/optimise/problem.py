@@ -271,7 +271,7 @@ def _object_placements(
     terms: DistanceQuery,
     obj: ObjectConfig | None,
     ends: np.ndarray,
-    end_tips_m: np.ndarray | None,
+    end_tips_m: np.ndarray | None,  # None: object_placer places the object
     times: np.ndarray,
     settings: OptimiserSettings,
     opposing: tuple[tuple[str, ...], tuple[str, ...]],
@@ -354,16 +354,15 @@ def build_problem(
 
     # The ends' fingertips and distances (no derivatives): in one pass where the object's
     # placements come from the ends' postures, else the tips first (the placements' frames)
-    placed_by_posture = object_placer is not None and obj is not None and bool(obj.geometry_mm) and terms.object_index >= 0
-    if placed_by_posture:
-        placements = _object_placements(terms, obj, ends, None, times, settings, (opposing_first, opposing_last), object_placer)
+    opposing = (opposing_first, opposing_last)
+    if object_placer is not None:
+        placements = _object_placements(terms, obj, ends, None, times, settings, opposing, object_placer)
         end_values = terms.evaluate(ends, [placements[0], placements[-1]], scratch=scratch, tip_jacobians=False)
         end_distances = end_values.distances_mm
     else:
         end_values = terms.evaluate(ends, distances=False, scratch=scratch, tip_jacobians=False)
-        placements = _object_placements(terms, obj, ends, end_values.tips_m, times, settings, (opposing_first, opposing_last), object_placer)
-        end_placements = [placements[0], placements[-1]] if placements[0] is not None else [None, None]
-        end_distances = terms.evaluate(ends, end_placements, scratch=scratch, tip_jacobians=False).distances_mm
+        placements = _object_placements(terms, obj, ends, end_values.tips_m, times, settings, opposing, None)
+        end_distances = terms.evaluate(ends, [placements[0], placements[-1]], scratch=scratch, tip_jacobians=False).distances_mm
     end_apertures = np.linalg.norm(
         end_values.tips_m[:, aperture_tips, :] - end_values.tips_m[:, [thumb], :], axis=-1
     ) * 1000.0  # (2, n_aperture)

@@ -20,13 +20,12 @@ and their Jacobian are 0.9 MB of C that gcc needs 20-40 s for).
 
 from __future__ import annotations
 
-import threading
-import weakref
 from dataclasses import dataclass
 
 import casadi
 import numpy as np
 
+from planner.cache import LruCache
 from planner.kinematics import FINGER_FINGER, DistanceQuery
 from planner.optimise.config import TERMS
 from planner.kinematics.distances import (
@@ -69,21 +68,14 @@ class StageLayout:
         return {"aperture": np.arange(t), "collision": t + np.arange(p), "grip": t + p + np.arange(t)}
 
 
-_layouts: "weakref.WeakKeyDictionary[DistanceQuery, dict[tuple[str, int], StageLayout]]" = weakref.WeakKeyDictionary()
-_layouts_lock = threading.Lock()
+_layouts: LruCache[StageLayout] = LruCache(64)  # queries (hands x object shapes x pair sets) x kinds
 
 
 def stage_layout(terms: DistanceQuery, kind: str, thumb_tip: int) -> StageLayout:
     """The query's pairs as capsule columns of the symbolic kinematics; ``kind``: the object's
     shape at the waypoints (SHAPE_NONE: no object, its pairs left out). Made once per query
     (shared, cached) and arguments: 40 us, twice a request otherwise."""
-    with _layouts_lock:
-        found = _layouts.setdefault(terms, {}).get((kind, thumb_tip))
-    if found is None:
-        found = _stage_layout(terms, kind, thumb_tip)
-        with _layouts_lock:
-            _layouts[terms][kind, thumb_tip] = found
-    return found
+    return _layouts.get_or_build((terms, kind, thumb_tip), lambda: _stage_layout(terms, kind, thumb_tip))
 
 
 def _stage_layout(terms: DistanceQuery, kind: str, thumb_tip: int) -> StageLayout:
@@ -300,7 +292,8 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int)
     q = casadi.MX.sym("q_deg", n)
     seeds = casadi.MX.sym("seeds", n_seeds, n)
     parameters = parameter_symbols(layout, casadi.MX.sym)
-    pose, dimensions = parameters[3], parameters[4]
+    named = dict(zip(PARAMETERS, parameters))
+    pose, dimensions, thresholds = named["pose"], named["dimensions_m"], named["thresholds_mm"]
     tips, tip_j, starts, start_j, ends, end_j = _kinematics_with_jacobian(kin, n_seeds)(q, seeds)
     radii = casadi.DM(kin.capsule_radii_m).T
     distances, gradients = [], []
@@ -309,7 +302,7 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int)
         d, g = _finger_pairs(n_seeds, [
             starts[:, i], ends[:, i], starts[:, j], ends[:, j], start_j[:, i], end_j[:, i], start_j[:, j], end_j[:, j],
             casadi.vertcat(radii[:, i], radii[:, j]),
-        ], parameters[2][:n_ff].T)
+        ], thresholds[:n_ff].T)
         distances.append(d.T)
         gradients.append(casadi.reshape(g, n_seeds, n_ff).T)
     if n_fo and layout.kind != SHAPE_NONE:
@@ -317,9 +310,8 @@ def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int)
         poses, sizes = casadi.repmat(pose, 1, n_fo), casadi.repmat(dimensions, 1, n_fo)
         inputs = [starts[:, c], ends[:, c], start_j[:, c], end_j[:, c], radii[:, c], poses, sizes]
         if layout.kind in BOUNDED_KINDS:
-            thresholds, grip_mask = parameters[2], parameters[6]
             d, g = _bounded_object_pairs(
-                layout, n_seeds, inputs, [starts[:, c], ends[:, c], radii[:, c], poses, sizes], thresholds[n_ff:].T, grip_mask
+                layout, n_seeds, inputs, [starts[:, c], ends[:, c], radii[:, c], poses, sizes], thresholds[n_ff:].T, named["grip_mask"]
             )
         else:
             d, g = _object_pair_function(layout.kind, n_seeds).map(n_fo)(*inputs)
