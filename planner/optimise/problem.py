@@ -85,13 +85,22 @@ class LeastSquares(NamedTuple):
 
     def times(self, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(J step (n_res,), the change of every jump (N, n_motors)) for a step in Z (flat)."""
-        m, _, d = self.dq_dz.shape
+        m, n_motors, d = self.dq_dz.shape
+        n_kin = self.kinematic.shape[1]
         s = np.reshape(step, (m, d))
         dq = (self.dq_dz @ s[:, :, None])[:, :, 0]
-        zero = np.zeros((1, dq.shape[1]))
-        djumps = np.diff(np.vstack([zero, dq, zero]), axis=0)
-        kinematic = (self.kinematic @ s[:, :, None])[:, :, 0]
-        return np.concatenate([self.root_jump * djumps.ravel(), kinematic.ravel(), (self.prior_diagonal * s).ravel()]), djumps
+        # the jumps' changes between the fixed ends (0), and J step, written into one array
+        # each (the SQP asks this once an iteration: concatenations were half its time)
+        djumps = np.empty((m + 1, n_motors))
+        djumps[0] = dq[0]
+        np.subtract(dq[1:], dq[:-1], out=djumps[1:-1])
+        np.subtract(0.0, dq[-1], out=djumps[-1])
+        out = np.empty(self.residuals.size)
+        n_jump, n_rows = (m + 1) * n_motors, m * n_kin
+        np.multiply(self.root_jump, djumps, out=out[:n_jump].reshape(m + 1, n_motors))
+        np.matmul(self.kinematic, s[:, :, None], out=out[n_jump : n_jump + n_rows].reshape(m, n_kin, 1))
+        np.multiply(self.prior_diagonal, s, out=out[n_jump + n_rows :].reshape(m, d))
+        return out, djumps
 
     def gradient(self) -> np.ndarray:
         """J' r (n_variables,)."""
@@ -523,6 +532,7 @@ def build_qp(
     multipliers: np.ndarray | None = None,
     pattern: QpPattern | None = None,
     recover_limits: bool = True,
+    same_point: QpMatrices | None = None,
 ) -> QpMatrices:
     """The trust-region QP at ``it``, its values on the fixed pattern (QpPattern).
 
@@ -535,17 +545,21 @@ def build_qp(
     Rows: trust region on dZ (n), [s >= 0 (1)], motor limits (m x n_motors), [jumps (N)].
     recover_limits: False only forbids a motor past its bound to go further (the fallback when
     the demands to come back make the QP infeasible together).
+    same_point: the QP built at this same ``it``, ``ls`` and ``multipliers`` (after a rejected
+    step, or for the fallback, only the trust region or the limits' demands change): its P, q and
+    A are kept, the same arrays, and only l and u are written (the SQP then updates OSQP's
+    bounds alone, with no new factorisation).
     """
     pattern = qp_pattern(problem) if pattern is None else pattern
     n, n_motors = problem.n_variables, problem.n_motors
     slack = problem.uses_slack
     nx = n + (1 if slack else 0)
     scale, S = problem.cost_scale, problem.slack_scale_deg2
-    diagonal, right = _normal_blocks(ls, multipliers if slack else None)
-    Px = (2.0 / scale) * pattern.p_values(diagonal, right)
-    q = np.zeros(nx)
-    q[:n] = 2.0 * ls.gradient()
-
+    if same_point is None:
+        diagonal, right = _normal_blocks(ls, multipliers if slack else None)
+        Px = (2.0 / scale) * pattern.p_values(diagonal, right)
+        q = np.zeros(nx)
+        q[:n] = 2.0 * ls.gradient()
     # l and u, written in place: the box (nx), the motor limits (m x n_motors), [the jumps (N)]
     n_limits = problem.n_interior * n_motors
     l, u = np.empty(pattern.A.shape[0]), np.empty(pattern.A.shape[0])
@@ -563,6 +577,12 @@ def build_qp(
     reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2) if recover_limits else 0.0
     l[nx : nx + n_limits] = np.where(below > 0.0, np.minimum(below, reach), below).ravel()
     u[nx : nx + n_limits] = np.where(above < 0.0, np.maximum(above, -reach), above).ravel()
+    if slack:
+        l[n], u[n] = 0.0, np.inf
+        l[nx + n_limits :] = -np.inf
+        u[nx + n_limits :] = -np.sum(it.jumps_deg**2, axis=1)
+    if same_point is not None:
+        return same_point._replace(l=l, u=u)
     # A's columns (QpPattern), written in place: per latent variable its box entry, its
     # waypoint's motor limits (dq/dz), and the gradients of the two squared jumps it moves
     width = 1 + n_motors + (2 if slack else 0)
@@ -571,12 +591,9 @@ def build_qp(
     columns[:, 0] = 1.0
     columns[:, 1 : 1 + n_motors] = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)
     if slack:
-        l[n], u[n] = 0.0, np.inf
         jumps = it.jumps_deg
         columns[:, 1 + n_motors] = 2.0 * (jumps[:-1, None, :] @ it.dq_dz).reshape(n)  # jump i ends at waypoint i
         columns[:, 2 + n_motors] = -2.0 * (jumps[1:, None, :] @ it.dq_dz).reshape(n)  # jump i + 1 starts there
-        l[nx + n_limits :] = -np.inf
-        u[nx + n_limits :] = -np.sum(jumps**2, axis=1)
         q[n] = problem.weights.max_jump * S
         Ax[n * width] = 1.0
         Ax[n * width + 1 :] = -S
@@ -585,11 +602,12 @@ def build_qp(
 
 def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.ndarray) -> float:
     """The Gauss-Newton model of f at Z + step: ||r + J step||² + w_max max_i ||jump_i + A_i step||²."""
-    change, jump_change = ls.times(step)
-    predicted = ls.residuals + change
+    predicted, jumps = ls.times(step)
+    predicted += ls.residuals
     cost = float(predicted @ predicted)
     if problem.uses_slack:
-        cost += problem.weights.max_jump * float(np.max(np.sum((it.jumps_deg + jump_change) ** 2, axis=1)))
+        jumps += it.jumps_deg
+        cost += problem.weights.max_jump * float(np.max(np.sum(np.square(jumps, out=jumps), axis=1)))
     return cost
 
 

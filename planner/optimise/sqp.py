@@ -90,7 +90,7 @@ def _solve_qp(
         # The demand to bring a motor back inside its bound conflicts with another motor's
         # row (their dq/dz nearly parallel): OSQP finds the QP infeasible or runs out of
         # iterations on it. Ask none: only forbid going further out, as before the demands.
-        qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False)
+        qp = build_qp(problem, current, ls, radius, multipliers, pattern, recover_limits=False, same_point=qp)
         solver.update(l=qp.l, u=qp.u)
         solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))  # not the failed solve's iterates
         result = solver.solve(raise_error=False)
@@ -134,6 +134,9 @@ def solve_sqp(
             break
         qp_started = time.perf_counter()
         if iteration > 1:
+            # every value, even at the last QP's point (after a rejected step): updating the
+            # bounds alone there moved plans by up to 2e-12 of their cost (OSQP after a matrix
+            # update with the same values is not OSQP before it), for 20 us a rejection
             solver.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
         result, qp, failed_past_a_bound = _solve_qp(solver, problem, current, ls, radius, multipliers, pattern, qp, time_left_s)
         qp_s += time.perf_counter() - qp_started
@@ -146,7 +149,7 @@ def solve_sqp(
                 status, converged = "converged", True
                 message = f"OSQP reached its iteration limit down to the smallest trust region (iteration {iteration})"
                 break
-            qp = build_qp(problem, current, ls, radius, multipliers, pattern)
+            qp = build_qp(problem, current, ls, radius, multipliers, pattern, same_point=qp)
             solver.warm_start(x=np.zeros(qp.q.size), y=np.zeros(qp.l.size))
             continue
         if result.info.status_val not in USABLE:
@@ -184,11 +187,13 @@ def solve_sqp(
                 message = f"{CREEPING_STEPS} steps in a row each decreased the cost by under relative_tolerance"
                 break
             ls = least_squares(problem, current)
+            qp = build_qp(problem, current, ls, radius, multipliers, pattern)
         else:
             radius = 0.25 * float(np.max(np.abs(step)))
             if radius < settings.min_trust_radius:
                 status, converged = "converged", True
                 message = "no decreasing step inside the smallest trust region"
                 break
-        qp = build_qp(problem, current, ls, radius, multipliers, pattern)
+            # rejected: the same point, a smaller trust region
+            qp = build_qp(problem, current, ls, radius, multipliers, pattern, same_point=qp)
     return SqpResult(current, start, status, iteration, accepted, converged, message, qp_s)
