@@ -336,3 +336,32 @@ def test_fingertips_from_many_threads_equal_those_from_one(icub_toml):
         threaded = list(pool.map(kinematics.fingertip_positions_m, postures))
     for a, b in zip(alone, threaded):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("configuration_id", [2, 5, 17])  # a ball, a cylinder, a box
+def test_a_lent_scratch_gives_a_new_ones_distances_to_the_bit(ctx, configuration_id: int):
+    # coal's GJK starts each pair from its last result (Pinocchio caches the guesses), so a
+    # scratch used elsewhere must be set back whole, a tolerance changed on it included
+    from planner.optimise.config import OptimiserSettings
+    from planner.optimise.path import kinematic_terms, object_placer
+
+    hand = ctx.hand
+    obj = hand.configurations[configuration_id]
+    terms = kinematic_terms(hand, OptimiserSettings(), obj)
+    held = np.asarray(ctx.library.lookup(configuration_id, "tripod", "x").positions_deg)
+    pose = object_placer(hand, obj)(held)
+    rng = np.random.default_rng(configuration_id)
+    elsewhere = held + rng.uniform(-15.0, 15.0, (20, hand.n_motors))
+    postures = held + rng.uniform(-2.0, 2.0, (6, hand.n_motors))
+    new = terms.evaluate(postures, [pose] * len(postures), scratch=terms.scratch(), tip_jacobians=False).distances_mm
+    with terms.borrowed_scratch() as used:
+        for request in used[1].distanceRequests:
+            request.gjk_tolerance = 1e-3
+        stale = terms.evaluate(postures, [pose] * len(postures), scratch=used, tip_jacobians=False).distances_mm
+        terms.evaluate(elsewhere, [pose] * len(elsewhere), scratch=used, tip_jacobians=False)
+    if obj.shape != "ball":  # a capsule's distance to a ball is a formula in coal, to the others GJK's
+        assert not np.array_equal(stale, new)  # the changed tolerance shows: the check can fail
+    with terms.borrowed_scratch() as lent, terms.borrowed_scratch() as second:
+        assert lent is used and second is not used  # given back, and one scratch to each borrower at a time
+        again = terms.evaluate(postures, [pose] * len(postures), scratch=lent, tip_jacobians=False).distances_mm
+    np.testing.assert_array_equal(again, new)

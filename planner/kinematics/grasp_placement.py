@@ -399,7 +399,8 @@ class _CoalContacts:
     def __init__(self, kinematics: HandKinematics, obj: ObjectConfig) -> None:
         self._in_body = object_shape(obj)[1]
         self._query = _placement_query(kinematics, obj)
-        self._scratch = self._query.scratch()
+        self._lease = self._query.leased_scratch()  # given back with these contacts (a search's)
+        self._scratch = self._lease.scratch
         self.pair_labels = self._query.pair_labels
         self._last: tuple[bytes, bytes] | None = None
 

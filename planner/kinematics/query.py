@@ -14,10 +14,11 @@ C++ ``computeDistances`` call per posture gives them all.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import threading
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import NamedTuple, Protocol
 
 import coal
@@ -67,6 +68,25 @@ class KinematicValues(NamedTuple):
     tip_jacobians_m_per_deg: np.ndarray  # (m, n_tips, 3, n_motors); NaN for tips not asked for
     distances_mm: np.ndarray  # (m, n_pairs); +inf where not computed (no object at that posture)
     distance_gradients_mm_per_deg: np.ndarray  # (m, n_pairs, n_motors); zero where not asked for
+
+
+class ScratchLease:
+    """A scratch lent by DistanceQuery.leased_scratch, given back by give_back() or else when the
+    lease is collected."""
+
+    __slots__ = ("scratch", "_spares")
+
+    def __init__(self, scratch: tuple[pin.Data, pin.GeometryData], spares: list) -> None:
+        self.scratch: tuple[pin.Data, pin.GeometryData] | None = scratch
+        self._spares = spares
+
+    def give_back(self) -> None:
+        if self.scratch is not None:
+            self._spares.append(self.scratch)
+            self.scratch = None
+
+    def __del__(self) -> None:
+        self.give_back()
 
 
 class DistanceQuery:
@@ -144,13 +164,46 @@ class DistanceQuery:
         self._tip_supports = _supports(model, [int(model.frames[f].parentJoint) for f in self._tip_ids])
         self._signed_supports = np.stack([supports[self._pair_array[:, 1]], -supports[self._pair_array[:, 0]]], axis=0)
         self._n_finger_pairs = int(np.sum(self.pair_kinds == FINGER_FINGER))
+        # scratches given back (leased_scratch), shared by threads: list.pop and append are atomic
+        self._spares: list[tuple[pin.Data, pin.GeometryData]] = []
+        self._starting: tuple[pin.Data, pin.GeometryData] | None = None
 
     def scratch(self) -> tuple[pin.Data, pin.GeometryData]:
+        """A new pin.Data and GeometryData, for one caller at a time."""
         data = self.model.createData()
         geometry_data = pin.GeometryData(self.geometry)
         for request in geometry_data.distanceRequests:
             request.enable_signed_distance = True  # penetration depth instead of 0 on overlap
         return data, geometry_data
+
+    @contextlib.contextmanager
+    def borrowed_scratch(self) -> Iterator[tuple[pin.Data, pin.GeometryData]]:
+        """A scratch that is as new (the same distances to the bit), for the ``with`` block: one
+        given back earlier, set back to a new one's state, else a new one (0.01 against 0.11 ms)."""
+        lease = self.leased_scratch()
+        try:
+            yield lease.scratch
+        finally:
+            lease.give_back()
+
+    def leased_scratch(self) -> "ScratchLease":
+        """A scratch as borrowed_scratch gives it, given back when the lease is (its holder's
+        lifetime: the lease must be the scratch's only way in)."""
+        try:
+            scratch = self._spares.pop()
+        except IndexError:  # none given back (or all in use)
+            return ScratchLease(self.scratch(), self._spares)
+        # Pinocchio turns coal's cached GJK guesses on: each pair's search starts where its
+        # last one ended, so a used scratch's distances differ from a new one's (by 1e-3 mm on
+        # a cylinder). Its requests are set back to a new scratch's, whole (the guesses, and
+        # any tolerance a caller changed); nothing else carries over: the results are cleared
+        # and the placements written at every call.
+        if self._starting is None:
+            self._starting = self.scratch()  # never evaluated: its requests as they start
+        requests = scratch[1].distanceRequests
+        for i, request in enumerate(self._starting[1].distanceRequests):
+            requests[i] = request
+        return ScratchLease(scratch, self._spares)
 
     def _pair_gradients_mm_per_deg(
         self, world_jacobians: np.ndarray, postures: np.ndarray, pairs: np.ndarray, geometry: np.ndarray

@@ -114,17 +114,17 @@ def optimise_path(
     terms = kinematic_terms(hand, settings, obj)
     z_first = synergy.encode(initial, encode_c)
     z_last = synergy.encode(target, encode_c)
-    scratch = terms.scratch()  # per request: pin.Data and GeometryData are not shared between threads
-    problem = build_problem(
-        terms, functions, obj, z_first, z_last, decode_c, steps, weights, settings,
-        hand.lower_deg, hand.upper_deg, initial_grasp_type, target_grasp_type, scratch,
-        anchor_deg=(initial, target) if anchored else None,
-        plain_condition=encode_c if anchored and synergy.conditional else None,
-        object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
-    )
-    solved = _solve(problem, functions, terms, settings, should_stop, time_left_s)
-    chosen, status, fell_back, message = _chosen(solved, settings)
-    min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
+    with terms.borrowed_scratch() as scratch:  # per request: pin.Data and GeometryData are not shared between threads
+        problem = build_problem(
+            terms, functions, obj, z_first, z_last, decode_c, steps, weights, settings,
+            hand.lower_deg, hand.upper_deg, initial_grasp_type, target_grasp_type, scratch,
+            anchor_deg=(initial, target) if anchored else None,
+            plain_condition=encode_c if anchored and synergy.conditional else None,
+            object_placer=object_placer(hand, obj) if obj is not None and obj.geometry_mm else None,
+        )
+        solved = _solve(problem, functions, terms, settings, should_stop, time_left_s)
+        chosen, status, fell_back, message = _chosen(solved, settings)
+        min_object, min_finger = min_distances_mm(problem, terms, chosen.positions_deg, scratch, chosen)
     report = SolverReport(
         method=settings.solver,
         status=status,
