@@ -158,6 +158,7 @@ class QpPattern:
             a_rows = np.concatenate([a_rows, [n], first_jump + np.arange(steps)])
             a_counts = np.concatenate([a_counts, [steps + 1]])
         self.A = _pattern(a_rows, np.concatenate([[0], np.cumsum(a_counts)]), (first_jump + (steps if slack else 0), nx))
+        self.n_rows, self.a_nnz = int(self.A.shape[0]), int(self.A.nnz)  # build_qp's sizes (scipy's properties cost microseconds)
 
     def p_values(self, diagonal: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Px from the blocks of a symmetric block-tridiagonal matrix (_normal_blocks)."""
@@ -440,17 +441,22 @@ def kinematic_residuals(
     return evaluated(problem, terms, positions_deg, directions)
 
 
-def residuals_at(problem: PathProblem, terms: DistanceQuery, decoded: DecodedBatch, latent: np.ndarray) -> Residuals:
+def residuals_at(
+    problem: PathProblem, terms: DistanceQuery, decoded: DecodedBatch, latent: np.ndarray, positions_deg: np.ndarray | None = None
+) -> Residuals:
     """All least-squares terms at the decoded interior postures Q (m, n_motors, with dq/dz) and latents Z (m, latent_dim).
 
     Rows: sqrt(w_jump) jumps (N x n_motors), then per interior waypoint the kinematic residuals
     (sqrt(w_ap) (D - D*) per opposing finger, sqrt(w_coll) max(0, d* - d) per pair; see
     kinematic_residuals), then sqrt(w_prior) (z - centre) / scale (m x latent_dim).
+    positions_deg: the whole path, the ends and these postures (evaluate's), when at hand.
     """
     m, d, n_motors, w = problem.n_interior, problem.latent_dim, problem.n_motors, problem.weights
     interior = np.reshape(np.asarray(decoded.positions_deg, dtype=np.float64), (m, n_motors))
     latent = np.reshape(np.asarray(latent, dtype=np.float64), (m, d))
-    jumps = np.diff(np.vstack([problem.q_first_deg, interior, problem.q_last_deg]), axis=0)
+    if positions_deg is None:
+        positions_deg = np.vstack([problem.q_first_deg, interior, problem.q_last_deg])
+    jumps = positions_deg[1:] - positions_deg[:-1]
     kin_res, kin_jac, distances = kinematic_residuals(problem, terms, interior, decoded.jacobians_deg_per_latent)
     n_kin = kin_res.shape[1]
     root_j, root_p = float(np.sqrt(w.joint_jump)), np.sqrt(w.prior)
@@ -486,7 +492,7 @@ def evaluate(problem: PathProblem, functions: DecoderFunctions, terms: DistanceQ
     latent = np.reshape(np.asarray(interior, dtype=np.float64), (problem.n_interior, problem.latent_dim))
     decoded = interior_postures(problem, functions, latent)
     positions = np.vstack([problem.q_first_deg, decoded.positions_deg, problem.q_last_deg])
-    residuals = residuals_at(problem, terms, decoded, latent)
+    residuals = residuals_at(problem, terms, decoded, latent, positions)
     costs = objective_costs(problem, residuals)
     return Iterate(latent, positions, decoded.jacobians_deg_per_latent, residuals.jumps_deg, residuals, residuals.distances_mm, costs)
 
@@ -495,7 +501,7 @@ def objective_costs(problem: PathProblem, residuals: Residuals) -> dict[str, flo
     """Each term's cost (TERMS) and the total: the sums of squares, and w_max times the largest squared jump."""
     squares = residuals.values * residuals.values
     costs = {name: float(squares[rows].sum()) for name, rows in residuals.segments.items()}
-    costs["max_jump"] = float(problem.weights.max_jump * np.max(np.sum(residuals.jumps_deg**2, axis=1)))
+    costs["max_jump"] = float(problem.weights.max_jump * (residuals.jumps_deg**2).sum(axis=1).max())
     costs = {t: costs[t] for t in TERMS}
     costs["total"] = float(sum(costs.values()))
     return costs
@@ -562,7 +568,7 @@ def build_qp(
         q[:n] = 2.0 * ls.gradient()
     # l and u, written in place: the box (nx), the motor limits (m x n_motors), [the jumps (N)]
     n_limits = problem.n_interior * n_motors
-    l, u = np.empty(pattern.A.shape[0]), np.empty(pattern.A.shape[0])
+    l, u = np.empty(pattern.n_rows), np.empty(pattern.n_rows)
     l[:nx], u[:nx] = -radius, radius
     # A trial point may end up to limit_tolerance_deg past a bound through the linearisation.
     # A motor past its bound is asked back towards it, by at most LIMIT_RECOVERY of what the
@@ -574,19 +580,19 @@ def build_qp(
     below = problem.lower_deg - q_interior  # > 0: past the lower bound by that much
     above = problem.upper_deg - q_interior  # < 0: past the upper bound
     # how far a motor past its bound is asked back (m, n_motors); 0: only not to go further out
-    reach = LIMIT_RECOVERY * radius * np.sum(np.abs(it.dq_dz), axis=2) if recover_limits else 0.0
+    reach = LIMIT_RECOVERY * radius * np.abs(it.dq_dz).sum(axis=2) if recover_limits else 0.0
     l[nx : nx + n_limits] = np.where(below > 0.0, np.minimum(below, reach), below).ravel()
     u[nx : nx + n_limits] = np.where(above < 0.0, np.maximum(above, -reach), above).ravel()
     if slack:
         l[n], u[n] = 0.0, np.inf
         l[nx + n_limits :] = -np.inf
-        u[nx + n_limits :] = -np.sum(it.jumps_deg**2, axis=1)
+        u[nx + n_limits :] = -(it.jumps_deg**2).sum(axis=1)
     if same_point is not None:
         return same_point._replace(l=l, u=u)
     # A's columns (QpPattern), written in place: per latent variable its box entry, its
     # waypoint's motor limits (dq/dz), and the gradients of the two squared jumps it moves
     width = 1 + n_motors + (2 if slack else 0)
-    Ax = np.empty(pattern.A.nnz)
+    Ax = np.empty(pattern.a_nnz)
     columns = Ax[: n * width].reshape(n, width)
     columns[:, 0] = 1.0
     columns[:, 1 : 1 + n_motors] = np.transpose(it.dq_dz, (0, 2, 1)).reshape(n, n_motors)
@@ -607,7 +613,7 @@ def model_cost(problem: PathProblem, it: Iterate, ls: LeastSquares, step: np.nda
     cost = float(predicted @ predicted)
     if problem.uses_slack:
         jumps += it.jumps_deg
-        cost += problem.weights.max_jump * float(np.max(np.sum(np.square(jumps, out=jumps), axis=1)))
+        cost += problem.weights.max_jump * float(np.square(jumps, out=jumps).sum(axis=1).max())
     return cost
 
 

@@ -158,7 +158,7 @@ def solve_sqp(
         step = np.asarray(result.x[:n])
         predicted = current.costs["total"] - model_cost(problem, current, ls, step)
         tiny = settings.relative_tolerance * max(current.costs["total"], 1e-12)
-        at_boundary = np.max(np.abs(step)) >= 0.99 * radius
+        at_boundary = np.abs(step).max() >= 0.99 * radius
         # A small predicted decrease means convergence only when the trust region did not cut
         # the step short (stopping on a shrunken radius left 20% on the table on some pairs).
         if predicted <= tiny and not at_boundary:
@@ -189,7 +189,7 @@ def solve_sqp(
             ls = least_squares(problem, current)
             qp = build_qp(problem, current, ls, radius, multipliers, pattern)
         else:
-            radius = 0.25 * float(np.max(np.abs(step)))
+            radius = 0.25 * float(np.abs(step).max())
             if radius < settings.min_trust_radius:
                 status, converged = "converged", True
                 message = "no decreasing step inside the smallest trust region"

@@ -12,7 +12,7 @@ import numpy as np
 
 from planner.cache import LruCache
 from planner.kinematics import DistanceQuery, HandKinematics
-from planner.compiled import Compiled, ThreadCalls, compiled_later
+from planner.compiled import BufferedCall, Compiled, ThreadCalls, compiled_later
 from planner.optimise.config import TERMS
 from planner.optimise.path_problem import PathProblem
 from planner.kinematics.distances import SHAPE_NONE, object_dimensions_m, object_kind, pose_vector
@@ -135,6 +135,21 @@ class _Request:
         self.complete = self.layout.n_pairs == n_pairs  # every pair of the query has its rows (an object's)
         self._handles: dict[int, Compiled] = {}
         self._mapped: dict[tuple[int, int, int], casadi.Function] = {}
+        self._bound = dict(enumerate(self.inputs, start=2))  # the stage's inputs after q and the seeds
+        self._calls: dict[tuple[int, int, int], tuple[casadi.Function, BufferedCall]] = {}
+
+    def call(self, kinematics: HandKinematics, n_seeds: int, m: int) -> BufferedCall:
+        """This thread's buffered call of mapped(), its inputs bound to this problem's: found in
+        one lookup by the problem's next evaluations on the thread (the thread's table of
+        calls is keyed by the layout, whose hash alone is a microsecond)."""
+        key = (threading.get_ident(), n_seeds, m)
+        found = self._calls.get(key)
+        handle = self._handles.get(n_seeds)
+        if found is None or handle is None or found[0] is not handle.current:  # none yet, or the library has loaded since
+            mapped = self.mapped(kinematics, n_seeds, m)
+            found = self._calls[key] = (self._handles[n_seeds].current, _calls.get((id(kinematics), self.layout, n_seeds, m), mapped))
+        found[1].bind(self, self._bound)
+        return found[1]
 
     def mapped(self, kinematics: HandKinematics, n_seeds: int, m: int) -> casadi.Function:
         """mapped_stage, remembered for the problem's evaluations (a dozen a request): the
@@ -206,8 +221,7 @@ def kinematic_residuals(
         return np.zeros((0, n_kin)), np.zeros((0, n_kin, k)), np.zeros((0, terms.n_pairs))
     request = _request(problem, terms)
     layout = request.layout
-    call = _calls.get((id(terms.kinematics), layout, k, m), request.mapped(terms.kinematics, k, m))
-    call.bind(request, dict(enumerate(request.inputs, start=2)))  # the problem's inputs, set once per thread's buffer
+    call = request.call(terms.kinematics, k, m)
     # seeds (k, n) per waypoint, mapped side by side: dq/dz's own memory (m, n, k), column-major
     rows, jacobian, distances = call(q.T, seeds.reshape(m * n, k).T)
     jacobian = jacobian.T.reshape(m, layout.n_rows, k)
