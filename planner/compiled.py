@@ -89,6 +89,14 @@ def failed_builds() -> int:
         return sum(1 for handle in _handles.values() if handle.failed)
 
 
+def wait_for_builds(timeout_s: float | None = None) -> bool:
+    """Block until every build this process has started is over (benches that must count the
+    compiled libraries, not the virtual machine meanwhile); False if ``timeout_s`` passed first."""
+    with _lock:
+        handles = list(_handles.values())
+    return all(handle.wait(timeout_s) for handle in handles)
+
+
 def reset() -> None:
     """Read the environment again at the next call (tests hide the compiler)."""
     global _backend
