@@ -94,7 +94,8 @@ def wait_for_builds(timeout_s: float | None = None) -> bool:
     compiled libraries, not the virtual machine meanwhile); False if ``timeout_s`` passed first."""
     with _lock:
         handles = list(_handles.values())
-    return all(handle.wait(timeout_s) for handle in handles)
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    return all(handle.wait(None if deadline is None else max(0.0, deadline - time.monotonic())) for handle in handles)
 
 
 def reset() -> None:

@@ -50,11 +50,15 @@ def _child(args: argparse.Namespace) -> int:
     for _ in range(WARM_UP):
         plan_regrasp(request(), ctx)
     requests = [request() for _ in range(args.requests)]
+    go, stop = args.child.split(",")
     print("ready", flush=True)
-    with open(args.child) as go:
-        go.read()
+    with open(go) as fifo:
+        fifo.read()
     for r in requests:
         plan_regrasp(r, ctx)
+    print("done", flush=True)
+    with open(stop) as fifo:  # counting is turned off before the interpreter's shutdown
+        fifo.read()
     return 0
 
 
@@ -88,31 +92,37 @@ def main(argv: list[str] | None = None) -> int:
         print(f"needs {', '.join(missing)} on PATH (valgrind's callgrind)", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as directory:
-        fifo, out_file = Path(directory, "go"), Path(directory, "callgrind.out")
-        os.mkfifo(fifo)
+        go, stop = Path(directory, "go"), Path(directory, "stop")
+        out_file, log_file = Path(directory, "callgrind.out"), Path(directory, "valgrind.log")
+        os.mkfifo(go)
+        os.mkfifo(stop)
         command = [
             "valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out_file}",
-            sys.executable, "-m", "planner.bench.instructions", "--child", str(fifo),
+            sys.executable, "-m", "planner.bench.instructions", "--child", f"{go},{stop}",
             "--hand", args.hand, "--requests", str(args.requests), "--steps", str(args.steps), "--planner", args.planner,
         ] + (["--data", args.data] if args.data else [])
         # one BLAS thread and a fixed hash seed: the same instructions run to run
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONHASHSEED="0")
-        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        assert child.stdout is not None and child.stderr is not None
-        for line in child.stdout:
-            if line.strip() == "ready":
-                break
-        else:
-            print(child.stderr.read(), file=sys.stderr)
+        with open(log_file, "w") as log:  # a file, not a pipe nobody reads while the child runs
+            child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log, text=True, env=env)
+            assert child.stdout is not None
+            for said, fifo, instrumentation in (("ready", go, "on"), ("done", stop, "off")):
+                for line in child.stdout:
+                    if line.strip() == said:
+                        break
+                else:
+                    child.wait()
+                    print(log_file.read_text()[-3000:], file=sys.stderr)
+                    return 1
+                subprocess.run(["callgrind_control", f"--instr={instrumentation}", str(child.pid)], check=True, capture_output=True)
+                with open(fifo, "w") as signal:
+                    signal.write(said)
+            child.wait()
+        text = log_file.read_text()
+        counted = re.findall(r"Collected : (\d+)", text)
+        if child.returncode != 0 or not counted:
+            print(text[-3000:], file=sys.stderr)
             return 1
-        subprocess.run(["callgrind_control", "--instr=on", str(child.pid)], check=True, capture_output=True)
-        with open(fifo, "w") as go:
-            go.write("go")
-        _, log = child.communicate()
-        if child.returncode != 0:
-            print(log, file=sys.stderr)
-            return 1
-        counted = re.findall(r"Collected : (\d+)", log)
         per_request = int(counted[-1]) / args.requests
         print(f"{args.hand} {args.planner}, {args.requests} fresh requests after {WARM_UP} warm-ups: "
               f"{per_request / 1e6:.2f} M instructions a request")

@@ -167,6 +167,20 @@ class DistanceQuery:
         # scratches given back (leased_scratch), shared by threads: list.pop and append are atomic
         self._spares: list[tuple[pin.Data, pin.GeometryData]] = []
         self._starting: tuple[pin.Data, pin.GeometryData] | None = None
+        self._object_pair_masks: dict[tuple[str, ...], np.ndarray] = {}
+
+    def object_pair_masks(self, fingers: tuple[str, ...]) -> np.ndarray:
+        """(len(fingers), n_pairs) bool: per finger, its pairs against the object. Made once per
+        fingers (a Python loop over every pair), read only."""
+        masks = self._object_pair_masks.get(fingers)
+        if masks is None:
+            masks = np.array([
+                [kind == FINGER_OBJECT and label[0] == finger for label, kind in zip(self.pair_labels, self.pair_kinds)]
+                for finger in fingers
+            ])
+            masks.setflags(write=False)
+            self._object_pair_masks[fingers] = masks
+        return masks
 
     def scratch(self) -> tuple[pin.Data, pin.GeometryData]:
         """A new pin.Data and GeometryData, for one caller at a time."""

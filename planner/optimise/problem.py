@@ -307,24 +307,12 @@ def _object_placements(
     return tuple(f * in_frame for f in object_placements_blended(frames[0], frames[1], times))
 
 
-@functools.lru_cache(maxsize=64)
-def _grip_masks(terms: DistanceQuery, holding: tuple[str, ...]) -> np.ndarray:
-    """Per holding finger, its finger-object pairs of the query (made once per query and fingers:
-    a Python loop over every pair, a twentieth of build_problem). Read only."""
-    masks = np.array([
-        [kind == FINGER_OBJECT and label[0] == finger for label, kind in zip(terms.pair_labels, terms.pair_kinds)]
-        for finger in holding
-    ])
-    masks.setflags(write=False)
-    return masks
-
-
 def _grip_limits(
     terms: DistanceQuery, holding: tuple[str, ...], end_distances: np.ndarray, interior_t: np.ndarray, band_mm: float
 ) -> dict:
     """The grip term's PathProblem fields: per holding finger its finger-object pairs (masks) and
     the distance it may not exceed at each interior waypoint (the blend of its end distances plus the band)."""
-    masks = _grip_masks(terms, holding)
+    masks = terms.object_pair_masks(holding)
     end_grip = np.stack([np.min(np.where(masks, d[None, :], np.inf), axis=1) for d in end_distances])  # (2, n_grip)
     limits = (1.0 - interior_t) * end_grip[0] + interior_t * end_grip[1] + band_mm
     return dict(grip_masks=masks, grip_limits_mm=limits)

@@ -145,9 +145,12 @@ class _Request:
         key = (threading.get_ident(), n_seeds, m)
         found = self._calls.get(key)
         handle = self._handles.get(n_seeds)
-        if found is None or handle is None or found[0] is not handle.current:  # none yet, or the library has loaded since
-            mapped = self.mapped(kinematics, n_seeds, m)
-            found = self._calls[key] = (self._handles[n_seeds].current, _calls.get((id(kinematics), self.layout, n_seeds, m), mapped))
+        if handle is None:
+            handle = self._handles[n_seeds] = stage_handle(kinematics, self.layout, n_seeds)
+        # read before the map is made from it: a library that loads in between is found at the next call
+        current = handle.current
+        if found is None or found[0] is not current:  # none yet, or the library has loaded since
+            found = self._calls[key] = (current, _calls.get((id(kinematics), self.layout, n_seeds, m), self.mapped(kinematics, n_seeds, m)))
         found[1].bind(self, self._bound)
         return found[1]
 
