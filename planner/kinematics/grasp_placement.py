@@ -400,9 +400,12 @@ class _CoalContacts:
         self._in_body = object_shape(obj)[1]
         self._query = _placement_query(kinematics, obj)
         self._lease = self._query.leased_scratch()  # given back with these contacts (a search's)
-        self._scratch = self._lease.scratch
         self.pair_labels = self._query.pair_labels
         self._last: tuple[bytes, bytes] | None = None
+
+    @property
+    def _scratch(self) -> tuple[pin.Data, pin.GeometryData]:
+        return self._lease.scratch
 
     def candidates_mm(self, postures: np.ndarray, poses: list[pin.SE3]) -> np.ndarray:
         """(K, n_postures, P): each pose at every posture."""

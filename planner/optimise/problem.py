@@ -550,8 +550,7 @@ def build_qp(
     the demands to come back make the QP infeasible together).
     same_point: the QP built at this same ``it``, ``ls`` and ``multipliers`` (after a rejected
     step, or for the fallback, only the trust region or the limits' demands change): its P, q and
-    A are kept, the same arrays, and only l and u are written (the SQP then updates OSQP's
-    bounds alone, with no new factorisation).
+    A are kept, the same arrays, and only l and u are written.
     """
     pattern = qp_pattern(problem) if pattern is None else pattern
     n, n_motors = problem.n_variables, problem.n_motors

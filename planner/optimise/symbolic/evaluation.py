@@ -134,14 +134,14 @@ class _Request:
         self.n_query_pairs = n_pairs
         self.complete = self.layout.n_pairs == n_pairs  # every pair of the query has its rows (an object's)
         self._handles: dict[int, Compiled] = {}
-        self._mapped: dict[tuple[int, int, int], casadi.Function] = {}
         self._bound = dict(enumerate(self.inputs, start=2))  # the stage's inputs after q and the seeds
         self._calls: dict[tuple[int, int, int], tuple[casadi.Function, BufferedCall]] = {}
 
     def call(self, kinematics: HandKinematics, n_seeds: int, m: int) -> BufferedCall:
-        """This thread's buffered call of mapped(), its inputs bound to this problem's: found in
-        one lookup by the problem's next evaluations on the thread (the thread's table of
-        calls is keyed by the layout, whose hash alone is a microsecond)."""
+        """This thread's buffered call of mapped_stage, its inputs bound to this problem's: found
+        in one lookup by the problem's next evaluations on the thread (the thread's table of
+        calls is keyed by the layout, whose hash alone is a microsecond). Made again once the
+        library loads."""
         key = (threading.get_ident(), n_seeds, m)
         found = self._calls.get(key)
         handle = self._handles.get(n_seeds)
@@ -150,21 +150,10 @@ class _Request:
         # read before the map is made from it: a library that loads in between is found at the next call
         current = handle.current
         if found is None or found[0] is not current:  # none yet, or the library has loaded since
-            found = self._calls[key] = (current, _calls.get((id(kinematics), self.layout, n_seeds, m), self.mapped(kinematics, n_seeds, m)))
+            mapped = mapped_stage(kinematics, self.layout, n_seeds, m)
+            found = self._calls[key] = (current, _calls.get((id(kinematics), self.layout, n_seeds, m), mapped))
         found[1].bind(self, self._bound)
         return found[1]
-
-    def mapped(self, kinematics: HandKinematics, n_seeds: int, m: int) -> casadi.Function:
-        """mapped_stage, remembered for the problem's evaluations (a dozen a request): the
-        lookups by layout cost a tenth of the compiled call. Made again once the library loads."""
-        handle = self._handles.get(n_seeds)
-        if handle is None:
-            handle = self._handles[n_seeds] = stage_handle(kinematics, self.layout, n_seeds)
-        key = (n_seeds, m, id(handle.current))
-        found = self._mapped.get(key)
-        if found is None:
-            found = self._mapped[key] = mapped_stage(kinematics, self.layout, n_seeds, m)
-        return found
 
 
 _requests: "weakref.WeakKeyDictionary[PathProblem, _Request]" = weakref.WeakKeyDictionary()
