@@ -50,6 +50,15 @@ class Backend:
         return f"CasADi virtual machine ({self.reason})"
 
 
+def sx_function(name: str, inputs: list, outputs: list, *names: list[str]) -> casadi.Function:
+    """casadi.Function on SX expressions, with CasADi's common subexpression elimination: an
+    expression built twice (a forward kinematics' rotations in every point and derivative, the
+    distance formulas' shared terms) is computed once. The same values, since each merged node
+    computes what its copies did; fewer operations for the virtual machine (the iCub's stage
+    pieces 40-55% fewer) and less C for the compiler, whose own elimination found most of them."""
+    return casadi.Function(name, inputs, outputs, *names, {"cse": True})
+
+
 def _cache_dir() -> Path:
     configured = os.environ.get(CACHE_ENV)
     if configured:

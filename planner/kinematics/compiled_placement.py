@@ -26,7 +26,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.compiled import ThreadCalls, compiled_later
+from planner.compiled import ThreadCalls, compiled_later, sx_function
 from planner.kinematics import HandKinematics
 from planner.kinematics.distances import (
     SHAPE_BALL,
@@ -105,7 +105,7 @@ def _pair_function(kind: str, gradient: bool, box=None) -> casadi.Function:
     distance = 1000.0 * metres
     outputs = [distance, casadi.jacobian(distance, twist)] if gradient else [distance]
     outputs = [casadi.substitute(o, twist, casadi.SX.zeros(6)) for o in outputs]
-    return casadi.Function("pair_contact", [*inputs, pose, in_body, dimensions], outputs)
+    return sx_function("pair_contact", [*inputs, pose, in_body, dimensions], outputs)
 
 
 def _contact_function(layout: ContactLayout, kinematics: HandKinematics, gradient: bool) -> casadi.Function:
@@ -197,7 +197,7 @@ def _facing_graph(layout: FacingLayout, kinematics: HandKinematics, n_postures: 
         distances.append(best[0])
         on_thumb.append(best[1])
         on_finger.append(best[2])
-    single = casadi.Function("facing_one", [motors], [casadi.vertcat(*distances), casadi.vertcat(*on_thumb), casadi.vertcat(*on_finger)])
+    single = sx_function("facing_one", [motors], [casadi.vertcat(*distances), casadi.vertcat(*on_thumb), casadi.vertcat(*on_finger)])
     batch = casadi.MX.sym("motors_deg", kinematics.n_motors, n_postures)
     return casadi.Function(f"facing_{n_postures}", [batch], single.map(n_postures)(batch))
 

@@ -11,7 +11,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.compiled import Compiled, ThreadCalls, compiled_later
+from planner.compiled import Compiled, ThreadCalls, compiled_later, sx_function
 from planner.kinematics import HandKinematics
 
 
@@ -76,7 +76,7 @@ def _build_kinematics(kinematics: HandKinematics) -> SymbolicKinematics:
         ends.append(point(geom.parentJoint, geom.placement.translation + half))
         columns.append(g)
         radii.append(float(geom.geometry.radius))
-    function = casadi.Function(
+    function = sx_function(
         "hand_kinematics", [motors], [casadi.horzcat(*tips), casadi.horzcat(*starts), casadi.horzcat(*ends)],
         ["motors_deg"], ["tips_m", "capsule_start_m", "capsule_end_m"],
     )
@@ -98,7 +98,7 @@ def fingertips_m(kinematics: HandKinematics, motors_deg: np.ndarray) -> np.ndarr
     if handle is None:
         function = symbolic_kinematics(kinematics).function
         q = casadi.SX.sym("motors_deg", kinematics.n_motors)
-        built = compiled_later(casadi.Function("fingertips", [q], [casadi.vec(function(q)[0])]))
+        built = compiled_later(sx_function("fingertips", [q], [casadi.vec(function(q)[0])]))
         with _KINEMATICS_LOCK:
             handle = _TIPS.setdefault(id(kinematics), built)
             weakref.finalize(kinematics, _TIPS.pop, id(kinematics), None)

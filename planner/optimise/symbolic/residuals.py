@@ -26,6 +26,7 @@ import casadi
 import numpy as np
 
 from planner.cache import LruCache
+from planner.compiled import sx_function
 from planner.kinematics import FINGER_FINGER, DistanceQuery
 from planner.optimise.config import TERMS
 from planner.kinematics.distances import (
@@ -157,7 +158,7 @@ def _kinematics_with_jacobian(kin: SymbolicKinematics, n_seeds: int) -> casadi.F
         columns = points.shape[1]
         jacobians = [casadi.reshape(casadi.mtimes(casadi.jacobian(points[:, k], q), seeds.T), 3 * n_seeds, 1) for k in range(columns)]
         outputs += [points, casadi.horzcat(*jacobians) if jacobians else casadi.SX(3 * n_seeds, 0)]
-    return casadi.Function("kinematics_jacobian", [q, seeds], outputs)
+    return sx_function("kinematics_jacobian", [q, seeds], outputs)
 
 
 def _chained(distance, points: list, jacobians: list, n: int):
@@ -173,7 +174,7 @@ def _finger_pair_function(n: int) -> casadi.Function:
     jacobians = [casadi.SX.sym(f"J{name}", 3 * n) for name in ("p0", "p1", "q0", "q1")]
     radii = casadi.SX.sym("radii", 2)
     distance = 1000.0 * (segment_segment_distance_m(*points) - radii[0] - radii[1])
-    return casadi.Function("finger_pair", [*points, *jacobians, radii], [distance, _chained(distance, points, jacobians, n)])
+    return sx_function("finger_pair", [*points, *jacobians, radii], [distance, _chained(distance, points, jacobians, n)])
 
 
 # A pair whose distance (a finger-finger pair) or bound (a finger-object pair) clears its
@@ -187,7 +188,7 @@ def _finger_pair_distance_function() -> casadi.Function:
     """_finger_pair_function's distance alone (the same expression, so the same value)."""
     points = [casadi.SX.sym(name, 3) for name in ("p0", "p1", "q0", "q1")]
     radii = casadi.SX.sym("radii", 2)
-    return casadi.Function("finger_pair_distance", [*points, radii], [1000.0 * (segment_segment_distance_m(*points) - radii[0] - radii[1])])
+    return sx_function("finger_pair_distance", [*points, radii], [1000.0 * (segment_segment_distance_m(*points) - radii[0] - radii[1])])
 
 
 def _finger_pairs(n: int, inputs: list, thresholds):
@@ -221,7 +222,7 @@ def _object_pair_function(kind: str, n: int) -> casadi.Function:
     if rim is not None:
         found = cylinder_rim_directions(*points, rotation, translation, dimensions[0], dimensions[1])
         distance, gradient = casadi.substitute([distance, gradient], [rim], [found])
-    return casadi.Function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, gradient])
+    return sx_function("object_pair", [*points, *jacobians, radius, pose, dimensions], [distance, gradient])
 
 
 def _object_bound_function(kind: str) -> casadi.Function:
@@ -243,7 +244,7 @@ def _object_bound_function(kind: str) -> casadi.Function:
     else:
         raise NotImplementedError(f"no bound for a {kind}")
     bounds = [segment_segment_distance_m(p0, p1, translation - half, translation + half) - holder - radius for half, holder in axes]
-    return casadi.Function("object_bound", [p0, p1, radius, pose, dimensions], [1000.0 * casadi.mmax(casadi.vertcat(*bounds))])
+    return sx_function("object_bound", [p0, p1, radius, pose, dimensions], [1000.0 * casadi.mmax(casadi.vertcat(*bounds))])
 
 
 def _bounded_object_pairs(layout: StageLayout, n: int, inputs: list, bound_inputs: list, thresholds, grip_mask):
@@ -279,7 +280,7 @@ def _rows_with_jacobian(layout: StageLayout, n: int) -> casadi.Function:
     by_tips = casadi.jacobian(rows, casadi.vec(tips))  # (rows, 3 t), tip-major
     by_motors = casadi.mtimes(by_tips, casadi.vertcat(*[casadi.reshape(tip_jacobians[:, f], 3, n) for f in range(t)]))
     jacobian = by_motors + casadi.mtimes(casadi.jacobian(rows, distances), gradients)
-    return casadi.Function("rows_jacobian", [tips, tip_jacobians, distances, gradients, *parameters], [rows, casadi.densify(jacobian)])
+    return sx_function("rows_jacobian", [tips, tip_jacobians, distances, gradients, *parameters], [rows, casadi.densify(jacobian)])
 
 
 def stage_evaluation(layout: StageLayout, kin: SymbolicKinematics, n_seeds: int) -> casadi.Function:
