@@ -55,7 +55,7 @@ def sx_function(name: str, inputs: list, outputs: list, *names: list[str]) -> ca
     expression built twice (a forward kinematics' rotations in every point and derivative, the
     distance formulas' shared terms) is computed once. The same values, since each merged node
     computes what its copies did; fewer operations for the virtual machine (the iCub's stage
-    pieces 40-55% fewer) and less C for the compiler, whose own elimination found most of them."""
+    pieces 21-55% fewer) and less C for the compiler, whose own elimination found most of them."""
     return casadi.Function(name, inputs, outputs, *names, {"cse": True})
 
 

@@ -86,6 +86,26 @@ def case(request, ctx):
     return request.param, problem, functions, terms
 
 
+def test_sx_function_computes_a_repeated_expression_once_with_the_same_values(ctx):
+    """compiled.sx_function (CasADi's common subexpression elimination): the hand's forward
+    kinematics, whose rotations every point repeats, and their derivatives along two seeds, as the
+    stage builds them; fewer operations, the same values to the bit."""
+    kin = symbolic_kinematics(ctx.hand.kinematics)
+    q = casadi.SX.sym("q", kin.function.size1_in(0))
+    seeds = casadi.SX.sym("seeds", LATENT_DIM, q.shape[0])
+    outputs = []
+    for points in kin.function(q):
+        outputs += [points, casadi.mtimes(casadi.jacobian(casadi.vec(points), q), seeds.T)]
+    plain = casadi.Function("plain", [q, seeds], outputs)
+    merged = compiled.sx_function("merged", [q, seeds], outputs)
+    assert merged.n_instructions() < 0.7 * plain.n_instructions()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        args = [rng.uniform(0.0, 60.0, q.shape[0]), rng.normal(0.0, 20.0, seeds.shape)]
+        for ours, theirs in zip(merged(*args), plain(*args)):
+            np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+
+
 @pytest.mark.skipif(not HAS_COMPILER, reason=f"no C compiler: {compiled.backend().reason}")
 def test_compiled_c_and_the_virtual_machine_give_the_same_rows(case):
     _, problem, functions, terms = case
